@@ -32,14 +32,27 @@ def _load(path: Path):
 
 def _met(r: dict) -> str:
     s, t = r.get("speedup"), r.get("target")
-    if s is None or t is None:
+    if not isinstance(s, (int, float)) or not isinstance(t, (int, float)):
         return "—"
     ok = s <= t if r.get("lower_is_better") else s >= t
     return "met" if ok else "not met"
 
 
 def _fmt(x, spec=".3g"):
-    return "—" if x is None else format(x, spec)
+    if x is None:
+        return "—"
+    return format(x, spec) if isinstance(x, (int, float)) else str(x)
+
+
+def _rows(r: dict) -> list[dict]:
+    """One table row per case: a benchmark with several targets (single / batched /
+    gradient cost, ...) returns ``"cases": [{"case", "jaxshape_s", "baseline_s",
+    "speedup", "target", "lower_is_better"?, "compile_s"?}, ...]`` beside its summary."""
+    cases = r.get("cases")
+    if not cases:
+        return [r]
+    return [{**c, "benchmark": f"{r['benchmark']}/{c.get('case', i)}"}
+            for i, c in enumerate(cases)]
 
 
 def main(only=None, out="results/bench.json", quick: bool = False) -> int:
@@ -54,6 +67,8 @@ def main(only=None, out="results/bench.json", quick: bool = False) -> int:
         t0 = time.perf_counter()
         try:
             r = _load(p).main(quick=quick)
+            if "summary" in r and isinstance(r["summary"], dict):
+                r = {**r["summary"], **{k: v for k, v in r.items() if k != "summary"}}
             r = {k: (float(v) if isinstance(v, (int, float)) and not isinstance(v, bool) else v)
                  for k, v in r.items()}
             r.setdefault("benchmark", p.stem)
@@ -69,13 +84,24 @@ def main(only=None, out="results/bench.json", quick: bool = False) -> int:
         if "error" in r:
             print(f"{r['benchmark']:28s} FAILED: {r['error']}")
             continue
-        print(f"{r['benchmark']:28s} {_fmt(r.get('jaxshape_s')):>11s} "
-              f"{_fmt(r.get('baseline_s')):>11s} {_fmt(r.get('speedup')):>9s} "
-              f"{_fmt(r.get('compile_s')):>10s} {_fmt(r.get('target')):>8s}  {_met(r)}")
+        for row in _rows(r):
+            print(f"{row['benchmark']:28s} {_fmt(row.get('jaxshape_s')):>11s} "
+                  f"{_fmt(row.get('baseline_s')):>11s} {_fmt(row.get('speedup')):>9s} "
+                  f"{_fmt(row.get('compile_s')):>10s} {_fmt(row.get('target')):>8s}  "
+                  f"{_met(row)}")
     for r in results:
         r["status"] = "failed" if "error" in r else _met(r)
+        for c in r.get("cases") or []:
+            c["status"] = _met(c)
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(json.dumps(results, indent=1) + "\n")
+    out.write_text(json.dumps(results, indent=1, default=_jsonable) + "\n")
     print(f"\nwrote {out}")
     return 1 if any("error" in r for r in results) else 0
+
+
+def _jsonable(o):
+    try:
+        return float(o)
+    except (TypeError, ValueError):
+        return str(o)
