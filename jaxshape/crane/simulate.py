@@ -198,6 +198,7 @@ def simulate(
     steps_per_segment: int | None = None,
     check_limits: bool = True,
     throw: bool = True,
+    controller=None,
 ) -> CraneSolution:
     """Integrate ``model`` from t_span[0] to t_span[1] for the given trolley and hoist.
 
@@ -215,6 +216,10 @@ def simulate(
       between breakpoints (for convergence studies; rtol/atol are then unused).
     - ``check_limits``: refuse concrete profiles beyond the drive limits of ``params`` or
       with a cable too short for the geometry.
+    - ``controller``: a `jaxshape.crane.DelayedFeedback` closes the loop (``trolley`` is then
+      the operator's profile); the neutral delay equation is solved by
+      `jaxshape.crane.feedback.simulate_controlled` (returns a ``FeedbackSolution`` on the
+      delay grid; ``saveat`` must be None; solver/dt0/adjoint options do not apply).
 
     jit/vmap/grad compose through it (arguments may be traced; checks then skip).
     """
@@ -222,6 +227,12 @@ def simulate(
     if not isinstance(model, AbstractCraneModel):
         raise TypeError(f"simulate: model must be a FourBar, DoublePendulum or SimplePendulum, "
                         f"got {type(model).__name__}")
+    if controller is not None:
+        # delayed feedback (issue 8): routed to the delay solver in feedback.py
+        from .feedback import simulate_controlled
+        return simulate_controlled(controller, model, params, trolley, hoist, t_span, y0=y0,
+                                   saveat=saveat, rtol=rtol, atol=atol,
+                                   check_limits=check_limits, throw=throw)
     trolley = as_profile(0.0 if trolley is None else trolley)
     hoist = as_profile(hoist)
     t0, t1 = (jnp.asarray(t, dtype=float) for t in t_span)
