@@ -7,10 +7,10 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from jaxshape.crane import CraneParams, DoublePendulum
-from jaxshape.crane.feedback import (DelayedFeedback, characteristic, check_gain,
-                                     linear_coefficients, rightmost_root, simulate_feedback,
-                                     stability_boundaries, stability_chart)
+from jaxshape.crane import CraneParams, DoublePendulum, simulate
+from jaxshape.crane.feedback import (DelayedFeedback, FeedbackSolution, characteristic,
+                                     check_gain, linear_coefficients, rightmost_root,
+                                     simulate_feedback, stability_boundaries, stability_chart)
 from jaxshape.crane.operator import random_operator, settling_times
 from jaxshape.numerics import solve_delay
 
@@ -144,10 +144,19 @@ def crane():
 def test_closed_loop_decays_at_root_rate(crane):
     p, L, w, c4 = crane
     K, g = 0.25, 0.25  # loop gain c4 K_lit = 0.25
-    fb = DelayedFeedback(gain=K / c4, delay=g * 2 * np.pi / w)
+    fb = DelayedFeedback(gain=K / c4, delay=g * 2 * np.pi / w, steps_per_delay=16)
     model = DoublePendulum()
     y0 = model.initial_state(p, L, 0.0, sway=0.01)
     sol = simulate_feedback(model, p, 0.0, L, fb, (0.0, 40.0), y0=y0, steps_per_delay=16)
+    # the contract: the controller passed to crane.simulate gives the same solve
+    sol2 = simulate(model, p, 0.0, L, (0.0, 40.0), y0=y0, controller=fb)
+    assert isinstance(sol2, FeedbackSolution)
+    assert np.array_equal(np.asarray(sol2.ts), np.asarray(sol.ts))
+    assert np.array_equal(np.asarray(sol2.sway), np.asarray(sol.sway))
+    with pytest.raises(ValueError, match="saveat must be None"):
+        simulate(model, p, 0.0, L, (0.0, 40.0), y0=y0, controller=fb, saveat=10)
+    with pytest.raises(TypeError, match="DelayedFeedback"):
+        simulate(model, p, 0.0, L, (0.0, 40.0), controller=0.4)
     ts, phi = np.asarray(sol.ts), np.asarray(sol.sway)
     m = ts > 15.0
     # envelope from |phi| + |phidot| / omega (amplitude of the pendulum mode)

@@ -49,7 +49,7 @@ __all__ = [
     "characteristic", "rightmost_root", "stability_chart", "StabilityChart",
     "stability_boundaries", "max_damping", "trace_pocket_boundary", "DelayedFeedback",
     "check_gain", "simulate_feedback", "FeedbackSolution", "DampingOptimum",
-    "linear_coefficients",
+    "linear_coefficients", "simulate_controlled",
 ]
 
 TWO_PI = 2.0 * math.pi
@@ -252,7 +252,13 @@ class DelayedFeedback(eqx.Module):
     - ``sensor_delay`` [s] >= 0: measurement delay, included in ``delay`` (the controller's
       programmed delay is delay - sensor_delay).
 
-    Use with `simulate_feedback` (the neutral delay equation).
+    - ``steps_per_delay`` (static int >= 2): RK4 steps per delay interval of the delay solver
+      (h = delay / steps_per_delay) when the controller is passed to
+      ``crane.simulate(..., controller=...)``.
+
+    Use with ``jaxshape.crane.simulate(model, params, trolley, hoist, t_span,
+    controller=DelayedFeedback(...))`` or `simulate_feedback` (same solve: the neutral delay
+    equation by `jaxshape.numerics.solve_delay`).
     """
 
     gain: float | Array
@@ -262,8 +268,12 @@ class DelayedFeedback(eqx.Module):
     quantization: float | Array = 0.0
     sensor_delay: float | Array = 0.0
     servo_bandwidth: float | Array = 0.0
+    steps_per_delay: int = eqx.field(static=True, default=24)
 
     def __check_init__(self):
+        if not isinstance(self.steps_per_delay, (int, np.integer)) or self.steps_per_delay < 2:
+            raise ValueError(f"DelayedFeedback.steps_per_delay = {self.steps_per_delay!r} must "
+                             "be an integer >= 2")
         d = concrete_values(jnp.asarray(self.delay))
         if d is not None and not np.all(d > 0):
             raise ValueError(f"DelayedFeedback.delay = {d} s is invalid: it must be > 0")
@@ -416,7 +426,8 @@ class _HermiteHistory(eqx.Module):
 
 def simulate_feedback(model, params, trolley, hoist, feedback: DelayedFeedback, t_span, *,
                       y0=None, steps_per_delay: int = 24, rtol: float = 1e-10,
-                      atol: float = 1e-10, throw: bool = True) -> FeedbackSolution:
+                      atol: float = 1e-10, check_limits: bool = True,
+                      throw: bool = True) -> FeedbackSolution:
     """Simulate a crane model with the operator profile ``trolley`` plus delayed feedback.
 
     Before ``feedback.switch_on`` the loop is open: `jaxshape.crane.simulate` (diffrax) runs the
@@ -461,7 +472,7 @@ def simulate_feedback(model, params, trolley, hoist, feedback: DelayedFeedback, 
         ts_b = ton - tau + 0.5 * h * np.arange(1, 2 * steps_per_delay + 1)
         ts_ol = np.concatenate([ts_a, ts_b])
         ol = simulate(model, params, trolley, hoist, (t0, ton), y0=y0, saveat=ts_ol,
-                      rtol=rtol, atol=atol, throw=throw)
+                      rtol=rtol, atol=atol, check_limits=check_limits, throw=throw)
         yb = ol.ys[n_ol:]
 
         def deriv(t, y):
@@ -504,6 +515,40 @@ def simulate_feedback(model, params, trolley, hoist, feedback: DelayedFeedback, 
     return FeedbackSolution(ts=ts, ys=ys, sway=sway, trolley_position=f + p,
                             trolley_velocity=v + pd, trolley_acceleration=a + pdd,
                             feedback_position=p, cable_length=L, result=sol.result)
+
+
+def simulate_controlled(controller, model, params, trolley, hoist, t_span, *, y0=None,
+                        saveat=None, rtol: float = 1e-10, atol: float = 1e-10,
+                        check_limits: bool = True, throw: bool = True) -> FeedbackSolution:
+    """The ``controller=`` branch of `jaxshape.crane.simulate` (issue 8 contract).
+
+    ``crane.simulate(model, params, trolley, hoist, t_span, controller=DelayedFeedback(...))``
+    routes here: ``trolley`` / ``hoist`` are the OPERATOR's profiles, the controller's delayed
+    term is added to the trolley motion, and the closed loop is integrated by
+    `simulate_feedback` with ``steps_per_delay = controller.steps_per_delay`` (identical
+    numbers). Returns a `FeedbackSolution` on the solver's grid (open-loop output grid up to
+    switch-on, then the delay grid), so ``saveat`` must be None. ``check_limits`` checks the
+    operator profiles against the drive limits (the feedback adds to them).
+    """
+    from .profiles import as_profile
+    from .simulate import check_profiles
+
+    if not isinstance(controller, DelayedFeedback):
+        raise TypeError("crane.simulate: controller must be a jaxshape.crane.DelayedFeedback, "
+                        f"got {type(controller).__name__}")
+    if saveat is not None:
+        raise ValueError("crane.simulate with a controller returns the delay solver's grid "
+                         "(FeedbackSolution.ts): saveat must be None")
+    trolley = as_profile(0.0 if trolley is None else trolley)
+    hoist = as_profile(hoist)
+    t0, t1 = (float(t) for t in t_span)
+    if not t1 > t0:
+        raise ValueError(f"simulate: t_span = ({t0}, {t1}) must satisfy t_span[1] > t_span[0]")
+    if check_limits:
+        check_profiles(params, trolley, hoist, t0, t1)
+    return simulate_feedback(model, params, trolley, hoist, controller, (t0, t1), y0=y0,
+                             steps_per_delay=controller.steps_per_delay, rtol=rtol, atol=atol,
+                             check_limits=False, throw=throw)
 
 
 def check_gain(K, gamma, nu, *, warn: bool = True):
