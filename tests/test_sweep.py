@@ -63,11 +63,32 @@ _SCRIPT = textwrap.dedent("""
     f = lambda x, a: jnp.cos(a * x)
     out = _sharded_fn(f, True, mesh, "batch")(_place(jnp.arange(8.0), mesh, "batch"), 1.5)
     shards = sorted((s.device.id, s.data.shape[0]) for s in out.addressable_shards)
-    print(json.dumps({"diffs": diffs, "same_codes": same_codes, "shards": shards}))
+
+    # Public sweeps whose jitted core passes `mesh` to the traced sweep (GSPMD sharding
+    # constraints): stability chart, eigen (frequency) sweep, frequency-response grid.
+    from jaxshape.crane import stability_chart
+    from jaxshape.mirror import frequency_sweep, steady_state_amplitudes
+    Ks, gs = np.linspace(0.05, 0.6, 4), np.linspace(0.05, 0.5, 2)
+    c0, c1 = stability_chart(0.0033, Ks, gs), stability_chart(0.0033, Ks, gs, mesh=mesh)
+    diffs.append(float(np.max(np.abs(np.asarray(c0.sigma) - np.asarray(c1.sigma)))))
+    chart_devices = len(c1.sigma.sharding.device_set)
+    vs = np.linspace(0.0, 15.0, 8)
+    f0, f1 = (frequency_sweep(p, vs, model="lumped", mesh=m)[0] for m in (None, mesh))
+    diffs.append(float(np.max(np.abs(np.asarray(f0) - np.asarray(f1)))))
+    om = np.linspace(0.0055, 0.0065, 4)
+    a0, a1 = (steady_state_amplitudes(p, 10.0, 0.05, om, 20.0, n_periods=20,
+                                      steps_per_period=32, mesh=m)[0] for m in (None, mesh))
+    diffs.append(float(np.max(np.abs(a0 - a1))))
+    # the traced sweep splits its work: a batch of 8 stays sharded 2 per device
+    from jaxshape.numerics import sweep as sw
+    g = jax.jit(lambda b: sw(lambda x: jnp.cos(x) * 2.0, b, mesh=mesh))(jnp.arange(8.0))
+    traced_shards = sorted((s.device.id, s.data.shape[0]) for s in g.addressable_shards)
+    print(json.dumps({"diffs": diffs, "same_codes": same_codes, "shards": shards,
+                      "traced_shards": traced_shards, "chart_devices": chart_devices}))
 """)
 
 
-def test_sharded_pull_in_map_matches_single_device():
+def test_sharded_sweeps_match_single_device():
     env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=4",
                JAX_PLATFORMS="cpu")
     r = subprocess.run([sys.executable, "-c", _SCRIPT], env=env, capture_output=True,
@@ -79,3 +100,5 @@ def test_sharded_pull_in_map_matches_single_device():
     assert max(res["diffs"]) < 1e-12, res["diffs"]
     assert res["same_codes"]
     assert res["shards"] == [[0, 2], [1, 2], [2, 2], [3, 2]]
+    assert res["traced_shards"] == [[0, 2], [1, 2], [2, 2], [3, 2]]
+    assert res["chart_devices"] == 4

@@ -157,16 +157,22 @@ class StabilityChart(eqx.Module):
 
 
 @eqx.filter_jit
-def _chart_core(nu, K_grid, gamma_grid, chunk, n_chain):
+def _chart_core(nu, K_grid, gamma_grid, chunk, n_chain, mesh=None):
     G, KK = jnp.meshgrid(gamma_grid, K_grid, indexing="ij")
     batch = (KK.ravel(), G.ravel())
-    z = sweep(lambda kg: _rightmost(kg[0], kg[1], nu, n_chain, 60), batch, chunk=chunk)
+    z = sweep(lambda kg: _rightmost(kg[0], kg[1], nu, n_chain, 60), batch, chunk=chunk,
+              mesh=mesh)
     return z.real.reshape(G.shape), z.imag.reshape(G.shape)
 
 
 def stability_chart(nu, K_grid, gamma_grid, *, chunk: int | None = None,
-                    n_chain: int = 12) -> StabilityChart:
-    """Rightmost root of (3.11) over a (gamma, K) grid (vmapped through `numerics.sweep`)."""
+                    n_chain: int = 12, mesh=None) -> StabilityChart:
+    """Rightmost root of (3.11) over a (gamma, K) grid (vmapped through `numerics.sweep`).
+
+    ``chunk`` bounds memory; ``mesh`` (a `jax.sharding.Mesh`, e.g.
+    `jaxshape.numerics.batch_mesh()`) shards the batch over devices and hosts
+    (`numerics.sweep`); the numbers do not depend on it.
+    """
     require_x64("crane.stability_chart")
     nu = jnp.asarray(nu, dtype=float)
     K_grid = jnp.asarray(K_grid, dtype=float)
@@ -174,7 +180,7 @@ def stability_chart(nu, K_grid, gamma_grid, *, chunk: int | None = None,
     g = concrete_values(gamma_grid)
     if g is not None and np.any(g < 0):
         raise ValueError(f"gamma_grid must be >= 0 (delay / period), min is {g.min()}")
-    sigma, lam = _chart_core(nu, K_grid, gamma_grid, chunk, int(n_chain))
+    sigma, lam = _chart_core(nu, K_grid, gamma_grid, chunk, int(n_chain), mesh)
     return StabilityChart(nu=nu, K=K_grid, gamma=gamma_grid, sigma=sigma, lam=lam)
 
 
@@ -493,8 +499,10 @@ def simulate_feedback(model, params, trolley, hoist, feedback: DelayedFeedback, 
         hist = jnp.concatenate([jnp.asarray(y0, dtype=float), jnp.zeros(2)])
         ol_part = None
     args = _as_array_tree((model, params, trolley, hoist, feedback))
+    # stage_loop: the crane vector fields are expensive to compile (the four-bar's
+    # saddle-point solve), trace them once
     sol = solve_delay(_closed_loop_field, ton if ton > t0 else t0, t1, hist, tau, args,
-                      steps_per_delay=steps_per_delay, throw=throw)
+                      steps_per_delay=steps_per_delay, stage_loop=True, throw=throw)
     ts, ys = sol.ts, sol.ys[:, :n]
     p, pd = sol.ys[:, n], sol.ys[:, n + 1]
     pdd = sol.dys_right[:, n + 1]

@@ -102,9 +102,9 @@ class _Branch(eqx.Module):
         return jnp.where(beyond, jnp.nan, om)
 
 
-def _frequencies_core(params, voltages, model, n_torsion, n_bending, exact, chunk):
+def _frequencies_core(params, voltages, model, n_torsion, n_bending, exact, chunk, mesh=None):
     br = _Branch.build(params, model, n_torsion, n_bending, exact)
-    return sweep(br.frequencies, voltages, chunk=chunk), br.pull_in_voltage
+    return sweep(br.frequencies, voltages, chunk=chunk, mesh=mesh), br.pull_in_voltage
 
 
 _frequencies_jit = eqx.filter_jit(_frequencies_core)
@@ -113,13 +113,16 @@ _frequencies_jit = eqx.filter_jit(_frequencies_core)
 def frequency_sweep(
     params: MirrorParams, voltages, *, model: Model = "rom", n_torsion: int = 9,
     n_bending: int = 3, num_modes: int | None = None, exact_electrostatics: bool = False,
-    chunk: int | None = None,
+    chunk: int | None = None, mesh=None,
 ):
     """Natural frequencies on the stable branch at each of ``voltages`` [V] (1-D).
 
     Returns ``(omega, V_p)``: omega of shape (len(voltages), k) ascending, nondimensional
     (1/T), NaN where V >= V_p; V_p [V] of the same model. ``model="rom"`` gives all
     n + m ROM frequencies (``num_modes`` keeps the first ones), ``"lumped"`` the two of (7.8).
+    ``chunk`` bounds memory; ``mesh`` (a `jax.sharding.Mesh`, e.g.
+    `jaxshape.numerics.batch_mesh()`) shards the batch over devices and hosts
+    (`numerics.sweep`); the numbers do not depend on it.
     """
     require_x64("mirror.frequency_sweep")
     _check_model(model)
@@ -129,11 +132,12 @@ def frequency_sweep(
         raise ValueError(f"voltages = {voltages!r} is invalid: a 1-D array of finite "
                          "voltages >= 0 V")
     om, vp = _frequencies_jit(_arrays(params), jnp.asarray(v), model,
-                              torsion_basis(n_torsion), n_bending, exact_electrostatics, chunk)
+                              torsion_basis(n_torsion), n_bending, exact_electrostatics, chunk,
+                              mesh)
     return (om if num_modes is None else om[:, :num_modes]), vp
 
 
-def _grid_core(params, pairs, fractions, model, n_torsion, n_bending, exact, chunk):
+def _grid_core(params, pairs, fractions, model, n_torsion, n_bending, exact, chunk, mesh=None):
     def one(ab):
         p = eqx.tree_at(lambda q: (q.alpha, q.beta), params, (ab[0], ab[1]))
         br = _Branch.build(p, model, n_torsion, n_bending, exact)
@@ -141,7 +145,7 @@ def _grid_core(params, pairs, fractions, model, n_torsion, n_bending, exact, chu
         volts = fractions * vp
         return volts, jax.vmap(br.frequencies)(volts), vp
 
-    return sweep(one, pairs, chunk=chunk)
+    return sweep(one, pairs, chunk=chunk, mesh=mesh)
 
 
 _grid_jit = eqx.filter_jit(_grid_core)
@@ -150,13 +154,15 @@ _grid_jit = eqx.filter_jit(_grid_core)
 def frequency_grid(
     params: MirrorParams, alphas, betas, fractions, *, model: Model = "rom",
     n_torsion: int = 9, n_bending: int = 3, exact_electrostatics: bool = False,
-    chunk: int | None = None,
+    chunk: int | None = None, mesh=None,
 ):
     """Frequencies over an (alpha, beta) grid (Figs. 7.10-7.11) as one vmapped call.
 
     For each pair the voltages are ``fractions * V_p(alpha, beta)`` (fractions in
     [0, 1)), so every point is below its own pull-in. Returns ``(V, omega, V_p)`` with
-    shapes (A, B, F), (A, B, F, k), (A, B).
+    shapes (A, B, F), (A, B, F, k), (A, B). ``chunk`` bounds memory; ``mesh`` (a `jax.sharding.Mesh`, e.g.
+    `jaxshape.numerics.batch_mesh()`) shards the batch over devices and hosts
+    (`numerics.sweep`); the numbers do not depend on it.
     """
     require_x64("mirror.frequency_grid")
     _check_model(model)
@@ -172,7 +178,8 @@ def frequency_grid(
         raise ValueError("alphas/betas invalid: every pair needs 0 <= alpha < beta <= 1")
     pairs = jnp.stack([jnp.asarray(A.ravel()), jnp.asarray(B.ravel())], axis=1)
     V, om, vp = _grid_jit(_arrays(params), pairs, jnp.asarray(f), model,
-                          torsion_basis(n_torsion), n_bending, exact_electrostatics, chunk)
+                          torsion_basis(n_torsion), n_bending, exact_electrostatics, chunk,
+                          mesh)
     sh = A.shape
     return V.reshape(sh + (f.size,)), om.reshape(sh + (f.size, om.shape[-1])), vp.reshape(sh)
 

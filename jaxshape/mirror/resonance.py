@@ -851,20 +851,25 @@ def _steady_amplitude_one(mirror, v_dc, v_ac, omega, y0, n_periods, steps_per_pe
 
 
 @eqx.filter_jit
-def _steady_sweep(mirror, v_dc, v_ac, omegas, y0, n_periods, steps_per_period, n_sample):
+def _steady_sweep(mirror, v_dc, v_ac, omegas, y0, n_periods, steps_per_period, n_sample,
+                  chunk=None, mesh=None):
     from ..numerics import sweep
 
     return sweep(lambda w: _steady_amplitude_one(mirror, v_dc, v_ac, w, y0, n_periods,
-                                                 steps_per_period, n_sample), omegas)
+                                                 steps_per_period, n_sample), omegas,
+                 chunk=chunk, mesh=mesh)
 
 
 def steady_state_amplitudes(params: MirrorParams, v_dc, v_ac, omegas, quality_factor=50.0,
                             *, n_periods: int = 400, steps_per_period: int = 64,
-                            n_sample: int = 64):
+                            n_sample: int = 64, chunk: int | None = None, mesh=None):
     """Steady amplitude of theta after ``n_periods`` forcing periods, for every excitation
     frequency in ``omegas`` [1/T] at once (vmapped diffrax through `numerics.sweep`),
     each from the static equilibrium at rest. Returns (first-harmonic amplitude,
-    half peak-to-peak) of theta over the last period, arrays like ``omegas``."""
+    half peak-to-peak) of theta over the last period, arrays like ``omegas``.
+    ``chunk`` bounds memory; ``mesh`` (a `jax.sharding.Mesh`, e.g.
+    `jaxshape.numerics.batch_mesh()`) shards the batch over devices and hosts
+    (`numerics.sweep`); the numbers do not depend on it."""
     require_x64("mirror.steady_state_amplitudes")
     _check_q(quality_factor)
     x_s = _check_voltages(params, v_dc, v_ac)
@@ -873,7 +878,7 @@ def steady_state_amplitudes(params: MirrorParams, v_dc, v_ac, omegas, quality_fa
     y0 = jnp.concatenate([x_s, jnp.zeros(2)])
     a1, pp = _steady_sweep(mirror, jnp.asarray(float(v_dc)), jnp.asarray(float(v_ac)),
                            jnp.asarray(omegas, dtype=float), y0, n_periods,
-                           steps_per_period, n_sample)
+                           steps_per_period, n_sample, chunk, mesh)
     return np.asarray(a1), np.asarray(pp)
 
 

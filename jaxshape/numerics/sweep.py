@@ -117,7 +117,10 @@ def sweep(
     - `args`: pytree broadcast to every element (parameters); replicated over a mesh.
     - `chunk`: process this many elements at a time (bounded memory).
     - `mesh`: a `jax.sharding.Mesh`; the batch axis is sharded over its axis `axis`
-      (default: the mesh's first axis name). Eager calls only (not under `jax.jit`).
+      (default: the mesh's first axis name). Called eagerly, the batch is placed on the
+      mesh and one sharded jit runs (chunk by chunk with `chunk`); called under `jax.jit`,
+      sharding constraints on the batch and the outputs let GSPMD partition the traced
+      sweep (a public sweep's jitted core passes its ``mesh`` here).
     - `progress`: ``True`` prints chunk progress; a callable gets ``(done, total)``.
 
     **Returns:** the stacked outputs, identical (to rounding) whichever of plain, chunked
@@ -127,10 +130,9 @@ def sweep(
     has_args = args is not None
     _leading(batch)  # a clear error for ragged batches (static shapes: also when traced)
     if mesh is not None:
-        if traced:
-            raise ValueError("sweep(mesh=...) must be called outside jax.jit (it places the "
-                             "batch on the mesh itself); call it eagerly")
         axis = axis or mesh.axis_names[0]
+        if traced or is_tracer(args):
+            return _sharded_traced(fn, batch, args, has_args, mesh, axis, chunk)
         ndev = mesh.shape[axis]
         step = ndev * (chunk or 0) if chunk else None
         padded, n = _pad(batch, ndev if step is None else step)
@@ -150,6 +152,26 @@ def sweep(
     if key not in _COMPILED:
         _COMPILED[key] = jax.jit(_vmapped(fn, has_args))
     return _unpad(_chunks(lambda b: _COMPILED[key](b, args), padded, chunk, progress), n)
+
+
+def _sharded_traced(fn, batch, args, has_args, mesh, axis, chunk):
+    # Inside a jitted function (e.g. a public sweep's filter_jit core): sharding
+    # constraints on the (padded) batch and on the outputs let GSPMD partition the
+    # vmapped computation over the mesh; the surrounding jit is compiled for the mesh.
+    ndev = mesh.shape[axis]
+    spec = NamedSharding(mesh, P(axis))
+    constrain = lambda t: jax.tree_util.tree_map(
+        lambda x: jax.lax.with_sharding_constraint(x, spec), t)
+    g = _vmapped(fn, has_args)
+    step = ndev * chunk if chunk else None
+    padded, n = _pad(batch, ndev if step is None else step)
+    if step is None:
+        return _unpad(constrain(g(constrain(padded), args)), n)
+    k = _leading(padded) // step
+    stacked = jax.tree_util.tree_map(lambda x: x.reshape((k, step) + x.shape[1:]), padded)
+    out = jax.lax.map(lambda b: constrain(g(constrain(b), args)), stacked)
+    out = jax.tree_util.tree_map(lambda x: x.reshape((k * step,) + x.shape[2:]), out)
+    return _unpad(out, n)
 
 
 def _chunks(f, batch, step, progress):
