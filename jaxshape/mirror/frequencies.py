@@ -160,8 +160,8 @@ def frequency_grid(
 
     For each pair the voltages are ``fractions * V_p(alpha, beta)`` (fractions in
     [0, 1)), so every point is below its own pull-in. Returns ``(V, omega, V_p)`` with
-    shapes (A, B, F), (A, B, F, k), (A, B). ``chunk`` bounds memory; ``mesh`` (a `jax.sharding.Mesh`, e.g.
-    `jaxshape.numerics.batch_mesh()`) shards the batch over devices and hosts
+    shapes (A, B, F), (A, B, F, k), (A, B). ``chunk`` bounds memory; ``mesh`` (a
+    `jax.sharding.Mesh`, e.g. `jaxshape.numerics.batch_mesh()`) shards the batch over devices and hosts
     (`numerics.sweep`); the numbers do not depend on it.
     """
     require_x64("mirror.frequency_grid")
