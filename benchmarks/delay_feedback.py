@@ -15,14 +15,19 @@
    loop over the same starting guesses (pendulum + neutral chain), timed on a subsample and
    scaled per point.
 
-Targets: >= 1x jitcdde single, >= 20x batched, >= 100x for the chart. jitcdde (and a C
-compiler) is required: ``pip install jaxshape[bench]``.
+Targets: >= 1x jitcdde single, >= 20x batched, >= 100x for the chart (returned as ``cases``;
+the top-level ratio is the single solve). Timings are the best of several runs for BOTH sides.
+jitcdde (and a C compiler) is required: ``pip install jaxshape[bench]``; its C build runs in a
+temporary directory with logging restored afterwards (`_isolated_build`).
 """
 
 import argparse
+import contextlib
 import json
+import logging
 import math
 import os
+import tempfile
 import time
 
 os.environ.setdefault("JAX_PLATFORMS", "cpu")
@@ -72,15 +77,52 @@ class _Hist(eqx.Module):
         return jnp.stack([self.A * jnp.cos(self.w * t), -self.A * self.w * jnp.sin(self.w * t)])
 
 
+UNROLL = 4  # lax.scan unrolling of the steps inside a delay interval (static)
+
+
 def _ours(c, K, n_per, t_end):
     args = tuple(jnp.asarray(c[k]) for k in ("omega_o", "c1", "c2", "c3", "c4", "k3")) + (
         jnp.asarray(K),)
     n_int = int(math.ceil(t_end / c["tau"]))
-    return solve_delay(_field, 0.0, None, _Hist(jnp.asarray(c["A"]), jnp.asarray(c["omega_o"])), c["tau"], args,
-                       steps_per_delay=n_per, n_intervals=n_int)
+    return solve_delay(_field, 0.0, None, _Hist(jnp.asarray(c["A"]), jnp.asarray(c["omega_o"])),
+                       c["tau"], args, steps_per_delay=n_per, n_intervals=n_int, unroll=UNROLL)
+
+
+@contextlib.contextmanager
+def _isolated_build():
+    """Build jitcdde's C extension in a temporary directory and restore logging afterwards.
+
+    jitcdde compiles through setuptools, which reads ``pyproject.toml`` from the CURRENT
+    directory (jaxshape's own, when run from the checkout: it then validates our project
+    table) and lowers logging levels (DEBUG output in every benchmark that runs after it)."""
+    manager = logging.Logger.manager
+    names = [""] + list(manager.loggerDict)
+    levels = {n: logging.getLogger(n).level for n in names}
+    handlers = list(logging.getLogger().handlers)
+    disable = logging.root.manager.disable
+    cwd = os.getcwd()
+    with tempfile.TemporaryDirectory(prefix="jaxshape-jitcdde-") as d:
+        os.chdir(d)
+        try:
+            yield
+        finally:
+            os.chdir(cwd)
+            for n in list(manager.loggerDict) + [""]:
+                lg = logging.getLogger(n)
+                lg.setLevel(levels.get(n, logging.NOTSET))
+            root = logging.getLogger()
+            for hd in list(root.handlers):
+                if hd not in handlers:
+                    root.removeHandler(hd)
+            logging.disable(disable)
 
 
 def _jitcdde_setup(c):
+    with _isolated_build():
+        return _jitcdde_build(c)
+
+
+def _jitcdde_build(c):
     import symengine
     from jitcdde import dy, jitcdde, t, y
 
@@ -145,7 +187,7 @@ def main(quick: bool = False) -> dict:
         dde, c_compile = _jitcdde_setup(c)
         yj = _jitcdde_run(dde, c, 0.4, ts_chk[1:], 1e-8)[:, 0]  # warm-up (module load)
         jitc_single = math.inf
-        for _ in range(5):  # best of 5: the machine is shared
+        for _ in range(15):  # best of 15: the machine is shared
             t0 = time.perf_counter()
             yj = _jitcdde_run(dde, c, 0.4, ts_chk[1:], 1e-8)[:, 0]
             jitc_single = min(jitc_single, time.perf_counter() - t0)
@@ -165,7 +207,7 @@ def main(quick: bool = False) -> dict:
     sol = _ours(c, 0.41, n_per, t_end)
     sol.ys.block_until_ready()
     ours_single = time.perf_counter() - t0
-    for i in range(5):  # best of 5, as for the baseline
+    for i in range(15):  # best of 15, as for the baseline
         t0 = time.perf_counter()
         _ours(c, 0.42 + 0.001 * i, n_per, t_end).ys.block_until_ready()
         ours_single = min(ours_single, time.perf_counter() - t0)
@@ -182,27 +224,36 @@ def main(quick: bool = False) -> dict:
     @jax.jit
     def batch(Ks):
         def one(K):
-            s = solve_delay(_field, 0.0, None, _Hist(jnp.asarray(c["A"]), jnp.asarray(c["omega_o"])), c["tau"],
-                            args0 + (K,), steps_per_delay=n_per, n_intervals=n_int, throw=False)
+            s = solve_delay(_field, 0.0, None,
+                            _Hist(jnp.asarray(c["A"]), jnp.asarray(c["omega_o"])), c["tau"],
+                            args0 + (K,), steps_per_delay=n_per, n_intervals=n_int,
+                            unroll=UNROLL, throw=False)
             return s.ys[::n_per, 0]
         return jax.vmap(one)(Ks)
 
     t0 = time.perf_counter()
     yb = batch(Ks).block_until_ready()
     compile_batch = time.perf_counter() - t0
-    t0 = time.perf_counter()
-    yb = batch(Ks + 1e-12).block_until_ready()
-    ours_batch = time.perf_counter() - t0
-    t0 = time.perf_counter()
+    # best of REPEAT passes for BOTH sides (the machine is shared): each pass is the full
+    # batch (256 vmapped solves / 256 jitcdde runs, same equations, history and tolerance)
+    repeat = 3
+    ours_batch = math.inf
+    for r in range(repeat):
+        t0 = time.perf_counter()
+        yb = batch(Ks + 1e-12 * (r + 1)).block_until_ready()
+        ours_batch = min(ours_batch, time.perf_counter() - t0)
     nj = nb if not quick else 16
-    errs = []
-    for i in range(nj):
-        yj = _jitcdde_run(dde, c, float(Ks[i]), ts_chk[1:], 1e-8)[:, 0]
-        errs.append(np.max(np.abs(yj - np.asarray(yb[i, 1:]))))
-    jitc_batch = (time.perf_counter() - t0) * nb / nj
+    jitc_batch = math.inf
+    for r in range(repeat):
+        errs = []
+        t0 = time.perf_counter()
+        for i in range(nj):
+            yj = _jitcdde_run(dde, c, float(Ks[i]), ts_chk[1:], 1e-8)[:, 0]
+            errs.append(np.max(np.abs(yj - np.asarray(yb[i, 1:]))))
+        jitc_batch = min(jitc_batch, (time.perf_counter() - t0) * nb / nj)
     print(f"batch of {nb} gains: jaxshape {ours_batch:.3f} s (compile {compile_batch:.1f} s) vs "
-          f"jitcdde {jitc_batch:.3f} s ({'measured' if nj == nb else f'{nj} runs scaled'}); "
-          f"max |difference| {max(errs):.2e} rad")
+          f"jitcdde {jitc_batch:.3f} s ({'measured' if nj == nb else f'{nj} runs scaled'}; "
+          f"best of {repeat} passes each); max |difference| {max(errs):.2e} rad")
 
     # ---- 3. sigma chart
     n = 100 if quick else 500
@@ -238,10 +289,18 @@ def main(quick: bool = False) -> dict:
     print(f"speedups: single {r1:.2f}x (target 1x), batch {r2:.1f}x (target 20x), "
           f"chart {r3:.0f}x (target 100x)")
     out = {"benchmark": "delay_feedback", "jaxshape_s": ours_single, "baseline_s": jitc_single,
-           "speedup": r1, "compile_s": compile_batch + compile_chart,
-           "target": ">=1x single, >=20x batch, >=100x chart",
+           "speedup": r1, "compile_s": compile_batch + compile_chart, "target": 1.0,
+           "cases": [
+               {"case": "single", "jaxshape_s": ours_single, "baseline_s": jitc_single,
+                "speedup": r1, "target": 1.0},
+               {"case": f"batch{nb}", "jaxshape_s": ours_batch, "baseline_s": jitc_batch,
+                "speedup": r2, "target": 20.0, "compile_s": compile_batch},
+               {"case": f"chart{n}x{n}", "jaxshape_s": ours_chart, "baseline_s": scipy_chart,
+                "speedup": r3, "target": 100.0, "compile_s": compile_chart},
+           ],
            "batch_speedup": r2, "chart_speedup": r3, "single_error": err_o,
-           "baseline_error": err_j, "steps_per_delay": n_per}
+           "baseline_error": err_j, "steps_per_delay": n_per, "unroll": UNROLL,
+           "load_average": os.getloadavg()}
     return out
 
 

@@ -84,6 +84,13 @@ def test_order_neutral_with_jumps():
     i1 = 16
     jump = float(sol.dys_right[i1, 0] - sol.dys_left[i1, 0])
     assert abs(jump - b * a) < 1e-6
+    # the two stage implementations (written out / one traced f in a stage scan, FSAL in
+    # both) and scan unrolling are the same scheme
+    for kw in (dict(stage_loop=True), dict(unroll=4)):
+        alt = solve_delay(_neutral, 0.0, 4.0, jnp.array([1.0]), 1.0, (a, b),
+                          steps_per_delay=16, **kw)
+        assert np.max(np.abs(np.asarray(alt.ys) - np.asarray(sol.ys))) < 1e-13
+        assert np.max(np.abs(np.asarray(alt.dys_left) - np.asarray(sol.dys_left))) < 1e-13
 
 
 def test_dense_evaluate():

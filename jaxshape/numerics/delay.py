@@ -28,13 +28,16 @@ The step is locked to the delay, h = tau / N (N = ``steps_per_delay``, static). 
   which would cost one order in the neutral term) but a stored evaluation of f at the Hermite
   midpoint, O(h^4) by induction over the delay intervals.
 
-Six evaluations of f per step; global error O(h^4) (tests/test_delay.py measures the order on
+Five evaluations of f per step (k2, k3, k4, k5 = f at the step end from the left, k6 = f at
+the Hermite midpoint; k1 is the previous step's k5 inside an interval, FSAL) plus one k1 per
+delay interval (right-limit history); global error O(h^4) (tests/test_delay.py measures the order on
 y' = -y(t - 1), closed form by the method of steps, and on a neutral problem with jumps).
 The step depends smoothly on tau (h = tau / N, N fixed), so d/dtau is well defined.
 
 Implementation: an outer `lax.scan` over delay intervals whose carry is the previous interval's
 grid (N steps of values, one-sided derivatives and midpoint derivatives), and an inner
-`lax.scan` over the N steps that reads that grid as its ``xs``. No dynamic indexing, reverse-mode
+`lax.scan` over the N steps that reads that grid as its ``xs`` (the stages written out: under
+vmap the per-operation overhead of a stage loop or a tableau matmul dominates the tiny state). No dynamic indexing, reverse-mode
 memory O(number of steps); `jit`, `vmap` (over args, history, delay) and `grad` work unchanged.
 """
 
@@ -119,7 +122,8 @@ def _history_arrays(history, history_derivative, t0, h, n_per):
     return Y, D[:-1], D[1:], FM
 
 
-# Extended RK4 tableau: rows 0-3 classical RK4 stages, row 4 the new value y_{n+1}, row 5 the
+# Extended RK4 tableau (rows k1..k6 of `_solve_core`): rows 1-3 the classical stages, row 4
+# k5 = f at the new value y_{n+1} (its coefficients ARE the RK4 weights), row 5 k6 = f at the
 # cubic Hermite midpoint (y_n + y_{n+1})/2 + h (k1 - k5)/8 written in the stages.
 _A = np.array([
     [0, 0, 0, 0, 0, 0],
@@ -130,42 +134,68 @@ _A = np.array([
     [5 / 24, 1 / 6, 1 / 6, 1 / 12, -1 / 8, 0],
 ])
 _C = np.array([0.0, 0.5, 0.5, 1.0, 1.0, 0.5])
-# which stored delayed point each row uses: step start (right limit), midpoint, step end (left)
-_SEL = np.eye(3)[[0, 1, 1, 2, 2, 1]]
+# which stored delayed point each row uses: [Hermite midpoint, step end (left limit)]
+_SEL = np.array([[0, 0], [1, 0], [1, 0], [0, 1], [0, 1], [1, 0]], dtype=float)
 
 
 @eqx.filter_jit
-def _solve_core(f, t0, delay, history, history_derivative, args, y0, n_per, n_int):
+def _solve_core(f, t0, delay, history, history_derivative, args, y0, n_per, n_int,
+                unroll=1, stage_loop=False):
     h = delay / n_per
     Y, FP, FL, FMID = _history_arrays(history, history_derivative, t0, h, n_per)
     phi_dot_t0 = FL[-1]
 
-    def step(carry, xs):
-        y, n = carry
-        yd0, yd1, fd0, fd1, fdm = xs
-        t = t0 + n * h
-        ydm = 0.5 * (yd0 + yd1) + 0.125 * h * (fd0 - fd1)
-        yds = jnp.stack([yd0, ydm, yd1])
-        fds = jnp.stack([fd0, fdm, fd1])
+    def mid(yd0, yd1, fd0, fd1):
+        # cubic Hermite value of the stored step at its midpoint
+        return 0.5 * (yd0 + yd1) + 0.125 * h * (fd0 - fd1)
 
-        # All six evaluations as ONE traced call of f inside a scan over the rows of the
-        # extended tableau (k1..k4 of RK4, k5 = f at the step end from the left, k6 = f at the
-        # Hermite midpoint): the vector field is compiled once, not six times.
+    # The stages of one step, written out (no inner scan, no tableau matmul: under vmap the
+    # state is tiny and per-operation overhead dominates). FSAL: k5 = f at the step end from
+    # the LEFT equals the next step's k1 inside a delay interval (the stored delayed
+    # derivatives there are one value, by induction), so a step evaluates f five times;
+    # only the first step of each interval needs its own k1, with the RIGHT-limit history
+    # (the derivative jump that a neutral equation carries to every t0 + k tau).
+    def stages_unrolled(t, y, k1, ydm, yd1, fdm, fd1):
+        k2 = f(t + 0.5 * h, y + (0.5 * h) * k1, ydm, fdm, args)
+        k3 = f(t + 0.5 * h, y + (0.5 * h) * k2, ydm, fdm, args)
+        k4 = f(t + h, y + h * k3, yd1, fd1, args)
+        y1 = y + (h / 6.0) * (k1 + 2.0 * (k2 + k3) + k4)
+        k5 = f(t + h, y1, yd1, fd1, args)
+        # f at the Hermite midpoint (y + y1)/2 + h (k1 - k5)/8 (the stored mid derivative)
+        k6 = f(t + 0.5 * h, 0.5 * (y + y1) + (0.125 * h) * (k1 - k5), ydm, fdm, args)
+        return y1, k5, k6
+
+    def stages_loop(t, y, k1, ydm, yd1, fdm, fd1):
+        # the same five stages as one traced call of f in a scan over tableau rows: for an
+        # expensive vector field (the four-bar's saddle-point solve) this compiles f once
+        yds, fds = jnp.stack([ydm, yd1]), jnp.stack([fdm, fd1])
+
         def stage(ks, row):
             i, a, c, sel = row
-            ys = y + h * (a @ ks)
-            k = f(t + c * h, ys, sel @ yds, sel @ fds, args)
+            k = f(t + c * h, y + h * (a @ ks), sel @ yds, sel @ fds, args)
             return ks.at[i].set(k), None
 
-        rows = (jnp.arange(6), jnp.asarray(_A), jnp.asarray(_C), jnp.asarray(_SEL))
-        ks, _ = jax.lax.scan(stage, jnp.zeros((6,) + y.shape, y.dtype), rows)
+        ks0 = jnp.zeros((6,) + y.shape, y.dtype).at[0].set(k1)
+        ks, _ = jax.lax.scan(stage, ks0, (jnp.arange(1, 6), jnp.asarray(_A[1:]),
+                                          jnp.asarray(_C[1:]), jnp.asarray(_SEL[1:])))
         y1 = y + h * (jnp.asarray(_A[4]) @ ks)
-        return (y1, n + 1), (y1, ks[0], ks[4], ks[5])
+        return y1, ks[4], ks[5]
+
+    stages = stages_loop if stage_loop else stages_unrolled
+
+    def step(carry, xs):
+        y, k1, n = carry
+        yd0, yd1, fd0, fd1, fdm = xs
+        t = t0 + n * h
+        ydm = mid(yd0, yd1, fd0, fd1)
+        y1, k5, k6 = stages(t, y, k1, ydm, yd1, fdm, fd1)
+        return (y1, k5, n + 1), (y1, k1, k5, k6)
 
     def interval(carry, _):
         y_start, n, Y, FP, FL, FMID = carry
-        (y_end, n_end), (ys, fps, fls, fms) = jax.lax.scan(
-            step, (y_start, n), (Y[:-1], Y[1:], FP, FL, FMID))
+        k1 = f(t0 + n * h, y_start, Y[0], FP[0], args)
+        (y_end, _, n_end), (ys, fps, fls, fms) = jax.lax.scan(
+            step, (y_start, k1, n), (Y[:-1], Y[1:], FP, FL, FMID), unroll=unroll)
         Ynew = jnp.concatenate([y_start[None], ys])
         return (y_end, n_end, Ynew, fps, fls, fms), (ys, fps, fls)
 
@@ -196,6 +226,8 @@ def solve_delay(
     history_derivative: Callable[[Array], Array] | None = None,
     steps_per_delay: int = 32,
     n_intervals: int | None = None,
+    unroll: int = 1,
+    stage_loop: bool = False,
     match_tol: float = 1e-9,
     throw: bool = True,
 ) -> DDESolution:
@@ -212,6 +244,11 @@ def solve_delay(
     The horizon is ``n_intervals`` delay intervals (static); by default ceil((t1 - t0) / delay),
     which needs a concrete delay (pass ``n_intervals`` to vmap or differentiate over the delay).
     ``steps_per_delay`` (static) sets h = delay / steps_per_delay; the error is O(h^4).
+    ``unroll`` (static): `lax.scan` unrolling of the steps inside a delay interval (fewer loop
+    iterations, longer compile; measured on the 256-gain benchmark batch: 1 -> 4 is ~12 %).
+    ``stage_loop`` (static): trace the vector field once inside a scan over the stages
+    instead of writing the stages out; compiles faster for an expensive vector field, runs
+    slower for a cheap one under vmap (the written-out stages are the default).
 
     Raises ValueError for delay <= 0, bad step counts, or a history that does not match y0.
     """
@@ -258,8 +295,10 @@ def solve_delay(
                     "the history does not match the initial state: history(t0) = "
                     f"{b.tolist()}, y0 = {a.tolist()} (the solution must be continuous at "
                     "switch-on; pass y0=None to start from history(t0))")
+    if not isinstance(unroll, (int, np.integer)) or unroll < 1:
+        raise ValueError(f"unroll must be a positive integer, got {unroll!r}")
     sol = _solve_core(vector_field, t0, delay, hist, history_derivative, args, y0,
-                      int(steps_per_delay), int(n_intervals))
+                      int(steps_per_delay), int(n_intervals), int(unroll), bool(stage_loop))
     if throw:
         r = concrete_values(sol.result._value)
         if r is not None:
