@@ -4,7 +4,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from jaxshape.mirror import LumpedMirror, MirrorParams, electrostatics as es
+from jaxshape.mirror import LumpedMirror, MirrorParams
 from jaxshape.mirror import resonance as R
 
 P = MirrorParams.table_6_1()
@@ -21,13 +21,24 @@ def eqs():
     return R.modulation_equations(P, V_DC, 50.0)
 
 
-def test_loop_free_capacitance_matches_electrostatics():
-    th = jnp.array([0.0, 1e-4, 0.05, 0.2, 0.42])
-    u = jnp.array([0.0, 0.01, 0.03, 0.04, 0.08])
-    mine = np.array([R._c_small_angle(jnp.stack([a, b]), P.alpha, P.beta)
-                     for a, b in zip(th, u)])
-    ref = np.asarray(es.capacitance_function(th, u, P.alpha, P.beta))
-    assert np.allclose(mine, ref, rtol=1e-13, atol=0)
+def test_alpha_matches_closed_form_log_capacitance(coeffs):
+    """alpha_ij from `electrostatics.capacitance_function` (Gauss-Legendre h near 0)
+    against the Taylor-mode expansion of the closed form (5.11) away from theta = 0,
+    c = [log(1 - u - alpha theta) - log(1 - u - beta theta)] / theta."""
+    from jaxshape.numerics.taylor import monomial_coefficients_jet
+
+    alpha, gamma, x_s = coeffs
+    a, b = P.alpha, P.beta
+
+    def c_log(y):
+        s = 1.0 - y[1]
+        return (jnp.log(s - a * y[0]) - jnp.log(s - b * y[0])) / y[0]
+
+    cc = monomial_coefficients_jet(c_log, x_s, 4)
+    ref = np.array([[(e[0] + 1) * cc[(e[0] + 1, e[1])] for e in R.ALPHA_MONOMIALS],
+                    [(e[1] + 1) * cc[(e[0], e[1] + 1)] for e in R.ALPHA_MONOMIALS]])
+    assert float(x_s[0]) > 0.1  # closed form well conditioned here
+    assert np.allclose(np.asarray(alpha), ref, rtol=1e-10, atol=0)
 
 
 def test_taylor_series_matches_exact_forcing(coeffs):

@@ -80,6 +80,7 @@ from ..numerics import require_x64
 from ..numerics.continuation import Branch, continuation, switch_branch
 from ..numerics.periodic import ShootingResidual, flow
 from ..numerics.taylor import monomial_coefficients, monomial_coefficients_jet
+from . import electrostatics as es
 from .lumped import LumpedMirror
 from .params import MirrorParams
 from .statics import static_equilibrium
@@ -131,25 +132,10 @@ def _f_per_v2(mirror: LumpedMirror):
 
 
 def _c_small_angle(y, alpha, beta):
-    """The small-angle capacitance function (5.11), loop-free.
-
-    Same function as `electrostatics.capacitance_function(theta, u, alpha, beta)`
-    (tested to agree), c = (1/s)[beta h(beta theta/s) - alpha h(alpha theta/s)], s = 1 - u,
-    h(x) = -log(1 - x)/x, but with the series branch of h unrolled (14 terms, |x| < 0.02)
-    instead of a `fori_loop`: `jax.experimental.jet` has no rule for loops, and four
-    nested `jax.jacfwd` over the loop take minutes to compile on a loaded 2-core machine.
-    """
-    def h(z):
-        small = jnp.abs(z) < 0.02
-        zs = jnp.where(small, z, 0.0)
-        ser = 0.0
-        for k in range(14, 0, -1):
-            ser = ser * zs + 1.0 / k
-        zl = jnp.where(small, 0.5, z)
-        return jnp.where(small, ser, -jnp.log1p(-zl) / zl)
-
-    s = 1.0 - y[1]
-    return (beta * h(beta * y[0] / s) - alpha * h(alpha * y[0] / s)) / s
+    """The small-angle capacitance function (5.11) at y = (theta, u):
+    `electrostatics.capacitance_function` (loop-free: Gauss-Legendre quadrature of h near
+    0), so `jax.experimental.jet` and nested forward-mode AD go through it."""
+    return es.capacitance_function(y[0], y[1], alpha, beta)
 
 
 def gammas(params: MirrorParams):
@@ -825,8 +811,9 @@ def simulate(params: MirrorParams, v_dc, v_ac, omega, quality_factor=50.0, *, t_
 
 
 def _vf_forced_fast(t, y, args):
-    """(7.8) with the loop-free capacitance `_c_small_angle` (the same function as
-    `LumpedMirror.forcing`, tested): no series loop per right-hand-side evaluation, which
+    """(7.8) written directly on the capacitance function, Gamma_i V^2 grad c + gravity
+    (the same function as `LumpedMirror.forcing`, tested), without the dimensional
+    moment/force round trip: fewer operations per right-hand-side evaluation, which
     matters in vmapped long-time integration."""
     mirror, v_dc, v_ac, omega = args
     p = mirror.params
