@@ -81,8 +81,86 @@ def capacitance_function(theta, u, alpha, beta, theta_cr=None):
     return ratio / s * (beta * _h(beta * t / s) - alpha * _h(alpha * t / s))
 
 
+# h'(x) = sum_j a_j x^j with a_j = (j + 1)/(j + 2); h''(x) = sum_j (j + 1) a_{j+1} x^j.
+# 21 terms are exact to rounding for |x| < 0.1 (remainder ~ 21^3 x^18 < 1e-14 even
+# after two more derivatives).
+_DH1 = tuple((j + 1.0) / (j + 2.0) for j in range(21))
+_DH2 = tuple((j + 1.0) * (j + 2.0) / (j + 3.0) for j in range(21))
+
+
+def _horner(coeffs, x):
+    out = jnp.zeros_like(x) + coeffs[-1]
+    for a in coeffs[-2::-1]:
+        out = out * x + a
+    return out
+
+
+def _dh(x):
+    """h'(x) = [x/(1 - x) + log(1 - x)]/x^2, by its Taylor polynomial where the bracket
+    cancels (|x| < 0.1). Loop-free ("double where" as in `_h`); Horner rather than the
+    quadrature of `_h` because it is about twice as fast in the vectorised statics."""
+    small = jnp.abs(x) < _SERIES_RADIUS
+    xs = jnp.where(small, x, 0.0)
+    xl = jnp.where(small, _SERIES_RADIUS, x)
+    exact = (xl / (1.0 - xl) + jnp.log1p(-xl)) / (xl * xl)
+    return jnp.where(small, _horner(_DH1, xs), exact)
+
+
+def _dh12(x):
+    """(h'(x), h''(x)); h'' = [1/(1 - x)^2 - 2 h'(x)]/x away from 0, series near 0."""
+    small = jnp.abs(x) < _SERIES_RADIUS
+    xs = jnp.where(small, x, 0.0)
+    xl = jnp.where(small, _SERIES_RADIUS, x)
+    d1 = (xl / (1.0 - xl) + jnp.log1p(-xl)) / (xl * xl)
+    d2 = (1.0 / (1.0 - xl) ** 2 - 2.0 * d1) / xl
+    return (jnp.where(small, _horner(_DH1, xs), d1), jnp.where(small, _horner(_DH2, xs), d2))
+
+
+def _hessian_small_angle(theta, u, alpha, beta):
+    """Closed-form second derivatives (c_tt, c_tu, c_uu) of the small-angle c, with
+    s = 1 - u, x_a = alpha theta/s, x_b = beta theta/s, A = s - alpha theta, B = s - beta theta:
+
+        c_tt = [beta^3 h''(x_b) - alpha^3 h''(x_a)] / s^3,
+        c_tu = [beta^2 (x_b h''(x_b) + 2 h'(x_b)) - alpha^2 (x_a h''(x_a) + 2 h'(x_a))] / s^3,
+        c_uu = (beta - alpha)(A + B) / (A B)^2.
+
+    Used by the fold systems, whose Newton Jacobians then need only one more (autodiff)
+    derivative instead of three nested ones (tested against autodiff of c).
+    """
+    s = 1.0 - u
+    xa, xb = alpha * theta / s, beta * theta / s
+    a1, a2 = _dh12(xa)
+    b1, b2 = _dh12(xb)
+    s3 = s**3
+    c_tt = (beta**3 * b2 - alpha**3 * a2) / s3
+    c_tu = (beta**2 * (xb * b2 + 2.0 * b1) - alpha**2 * (xa * a2 + 2.0 * a1)) / s3
+    A, B = s - alpha * theta, s - beta * theta
+    c_uu = (beta - alpha) * (A + B) / (A * B) ** 2
+    return c_tt, c_tu, c_uu
+
+
+def _gradient_small_angle(theta, u, alpha, beta):
+    """Closed-form (dc/dtheta, dc/du) of the small-angle c (5.11), s = 1 - u:
+
+        dc/dtheta = [beta^2 h'(beta theta/s) - alpha^2 h'(alpha theta/s)] / s^2,
+        dc/du     = (beta - alpha) / ((s - alpha theta)(s - beta theta)),
+
+    both regular at theta = 0 (no 0/0). Hand-written because autodiff of c through the
+    quadrature of `_h` costs several times more, and the statics differentiate these
+    once or twice more (fold systems); values equal the autodiff ones to rounding.
+    """
+    s = 1.0 - u
+    c_th = (beta**2 * _dh(beta * theta / s) - alpha**2 * _dh(alpha * theta / s)) / s**2
+    c_u = (beta - alpha) / ((s - alpha * theta) * (s - beta * theta))
+    return c_th, c_u
+
+
 def capacitance_gradient(theta, u, alpha, beta, theta_cr=None):
-    """(dc/dtheta, dc/du) by forward-mode autodiff."""
+    """(dc/dtheta, dc/du): closed form for the small-angle c, forward-mode autodiff of
+    `capacitance_function` for the exact (tan) form."""
+    if theta_cr is None:
+        theta, u = jnp.asarray(theta, float), jnp.asarray(u, float)
+        return _gradient_small_angle(theta, u, alpha, beta)
     f = lambda th, uu: capacitance_function(th, uu, alpha, beta, theta_cr)
     dth = jax.jvp(lambda th: f(th, u), (theta,), (jnp.ones_like(theta),))[1]
     du = jax.jvp(lambda uu: f(theta, uu), (u,), (jnp.ones_like(u),))[1]

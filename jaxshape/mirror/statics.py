@@ -17,9 +17,13 @@ Branches. Along the equilibrium curve, r = beta theta / (1 - u) runs from 0 (V =
 and nu = theta / c_theta, so the whole curve of Fig. 6.1 is parameterized without any
 solve in V. The stable branch is r < r_p, the unstable one r > r_p.
 
-Pull-in (6.9) is the fold of R(x, nu) = 0, solved as ONE extended system (equilibrium,
-singular Jacobian, null-vector normalisation) by Newton: `jaxshape.numerics.fold_point`.
-The coarse r-scan only provides its initial guess. Gradients are implicit (optimistix).
+For the small-angle c the branch point at r is explicit (see `_static_problem`).
+
+Pull-in (6.9) is the fold of R(x, nu) = 0, solved as ONE extended system in
+(theta, u, nu): R = 0 and det dR/dx = 0, by Newton. The maximum of the explicit nu(r)
+(a log-r grid refined by Newton in r) only provides its initial guess, which is so close
+that one or two Newton steps converge. Gradients are implicit (optimistix's
+implicit_jvp on the extended system).
 """
 
 from typing import Literal
@@ -30,137 +34,16 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Float
 
-from ..numerics import RESULTS, fold_point, newton_solve, require_x64
+from ..numerics import RESULTS, newton_solve, require_x64
 from ..numerics._x64 import concrete_values
-from .electrostatics import capacitance_gradient
 from .params import MirrorParams
+# The static problem, its explicit branch and the fold system are shared with the ROM
+# and the frequency sweeps (rom.py, frequencies.py).
+from ._static_problem import (  # noqa: F401  (re-exported for those modules)
+    PullIn, _arrays, _branch_point, _finish, _fold, _is_concrete, _residual, _Static,
+)
 
 Electrostatics = Literal["small-angle", "exact"]
-
-_SCAN = 28  # coarse points along the branch for the fold's initial guess
-
-
-class _Static(eqx.Module):
-    """The nondimensional static problem: what (6.8) depends on."""
-
-    alpha: Array
-    beta: Array
-    kappa: Array
-    gravity_load: Array
-    theta_cr: Array | None
-
-    @staticmethod
-    def check_electrostatics(electrostatics):
-        if electrostatics not in ("small-angle", "exact"):
-            raise ValueError(
-                f"electrostatics={electrostatics!r}: valid values are 'small-angle' "
-                "(the dissertation's (5.11), used in (6.8)) and 'exact' ((5.9), tan/sec)"
-            )
-
-    @classmethod
-    def of(cls, params: MirrorParams, electrostatics: Electrostatics):
-        cls.check_electrostatics(electrostatics)
-        tc = jnp.asarray(params.theta_cr) if electrostatics == "exact" else None
-        return cls(jnp.asarray(params.alpha), jnp.asarray(params.beta),
-                   jnp.asarray(params.kappa), jnp.asarray(params.gravity_load), tc)
-
-    def grad_c(self, theta, u):
-        return capacitance_gradient(theta, u, self.alpha, self.beta, self.theta_cr)
-
-
-def _residual(x, nu, problem: _Static):
-    theta, u = x[0], x[1]
-    c_th, c_u = problem.grad_c(theta, u)
-    return jnp.stack([nu * c_th - theta, nu * c_u / problem.kappa + problem.gravity_load - u])
-
-
-def _branch_point(r, problem: _Static, iters: int = 40, u0=None):
-    """Equilibrium (theta, u, nu) at branch coordinate r = beta theta/(1-u) in (0, 1).
-
-    u solves u = theta c_u / (kappa c_theta) + g_n with theta = r (1 - u)/beta; Newton on
-    this scalar equation (the map is smooth and mildly nonlinear), a fixed number of
-    steps so that it vectorises. ``u0`` warm-starts it (a neighbouring branch point).
-    """
-
-    def g(u):
-        theta = r * (1.0 - u) / problem.beta
-        c_th, c_u = problem.grad_c(theta, u)
-        return theta * c_u / (problem.kappa * c_th) + problem.gravity_load - u
-
-    def step(_, u):
-        val, der = jax.jvp(g, (u,), (jnp.ones_like(u),))
-        u_new = u - val / der
-        return jnp.clip(u_new, -0.5, 0.999)
-
-    if u0 is None:
-        u0 = jnp.zeros_like(r) + problem.gravity_load
-    u = jax.lax.fori_loop(0, iters, step, u0)
-    theta = r * (1.0 - u) / problem.beta
-    c_th, _ = problem.grad_c(theta, u)
-    return theta, u, theta / c_th
-
-
-def _scan_branch(problem: _Static, rs, iters: int = 3):
-    """Branch points at increasing r, each Newton warm-started from the previous one."""
-
-    def body(u, r):
-        th, u_new, nu = _branch_point(r, problem, iters=iters, u0=u)
-        return u_new, (th, u_new, nu)
-
-    _, (th, uu, nu) = jax.lax.scan(body, jnp.asarray(problem.gravity_load, float), rs)
-    return th, uu, nu
-
-
-def _fold(problem: _Static):
-    # Warm-started scan: the first point starts from u = g_n at r = 1e-6, where u is
-    # tiny, so a few Newton steps suffice everywhere along the branch. Geometric spacing:
-    # for soft bending (small kappa) and electrodes near the axis the fold is the
-    # parallel-plate pull-in of the deflection, at r ~ beta kappa (alpha + beta) / 4.
-    rs = jnp.geomspace(1e-6, 0.98, _SCAN)
-    th, uu, nu = _scan_branch(problem, rs)
-    k = jnp.argmax(jnp.where(jnp.isfinite(nu), nu, -jnp.inf))
-    x0 = jax.lax.stop_gradient(jnp.stack([th[k], uu[k]]))
-    nu0 = jax.lax.stop_gradient(nu[k])
-    return fold_point(_residual, x0, nu0, problem)
-
-
-class PullIn(eqx.Module):
-    """Pull-in (static saddle-node) point.
-
-    - `voltage` [V]: pull-in voltage V_p.
-    - `theta`, `u` [1]: nondimensional pull-in angle theta_p and deflection u_p (Table 6.2).
-    - `angle` [rad], `deflection` [m]: the same, dimensional (theta_p theta_cr, u_p d).
-    - `result`: a `jaxshape.numerics.RESULTS` code.
-    """
-
-    voltage: Float[Array, "..."]
-    theta: Float[Array, "..."]
-    u: Float[Array, "..."]
-    angle: Float[Array, "..."]
-    deflection: Float[Array, "..."]
-    result: RESULTS
-
-
-def _arrays(params):
-    # Python floats would be static under filter_jit (one compilation per value).
-    return jax.tree_util.tree_map(lambda x: jnp.asarray(x, dtype=float), params)
-
-
-def _is_concrete(result: RESULTS) -> bool:
-    return not result.is_traced()
-
-
-def _finish(out, result: RESULTS, what: str, throw: bool):
-    """diffrax-style ``throw``: raise a Python error when concrete, else `error_if`."""
-    if not throw:
-        return out
-    if _is_concrete(result):
-        bad = np.asarray(result._value) != RESULTS.successful._value
-        if bad.any():
-            raise RuntimeError(f"{what} did not converge: {RESULTS[result]} "
-                               "(pass throw=False to get the result code instead)")
-        return out
-    return result.error_if(out, result != RESULTS.successful)
 
 
 @eqx.filter_jit
