@@ -519,14 +519,21 @@ def _coefficients(params, L):
     on the CI machine, so the shapers use the Chebyshev-interpolation form below. (During
     development it agreed with nested third-order autodiff of the same E to ~1e-10; the
     tests check omega_o and c_4 against the printed closed forms, exact for k1 = 1.)
+    Jitted: called eagerly (SingleStep's coast-cycle choice, `periods`) its ~200 small ops
+    took ~20 s of op-by-op dispatch and compilation.
     """
-    return _coefficients_autodiff(params, L)
+    return _coefficients_jit(_arrays(params), _f(L))
 
 
 _CHEB_N = 12
 _CHEB_H = 0.05
 _CHEB_X = _CHEB_H * np.cos(np.pi * (np.arange(_CHEB_N) + 0.5) / _CHEB_N)
 _CHEB_VINV = np.linalg.inv(np.vander(_CHEB_X / _CHEB_H, _CHEB_N, increasing=True))
+
+
+@eqx.filter_jit
+def _coefficients_jit(params, L):
+    return _coefficients_autodiff(params, L)
 
 
 def _coefficients_autodiff(params, L):
@@ -599,14 +606,17 @@ def double_step_residual(z, params, hoist, start, acc, vel, *, printed_signs=Fal
     """
     ta1, to, tc1, ta2 = z[0], z[1], z[2], z[3]
     s = start
-    sg = -1.0 if printed_signs else 1.0
+    # printed_signs / wkb may be bools or 0/1 arrays (traced flags: one compilation of the
+    # DS solve serves every variant)
+    sg = 1.0 - 2.0 * jnp.asarray(printed_signs, dtype=float)
     M1 = sg * damping_integral(params, hoist, s, s + ta1)
     M2 = sg * damping_integral(params, hoist, s + tc1, s + ta2)
     Mc = sg * damping_integral(params, hoist, s + ta1, s + tc1)
-    if wkb:
-        M1 = M1 + _wkb_log_ratio(params, hoist, s, s + ta1)
-        M2 = M2 + _wkb_log_ratio(params, hoist, s + tc1, s + ta2)
-        Mc = Mc + _wkb_log_ratio(params, hoist, s + ta1, s + tc1)
+    if not (isinstance(wkb, bool) and not wkb):
+        kw = jnp.asarray(wkb, dtype=float)
+        M1 = M1 + kw * _wkb_log_ratio(params, hoist, s, s + ta1)
+        M2 = M2 + kw * _wkb_log_ratio(params, hoist, s + tc1, s + ta2)
+        Mc = Mc + kw * _wkb_log_ratio(params, hoist, s + ta1, s + tc1)
     a1, b1, b2, a2 = _phases(params, hoist, s, z, frequency)
     e1, e2 = jnp.exp(-M1), jnp.exp(M2)
     r1 = e1 * jnp.sin(a1 + b1) - jnp.sin(b1)
@@ -680,6 +690,36 @@ def _stage_distance(z, acc, vel0, sign):
                                       + 0.5 * (ta2 - tc1) ** 2)
 
 
+def _nonlinear_freq(params, L, acc, vel, weight):
+    """(omega_a, omega_c) functions: omega_o(t) times the (3.5) / (2.28) factors, blended
+    as 1 + weight (factor - 1) (weight 0: linear, 1: nonlinear; a traced flag).
+
+    The corrections are factors on the time-varying linear omega_o(t), with the (2.15)
+    coefficients evaluated once at L (outside the Newton solve: the correction is O(xi^2)
+    and varies slowly with L; evaluating the coefficients at every quadrature node made the
+    solve compile for minutes)."""
+    w0, c1, c2, c3, c4 = _coefficients(params, L)
+    xi = acc / params.vertical_cable_projection(L)
+    # (3.5): acceleration-step frequency at amplitude b = c4 xi / w0^2
+    fa = 1 + xi**2 / (2 * w0**4) * (2 * c2 * c4 - 15 * c3 * c4**2 / (4 * w0**2)
+                                    - 1.5 * c1 * c4**2)
+    # (2.28) with xi = 0 at the coast amplitude of the fixed-length geometry,
+    # 2 b sin(alpha/2), alpha = omega_o v / (2 a) ((3.6) has 2 b: the SS case)
+    b = c4 * xi / w0**2
+    amp = 2 * b * jnp.sin(0.5 * w0 * vel / (2 * acc))
+    fc = 1 - amp**2 * (3 * c3 / (8 * w0**2) + c1 / 4)
+    fa = 1 + weight * (fa - 1)
+    fc = 1 + weight * (fc - 1)
+
+    def accel(params, L, Ld, Ldd):
+        return linear_frequency(params, L, Ld, Ldd) * fa
+
+    def coast(params, L, Ld, Ldd):
+        return linear_frequency(params, L, Ld, Ldd) * fc
+
+    return (accel, coast)
+
+
 class DoubleStep(AbstractShaper):
     """Double-step (DS) shaper of Section 3.3 for transfers with hoisting.
 
@@ -714,32 +754,16 @@ class DoubleStep(AbstractShaper):
                              "'nonlinear'")
 
     def _freq(self, params, L, acc, vel):
-        """(omega_a, omega_c) functions for a stage whose cable length is about L.
-
-        Nonlinear: the (3.5) / (2.28) corrections are factors on the time-varying linear
-        omega_o(t), with the (2.15) coefficients evaluated once at L (outside the Newton
-        solve: the correction is O(xi^2) and varies slowly with L; evaluating the
-        coefficients at every quadrature node made the solve compile for minutes)."""
+        """(omega_a, omega_c) functions for a stage whose cable length is about L."""
         if self.frequency == "linear":
             return None
-        w0, c1, c2, c3, c4 = _coefficients(params, L)
-        xi = acc / params.vertical_cable_projection(L)
-        # (3.5): acceleration-step frequency at amplitude b = c4 xi / w0^2
-        fa = 1 + xi**2 / (2 * w0**4) * (2 * c2 * c4 - 15 * c3 * c4**2 / (4 * w0**2)
-                                        - 1.5 * c1 * c4**2)
-        # (2.28) with xi = 0 at the coast amplitude of the fixed-length geometry,
-        # 2 b sin(alpha/2), alpha = omega_o v / (2 a) ((3.6) has 2 b: the SS case)
-        b = c4 * xi / w0**2
-        amp = 2 * b * jnp.sin(0.5 * w0 * vel / (2 * acc))
-        fc = 1 - amp**2 * (3 * c3 / (8 * w0**2) + c1 / 4)
+        return _nonlinear_freq(params, L, acc, vel, 1.0)
 
-        def accel(params, L, Ld, Ldd):
-            return linear_frequency(params, L, Ld, Ldd) * fa
-
-        def coast(params, L, Ld, Ldd):
-            return linear_frequency(params, L, Ld, Ldd) * fc
-
-        return (accel, coast)
+    def _flags(self):
+        """(printed_signs, wkb, nonlinear) as a float array: traced by `_ds_core`, so that
+        every DS variant shares one compilation (static fields compiled one each, ~35 s)."""
+        return jnp.asarray([float(self.printed_signs), float(self.wkb_amplitude),
+                            float(self.frequency == "nonlinear")])
 
     def command(self, params, distance, hoist, limits, *, start=0.0, throw=True):
         require_x64("crane.DoubleStep.command")
@@ -747,7 +771,7 @@ class DoubleStep(AbstractShaper):
         S = _f(distance)
         t0 = _f(start)
         a, v = limits.max_acceleration, limits.max_velocity
-        z, result = _ds_core(self, _arrays(params), S, hoist, t0, a, v)
+        z, result = _ds_core(self._flags(), _arrays(params), S, hoist, t0, a, v)
         z1, T, z2 = z[:4], z[4], z[5:]
         order_ok = _ordered(z1) & _ordered(z2)
         coast_ok = T >= t0 + z1[3] - 1e-9
@@ -789,14 +813,13 @@ def _ordered(z):
 
 
 @eqx.filter_jit
-def _ds_core(shaper, params, S, hoist, t0, a, v):
-    ps = shaper.printed_signs
-    wkb = shaper.wkb_amplitude
+def _ds_core(flags, params, S, hoist, t0, a, v):
+    ps, wkb, nl = flags[0], flags[1], flags[2]
     g1 = _stage_guess(params, hoist, t0, a, v)
     T0 = t0 + g1[3] + (S - v * g1[3]) / v  # symmetric stages cover v t_a2 / 2 each
     g2 = _stage_guess(params, hoist, T0, a, v)
-    f1 = shaper._freq(params, hoist.kinematics(t0)[0], a, v)
-    f2 = shaper._freq(params, hoist.kinematics(T0)[0], a, v)
+    f1 = _nonlinear_freq(params, hoist.kinematics(t0)[0], a, v, nl)
+    f2 = _nonlinear_freq(params, hoist.kinematics(T0)[0], a, v, nl)
 
     def residual(z, args):
         params, S, hoist, t0, a, v = args
