@@ -20,11 +20,13 @@ import math
 import time
 from pathlib import Path
 
+import diffrax
 import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
 import optax
+import optimistix as optx
 
 from ..numerics import require_x64
 from .models import FourBar
@@ -42,34 +44,48 @@ class TwoStepDesign(eqx.Module):
     """Design variables of a two-step (DS-shaped) transfer.
 
     `u` = (t_a1, t_c1 - t_a1, d_a1, d_c1 - d_a1) [s] (accel. stage first step and coast, the
-    same for the deceleration stage). The second step of each stage lasts
-    v_max / a - first step (so the top speed is v_max), and the coast time at v_max follows
-    from the distance: the profile always covers S and ends at rest, whatever u is.
+    same for the deceleration stage). `levels` = (f_1, f_2, g_1, g_2) [1]: the four step
+    accelerations as fractions of max_acceleration a (accel. stage a f_1, a f_2; decel.
+    stage -a g_1, -a g_2); None means all at a (the DS shaper's levels). The second step of
+    each stage lasts (v_max - a f_1 t_a1) / (a f_2) (so the top speed is v_max), and the
+    coast time at v_max follows from the distance: the profile always covers S and ends at
+    rest, whatever u is. The fractions are kept in [`LEVEL_MIN`, 1] by `optimize_shaper`
+    (projection), so the command never exceeds the drive limit.
     """
 
     u: jax.Array
+    levels: jax.Array | None = None
 
     @classmethod
-    def from_command(cls, cmd: ShapedCommand) -> "TwoStepDesign":
+    def from_command(cls, cmd: ShapedCommand, levels=None) -> "TwoStepDesign":
         z = cmd.switching_times
-        return cls(jnp.stack([z[0], z[2] - z[0], z[5], z[7] - z[5]]))
+        lv = None if levels is None else jnp.broadcast_to(jnp.asarray(levels, float), (4,))
+        return cls(jnp.stack([z[0], z[2] - z[0], z[5], z[7] - z[5]]), lv)
+
+    def with_levels(self, levels=1.0) -> "TwoStepDesign":
+        """The same design with explicit level fractions (default: all at a_max)."""
+        return TwoStepDesign(self.u, jnp.broadcast_to(jnp.asarray(levels, float), (4,)))
 
     def profile(self, distance, limits: TrolleyLimits, start=0.0):
         a, v = limits.max_acceleration, limits.max_velocity
         S, t0 = jnp.asarray(distance, float), jnp.asarray(start, float)
         ta1, c1, da1, c2 = (jnp.abs(x) for x in self.u)  # |.|: any real u is a valid profile
-        s1 = v / a - ta1
-        s2 = v / a - da1
+        f1, f2, g1, g2 = (jnp.ones(4) if self.levels is None else self.levels) * a
+        s1 = (v - f1 * ta1) / f2
+        s2 = (v - g1 * da1) / g2
         acc_len = ta1 + c1 + s1
-        x_acc = 0.5 * a * ta1**2 + a * ta1 * c1 + a * ta1 * s1 + 0.5 * a * s1**2
+        x_acc = 0.5 * f1 * ta1**2 + f1 * ta1 * (c1 + s1) + 0.5 * f2 * s1**2
         dec_len = da1 + c2 + s2
-        x_dec = v * dec_len - (0.5 * a * da1**2 + a * da1 * c2 + a * da1 * s2 + 0.5 * a * s2**2)
+        x_dec = v * dec_len - (0.5 * g1 * da1**2 + g1 * da1 * (c2 + s2) + 0.5 * g2 * s2**2)
         coast = (S - x_acc - x_dec) / v
         T = t0 + acc_len + coast
         times = jnp.stack([t0, t0 + ta1, t0 + ta1 + c1, t0 + acc_len,
                            T, T + da1, T + da1 + c2, T + dec_len])
-        levels = jnp.stack([a, 0 * a, a, 0 * a, -a, 0 * a, -a, 0 * a])
+        levels = jnp.stack([f1, 0 * a, f2, 0 * a, -g1, 0 * a, -g2, 0 * a])
         return PiecewiseConstantAcceleration(times, levels, start_time=t0)
+
+
+LEVEL_MIN = 0.25  # lowest step level [fraction of a_max] the level optimisation may use
 
 
 # ------------------------------------------------------------------ metrics
@@ -125,19 +141,48 @@ def _shift_hoist(hoist: HoistPlan, dl):
 def optimize_shaper(params: CraneParams, distance, hoist: HoistPlan, limits: TrolleyLimits, *,
                     start=0.0, init: TwoStepDesign | None = None, samples=None,
                     time_weight=0.02, steps=30, learning_rate=0.02, window=None, n=48,
-                    rtol=1e-8, progress=None):
-    """Optimise the two-step switching intervals with optax (Adam) by gradient through the
-    four-bar simulation. ``samples`` = (stacked params, cable offsets) from
-    `robust_samples` (vmapped expected residual), or None for the nominal plant.
+                    rtol=1e-8, progress=None, method=None, levels=False):
+    """Optimise a two-step command by gradient through the four-bar simulation.
 
-    Loss: mean_s (r_s / r_ref)^2 + time_weight * t_end / t_ref, r_ref = the DS shaper's
-    nominal residual (or 10 mm if smaller), t_ref = its transfer time. Returns dict with
-    the best design (lowest loss seen), its profile, and the history.
+    ``samples`` = (stacked params, cable offsets) from `robust_samples` (vmapped expected
+    residual), or None for the nominal plant. Cost (the same for both methods):
+
+        J = mean_s (r_s / r_ref)^2 + time_weight * t_end / t_ref,
+
+    r_s the RMS payload offset over the window after the stop for sample s, r_ref = the
+    initial design's nominal residual (or 10 mm if smaller), t_ref = its transfer time.
+
+    ``method``:
+    - ``"levenberg-marquardt"`` (default when ``levels`` is False): J is a sum of squares
+      (the sampled offsets x_s(t_k) / (r_ref sqrt(N)) and sqrt(w t_end / t_ref)), minimised
+      over the switching intervals with `optimistix.LevenbergMarquardt`; its Jacobian is
+      forward-mode (`jax.linearize`) through diffrax (`diffrax.ForwardMode`), 4 tangents.
+      At most ``steps`` iterations.
+    - ``"adam"`` (default when ``levels`` is True): ``steps`` optax Adam steps on J
+      (reverse mode through diffrax) with a cosine-decayed learning rate (from
+      ``learning_rate`` to 5 % of it; without the decay Adam oscillated and stopped far from
+      the optimum). With ``levels=True`` the four step levels are free too, projected after
+      every step onto [`LEVEL_MIN`, 1] x a_max (the trolley acceleration limit). The best
+      design seen is returned.
+
+    Returns dict: design (TwoStepDesign), profile, initial, initial_residual_rms,
+    residual_rms (per sample, [m]), total_time [s], history, method, num_steps.
     """
     require_x64("crane.design.optimize_shaper")
+    method = ("adam" if levels else "levenberg-marquardt") if method is None else method
+    if method not in ("adam", "levenberg-marquardt"):
+        raise ValueError(f"optimize_shaper: method = {method!r}: 'adam' or "
+                         "'levenberg-marquardt'")
+    if levels and method != "adam":
+        raise ValueError("optimize_shaper: levels=True needs method='adam' (the level bounds "
+                         "are enforced by projection after each Adam step)")
+    if not (isinstance(steps, int) and steps >= 1):
+        raise ValueError(f"optimize_shaper: steps = {steps!r} must be an integer >= 1")
     if init is None:
         init = TwoStepDesign.from_command(DoubleStep().command(params, distance, hoist, limits,
                                                                start=start))
+    if method == "adam" and init.levels is None:
+        init = init.with_levels(1.0)  # same pytree with or without free levels: one compile
     p_arr = jax.tree_util.tree_map(lambda x: jnp.asarray(x, float), params)
     L0 = hoist.profile.initial_position
     if window is None:
@@ -151,45 +196,98 @@ def optimize_shaper(params: CraneParams, distance, hoist: HoistPlan, limits: Tro
     r0, t_ref = _residuals(init, data, n, rtol)
     r_ref = jnp.maximum(jnp.sqrt(jnp.mean(r0**2)), 0.01)
     weights = (r_ref, t_ref, jnp.asarray(time_weight, float))
-    lr = jnp.asarray(learning_rate, float)
-    state = optax.adam(lr).init(init)
 
-    def step(design, state):
-        return _step(design, state, lr, data, weights, n, rtol)
+    def record(k, val, r, stop):
+        return dict(step=k, loss=float(val), residual_rms_mean=float(jnp.mean(r)),
+                    residual_rms_max=float(jnp.max(r)), total_time=float(stop))
 
+    if method == "levenberg-marquardt":
+        val0 = float(jnp.mean(r0**2) / r_ref**2 + weights[2])
+        u, result, nsteps = _lm_solve(init, data, weights, n, rtol, steps)
+        design = eqx.tree_at(lambda d: d.u, init, u)
+        r, stop = _residuals(design, data, n, rtol)
+        val = float(jnp.mean(r**2) / r_ref**2 + weights[2] * stop / t_ref)
+        history = [record(0, val0, r0, t_ref), record(int(nsteps), val, r, stop)]
+        if progress is not None:
+            progress(f"Levenberg-Marquardt: {int(nsteps)} steps ({_result_name(result)}), loss "
+                     f"{val0:.4g} -> {val:.4g}, rms residual {1e3 * float(jnp.mean(r0)):.2f} "
+                     f"-> {1e3 * float(jnp.mean(r)):.2f} mm, t_end {float(stop):.3f} s")
+        if val > val0:  # never return something worse than the start
+            design, r, stop = init, r0, t_ref
+        return dict(design=design, profile=design.profile(distance, limits, start),
+                    initial=init, initial_residual_rms=np.asarray(r0),
+                    residual_rms=np.asarray(r), total_time=float(stop), history=history,
+                    method=method, num_steps=int(nsteps))
+
+    free = jnp.asarray(1.0 if levels else 0.0)
+    lr0 = float(learning_rate)
+    state = optax.scale_by_adam().init(init)
     design = init
     best = (np.inf, init, None, None)
     history = []
     for k in range(steps):
-        new, state, val, r, stop = step(design, state)
+        # cosine decay from lr0 to 0.05 lr0 over the run
+        lr = jnp.asarray(lr0 * (0.05 + 0.95 * 0.5 * (1 + math.cos(math.pi * k / steps))))
+        new, state, val, r, stop = _step(design, state, lr, free, data, weights, n, rtol)
         val = float(val)
-        history.append(dict(step=k, loss=val, residual_rms_mean=float(jnp.mean(r)),
-                            residual_rms_max=float(jnp.max(r)), total_time=float(stop)))
+        history.append(record(k, val, r, stop))
         if val < best[0]:
             best = (val, design, r, stop)
-        if progress is not None and (k % 5 == 0 or k == steps - 1):
+        if progress is not None and (k % 10 == 0 or k == steps - 1):
             progress(f"step {k}: loss {val:.4g}, rms residual {1e3 * float(jnp.mean(r)):.2f} "
                      f"mm, t_end {float(stop):.3f} s")
         design = new
     _, bdesign, br, bstop = best
     return dict(design=bdesign, profile=bdesign.profile(distance, limits, start),
                 initial=init, initial_residual_rms=np.asarray(r0),
-                residual_rms=np.asarray(br), total_time=float(bstop), history=history)
+                residual_rms=np.asarray(br), total_time=float(bstop), history=history,
+                method=method, num_steps=steps)
+
+
+def _result_name(result):
+    msg = optx.RESULTS[result]
+    return "converged" if not msg else msg.split(".")[0].lower()
 
 
 # Module-level (not closures) so that repeated optimisations share one compilation.
-def _residuals_impl(design, data, n, rtol):
+def _offsets(design, data, n, rtol, adjoint=None):
+    """Payload offsets x_s(t_k) [m] at n times over the window after the stop, per sample."""
     ps, dls, hoist, distance, limits, start, window = data
     prof = design.profile(distance, limits, start)
     stop = prof.switch_times[-1]
+    ts = stop + jnp.linspace(0.0, 1.0, n) * window
 
     def one(p, dl):
-        return residual_rms(p, prof, _shift_hoist(hoist, dl), stop, window, n=n, rtol=rtol)
+        sol = simulate(FourBar(), p, prof, _shift_hoist(hoist, dl), (0.0, stop + window),
+                       saveat=ts, rtol=rtol, atol=rtol, check_limits=False, throw=False,
+                       adjoint=adjoint)
+        return sol.payload_offset[:, 0]
 
     return jax.vmap(one)(ps, dls), stop
 
 
+def _residuals_impl(design, data, n, rtol):
+    x, stop = _offsets(design, data, n, rtol)
+    return jnp.sqrt(jnp.mean(x**2, axis=1)), stop
+
+
 _residuals = eqx.filter_jit(_residuals_impl)
+
+
+@eqx.filter_jit
+def _lm_solve(init, data, weights, n, rtol, steps):
+    r_ref, t_ref, w = weights
+
+    def fn(u, args):
+        x, stop = _offsets(eqx.tree_at(lambda d: d.u, init, u), data, n, rtol,
+                           diffrax.ForwardMode())
+        return jnp.concatenate([x.ravel() / (r_ref * jnp.sqrt(x.size)),
+                                jnp.sqrt(w * stop / t_ref)[None]])
+
+    # u in seconds: stop when the step is below 1e-5 s / the cost stalls at 1e-6 relative
+    solver = optx.LevenbergMarquardt(rtol=1e-6, atol=1e-5)
+    sol = optx.least_squares(fn, solver, init.u, max_steps=steps, throw=False)
+    return sol.value, sol.result, sol.stats["num_steps"]
 
 
 def _loss(design, data, weights, n, rtol):
@@ -199,11 +297,14 @@ def _loss(design, data, weights, n, rtol):
 
 
 @eqx.filter_jit
-def _step(design, state, lr, data, weights, n, rtol):
+def _step(design, state, lr, free, data, weights, n, rtol):
     (val, (r, stop)), g = jax.value_and_grad(_loss, has_aux=True)(design, data, weights, n,
                                                                   rtol)
-    upd, state = optax.adam(lr).update(g, state, design)
-    return optax.apply_updates(design, upd), state, val, r, stop
+    upd, state = optax.scale_by_adam().update(g, state, design)
+    new_u = design.u - lr * upd.u
+    # projected step on the levels: the drive limit |a| <= a_max holds for every iterate
+    new_lv = jnp.clip(design.levels - free * lr * upd.levels, LEVEL_MIN, 1.0)
+    return TwoStepDesign(new_u, new_lv), state, val, r, stop
 
 
 # ------------------------------------------------------------------ CLI
