@@ -220,8 +220,11 @@ def test_reverse_mode_gradient_four_bar():
 def test_four_bar_saddle_point_solvers_agree():
     y = FourBar().initial_state(P, 17.5, Ldot=0.4, sway=0.2, sway_rate=-0.05)
     f = jax.jit(lambda m, y: m.rhs(y, 0.3, 17.5, 0.4, -0.2, P), static_argnums=0)
-    a, b = f(FourBar(), y), f(FourBar(saddle_point="schur"), y)
+    a, b = f(FourBar(saddle_point="lu"), y), f(FourBar(), y)  # 5x5 LU vs default Schur
     np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-14)
+    assert FourBar().saddle_point == "schur" and FourBar(saddle_point="lineax").saddle_point
+    with pytest.raises(ValueError, match="saddle_point"):
+        FourBar(saddle_point="qr")
 
 
 def test_galilean_invariance_of_autodiff_equation_of_motion():

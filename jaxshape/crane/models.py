@@ -135,6 +135,44 @@ class AbstractCraneModel(eqx.Module):
         return self.rhs(y, acc, L, Ld, Ldd, params)
 
 
+# ---------------------------------------------------------------- 2x2 lineax solver
+class SPD2x2(lx.AbstractLinearSolver):
+    """A `lineax` solver for 2x2 symmetric positive definite operators, in closed form:
+    x = adj(S) b / det(S).
+
+    Hand-written because lineax's dense solvers (LU, Cholesky, QR, Tridiagonal) all call
+    LAPACK, and for the four-bar's 2x2 Schur complement one such call per vector-field
+    evaluation costs more than the rest of the evaluation (and under vmap it runs lane by
+    lane). Being a lineax solver, `lx.linear_solve` supplies the derivative rules (JVP,
+    transpose) and the singular/non-finite result codes. det(S) > 0 for any four-bar
+    configuration with non-parallel cable constraints (Phi_q of rank 2).
+    """
+
+    def init(self, operator, options):
+        del options
+        if operator.in_size() != 2 or operator.out_size() != 2:
+            raise ValueError("SPD2x2 solves 2x2 systems only, got a "
+                             f"{operator.out_size()}x{operator.in_size()} operator")
+        return operator.as_matrix()
+
+    def compute(self, state, vector, options):
+        del options
+        S = state
+        det = S[0, 0] * S[1, 1] - S[0, 1] * S[1, 0]
+        x = jnp.stack([S[1, 1] * vector[0] - S[0, 1] * vector[1],
+                       S[0, 0] * vector[1] - S[1, 0] * vector[0]]) / det
+        return x, lx.RESULTS.successful, {}
+
+    def transpose(self, state, options):
+        return state.T, options
+
+    def conj(self, state, options):
+        return state.conj(), options
+
+    def assume_full_rank(self):
+        return True
+
+
 # ---------------------------------------------------------------- four-bar DAE
 class FourBar(AbstractCraneModel):
     """The four-bar mechanism (2.1)-(2.3), integrated at acceleration level.
@@ -148,51 +186,58 @@ class FourBar(AbstractCraneModel):
     trolley frame; Gamma = -(Phi_q qdot)_q qdot - 2 Phi_qt qdot - Phi_tt of (2.3), where the
     time dependence is through L(t) only (Phi_t = -2 L Ldot, Phi_qt = 0,
     Phi_tt = -2 (Ldot^2 + L Lddot)); (Phi_q qdot)_q qdot is computed by nested `jax.jvp`.
-    The saddle-point system is solved by `lineax` (LU) at every evaluation. The Baumgarte
+    The saddle-point system is solved at every evaluation by block elimination with the
+    diagonal M and a `lineax` solve of the 2x2 Schur complement (default, ``saddle_point=
+    "schur"``) or by `lineax.LU` of the whole 5x5 matrix (``"lu"``). The Baumgarte
     terms (alpha, beta [1/s]) make the position- and velocity-level constraints attractive,
     so the drift stays at the integrator's tolerance instead of growing with time.
     """
 
     state_size: ClassVar[int] = 6
     # Baumgarte rates [1/s]: the drift is below 1e-9 m over a 100 s maneuver with hoisting at
-    # rtol = atol = 1e-10 (tested). Larger rates hold the constraint tighter but make the
-    # constraint modes stiff (steps grow ~ linearly with alpha for the explicit solver):
-    # (10, 10) needs 1.6x the steps of (5, 2) for half the drift.
-    baumgarte_alpha: float = eqx.field(static=True, default=5.0)
-    baumgarte_beta: float = eqx.field(static=True, default=2.0)
-    # "lineax": the 5x5 saddle-point matrix by lineax LU (default). "schur": M is diagonal,
-    # so block elimination leaves the 2x2 SPD Schur complement Phi_q M^-1 Phi_q^T, solved by
-    # Cramer's rule. Hand-written because a LAPACK call per evaluation dominates the cost of
-    # this tiny system (2.3x per batched evaluation measured); same equations to rounding.
-    saddle_point: Literal["lineax", "schur"] = eqx.field(static=True, default="lineax")
+    # rtol = atol = 1e-10 (tested: 5.8e-10 m). The constraint error obeys
+    # e'' + 2 alpha e' + beta^2 e = (integration error), modes -alpha +- sqrt(alpha^2 - beta^2):
+    # the fast one makes the explicit solver take smaller steps (measured on the 50 m
+    # benchmark transfer at 1e-8: 214 steps at (5, 2), 112 at (2, 1.5), 46 unstabilised;
+    # drift in the test 2.0e-10, 5.8e-10, 7.0e-9 m), so the rates are the smallest that
+    # keep the tested drift below 1e-9 with margin.
+    baumgarte_alpha: float = eqx.field(static=True, default=2.0)
+    baumgarte_beta: float = eqx.field(static=True, default=1.5)
+    # How the saddle-point system is solved (same equations, same solution to rounding):
+    # "schur" (default): M is diagonal, so block elimination leaves the 2x2 SPD Schur
+    #   complement S = Phi_q M^-1 Phi_q^T; S lambda = Phi_q M^-1 F - gamma is solved by
+    #   `lineax.linear_solve` with `SPD2x2`, a closed-form lineax solver.
+    # "lu": the full 5x5 saddle-point matrix by `lineax.LU` ("lineax" is an alias, the name
+    #   of this option before the Schur form became the default). Its LAPACK call per
+    #   evaluation costs ~2.5x the whole Schur vector field (measured 4.2 vs 1.6 us/eval).
+    saddle_point: Literal["schur", "lu", "lineax"] = eqx.field(static=True, default="schur")
 
     def __check_init__(self):
-        if self.saddle_point not in ("lineax", "schur"):
-            raise ValueError(f"FourBar.saddle_point = {self.saddle_point!r}: use 'lineax' "
-                             "or 'schur'")
+        if self.saddle_point not in ("schur", "lu", "lineax"):
+            raise ValueError(f"FourBar.saddle_point = {self.saddle_point!r}: use 'schur' "
+                             "(default) or 'lu' (alias 'lineax')")
 
     def accelerations(self, y, trolley_acc, L, Ldot, Lddot, params):
         """(qddot, Lambda / m): the solution of the saddle-point system (2.2)."""
         q, qd = y[:3], y[3:]
         kb2 = params.radius_of_gyration**2
         phi = lambda q_: four_bar_constraint(q_, L, params)  # noqa: E731
-        Phi = phi(q)
+        # One nested jvp gives Phi, Phi_q qdot and the quadratic term (Phi_q qdot)_q qdot
+        # together (separate calls would trace Phi and Phi_q qdot again: a larger graph,
+        # and reverse mode differentiates every traced term).
+        (Phi, Jqd), (_, quad) = jax.jvp(lambda q_: jax.jvp(phi, (q_,), (qd,)), (q,), (qd,))
         Jq = jax.jacfwd(phi)(q)
-        _, quad = jax.jvp(lambda q_: jax.jvp(phi, (q_,), (qd,))[1], (q,), (qd,))
-        Phidot = Jq @ qd - 2.0 * L * Ldot
+        Phidot = Jqd - 2.0 * L * Ldot
         gamma = (-quad + 2.0 * (Ldot**2 + L * Lddot)
                  - 2.0 * self.baumgarte_alpha * Phidot - self.baumgarte_beta**2 * Phi)
         mdiag = jnp.stack([1.0, 1.0, kb2])  # M / m
         c = params.damping
         force = jnp.stack([-trolley_acc, params.gravity, 0.0 * trolley_acc]) - c * mdiag * qd
         if self.saddle_point == "schur":
-            minv_ = 1.0 / mdiag
-            S = (Jq * minv_) @ Jq.T
-            r = Jq @ (minv_ * force) - gamma
-            det = S[0, 0] * S[1, 1] - S[0, 1] * S[1, 0]
-            lam = jnp.stack([S[1, 1] * r[0] - S[0, 1] * r[1],
-                             S[0, 0] * r[1] - S[1, 0] * r[0]]) / det
-            return minv_ * (force - Jq.T @ lam), lam
+            JM = Jq / mdiag  # Phi_q M^-1
+            S = lx.MatrixLinearOperator(JM @ Jq.T, lx.positive_semidefinite_tag)
+            lam = lx.linear_solve(S, JM @ force - gamma, SPD2x2(), throw=False).value
+            return (force - Jq.T @ lam) / mdiag, lam
         K = jnp.zeros((5, 5), dtype=qd.dtype)
         K = K.at[:3, :3].set(jnp.diag(mdiag)).at[:3, 3:].set(Jq.T).at[3:, :3].set(Jq)
         sol = lx.linear_solve(lx.MatrixLinearOperator(K), jnp.concatenate([force, gamma]),
@@ -423,6 +468,6 @@ class SimplePendulum(AbstractCraneModel):
         return jnp.stack([jnp.asarray(sway, dtype=float), jnp.asarray(sway_rate, dtype=float)])
 
 
-__all__ = ["AbstractCraneModel", "FourBar", "DoublePendulum", "SimplePendulum",
+__all__ = ["AbstractCraneModel", "FourBar", "SPD2x2", "DoublePendulum", "SimplePendulum",
            "four_bar_constraint", "cable_length_errors", "spreader_angle", "link_length",
            "pendulum_cg"]

@@ -82,7 +82,7 @@ def _segment_field(s, y, args):
 
 @eqx.filter_jit
 def _simulate_core(model, params, trolley, hoist, t0, t1, y0, ts, rtol, atol, solver,
-                   max_steps, adjoint, dt0, fixed):
+                   max_steps, adjoint, dt0, fixed, final_only=False):
     b = segment_breakpoints(trolley, hoist, t0, t1)
     K = b.shape[0] - 1
     if y0 is None:
@@ -101,9 +101,12 @@ def _simulate_core(model, params, trolley, hoist, t0, t1, y0, ts, rtol, atol, so
     if K > 1:
         controller = diffrax.ClipStepSizeController(
             controller, jump_ts=jnp.arange(1, K, dtype=b.dtype))
+    # Final state only: SaveAt(t1=True). SaveAt(ts=...) runs an inner interpolation loop at
+    # every step (measured 2x the whole single solve and 3x a vmapped batch of this model).
+    saveat = diffrax.SaveAt(t1=True) if final_only else diffrax.SaveAt(ts=s_out)
     sol = diffrax.diffeqsolve(
         diffrax.ODETerm(_segment_field), solver, 0.0, float(K), dt0, y0,
-        args=(model, params, trolley, hoist, b), saveat=diffrax.SaveAt(ts=s_out),
+        args=(model, params, trolley, hoist, b), saveat=saveat,
         stepsize_controller=controller, max_steps=max_steps, adjoint=adjoint, throw=False)
     ys = sol.ys
 
@@ -266,7 +269,7 @@ def simulate(
                          jnp.asarray(atol, float), solver, max_steps, adjoint,
                          None if steps_per_segment is None
                          else jnp.asarray(1.0 / steps_per_segment) if dt0 is None else dt0,
-                         steps_per_segment is not None)
+                         steps_per_segment is not None, saveat is None)
     if throw:
         res = sol.result
         if concrete_values(res._value) is not None:
