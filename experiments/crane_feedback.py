@@ -13,10 +13,11 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxshape.crane import models as M
-from jaxshape.crane.feedback import (DelayedFeedback, linear_coefficients, max_damping,
-                                     rightmost_root, simulate_feedback, stability_boundaries,
-                                     stability_chart, trace_pocket_boundary)
-from jaxshape.crane.operator import random_operator, settling_times
+from jaxshape.crane.feedback import (DelayedFeedback, check_gain, linear_coefficients,
+                                     max_damping, pocket_optima, rightmost_root,
+                                     simulate_feedback, stability_boundaries, stability_chart,
+                                     trace_pocket_boundary, tune_feedback)
+from jaxshape.crane.operator import random_operator, settling_report, settling_times
 from jaxshape.crane.params import CraneParams
 from jaxshape.crane.simulate import simulate
 from jaxshape.numerics import solve_delay
@@ -98,8 +99,15 @@ def fig_3_6(ctx):
     d = np.array(d)
     sig_path = float(np.max(np.abs(zs.real)))
 
+    ctx.progress("maximum damping in every pocket of the chart")
+    pockets = pocket_optima(ch)
+
     fig, ax = plt.subplots(figsize=(7, 5.5))
     ax.contourf(K, g, (sig < 0).astype(float), levels=[0.5, 1.5], colors=["#9ecae1"])
+    for j, pk in enumerate(pockets):
+        ko, go = pk["optimum"][:2]
+        ax.plot([ko], [go], "o", color="tab:green", ms=5,
+                label="max damping in each pocket" if j == 0 else None)
     for s, (kk, gg) in bounds.items():
         for j in range(gg.shape[0]):
             ax.plot(np.asarray(kk), np.asarray(gg[j]), "-", lw=0.7,
@@ -116,24 +124,37 @@ def fig_3_6(ctx):
 
     neg = sig[:, K < 0]
     rows = [
-        compare("fig-3.6/chart/stable_fraction", "stable fraction of |K|<1, 0<gamma<2",
+        compare("fig-3.6/chart/stable_fraction", "stable fraction of abs(K) < 1, 0 < gamma < 2",
                 float(np.mean(sig < 0)), note=f"{n}x{n} grid of rightmost roots"),
         compare("fig-3.6/chart/stable_fraction_negative_K", "stable fraction for K < 0",
                 float(np.mean(neg < 0)),
                 note="pockets with K < 0 exist (seed erratum: (3.19)'s leading minus keeps "
                      "only one family)"),
-        compare("fig-3.6/boundaries/residual", "max |D(i lambda)| on (3.19)-(3.20), both signs",
+        compare("fig-3.6/boundaries/residual", "max abs D(i lambda) on (3.19)-(3.20), both signs",
                 resid, note="both families are exact imaginary-axis roots of (3.11)"),
         compare("fig-3.6/continuation/points", "points traced on the first pocket boundary",
                 float(len(path))),
-        compare("fig-3.6/continuation/max_distance_to_3.19", "max |K - K(lambda)|, |gamma - "
-                "gamma_j(lambda)| of traced points vs (3.19)-(3.20)", float(d.max()),
+        compare("fig-3.6/continuation/max_distance_to_3.19", "max abs(K - K(lambda)), abs(gamma - "
+                "gamma_j(lambda)) of traced points vs (3.19)-(3.20)", float(d.max()),
                 note="lambda = Im of the rightmost root at the traced point"),
-        compare("fig-3.6/continuation/max_abs_sigma", "max |sigma| along the traced boundary",
+        compare("fig-3.6/continuation/max_abs_sigma", "max abs(sigma) along the traced boundary",
                 sig_path, unit="omega_o"),
         compare("fig-3.6/first-pocket/gamma_max_at_small_K", "largest gamma of the traced "
                 "first-pocket boundary", float(path[:, 1].max())),
+        compare("fig-3.6/pockets/count", "pockets in the chart (connected sets with sigma < "
+                "-nu)", float(len(pockets)), note="abs(K) < 1, 0 < gamma < 2"),
     ]
+    for j, pk in enumerate(pockets, 1):
+        ko, go, so, lo = pk["optimum"]
+        kg, gg, sg = pk["grid"]
+        rows.append(compare(
+            f"fig-3.6/pocket-{j}/max_damping", f"max -sigma in pocket {j} (gradient ascent)",
+            -so, unit="omega_o",
+            note=f"K = {ko:.4f}, gamma = {go:.4f}, lambda = {lo:.4f}; started at the best grid "
+                 f"cell K = {kg:.3f}, gamma = {gg:.3f} (-sigma {-sg:.4f}); pocket spans K "
+                 f"{pk['K_range'][0]:.3f}..{pk['K_range'][1]:.3f}, gamma "
+                 f"{pk['gamma_range'][0]:.3f}..{pk['gamma_range'][1]:.3f}, {pk['cells']} cells; "
+                 f"optimum inside its pocket: {pk['inside']}"))
     return rows
 
 
@@ -251,6 +272,45 @@ def fig_3_8(ctx):
     sway45_o = float(np.abs(x_o[ts_o >= t3 + 4.5]).max())
     ts_r, x_r, sol_r = run(FIG_3_8["K"], FIG_3_8["gamma"], T_design / 4)
     sway45_r = float(np.abs(x_r[ts_r >= t3 + 4.5]).max())
+
+    def time_below(ts, x, level):
+        """Time after switch-on from which |x| stays below level (nan: not within horizon)."""
+        m = ts >= t3
+        above = np.nonzero(np.abs(x[m]) >= level)[0]
+        if above.size == 0:
+            return 0.0
+        if above[-1] == m.sum() - 1:
+            return math.nan
+        return float(ts[m][above[-1] + 1] - t3)
+
+    t05 = time_below(ts_fb, x_fb, FIG_3_8["sway_after"])
+    sway5 = float(np.abs(x_fb[ts_fb >= t3 + 5.0]).max())
+    # (3.11) with the loop gain itself = 0.4 (erratum: the four-bar multiplies K by c4)
+    ctx.progress("loop gain c4 K = 0.4")
+    ts_l, x_l, _ = run(FIG_3_8["K"] / c4, FIG_3_8["gamma"], 0.0)
+    sway45_l = float(np.abs(x_l[ts_l >= t3 + 4.5]).max())
+    t05_l = time_below(ts_l, x_l, FIG_3_8["sway_after"])
+
+    # tune (K, tau) for the finite-time objective by gradient THROUGH the delay simulation
+    starts = [(FIG_3_8["K"], FIG_3_8["gamma"] * T_design)]
+    if not ctx.quick:
+        starts.append((float(opt.K) / c4, float(opt.gamma) * 2 * math.pi / float(w_t)))
+    tuned = []
+    for k0, d0 in starts:
+        ctx.progress(f"tuning (K, tau) for the sway after 4.5 s from K = {k0:.3f}, "
+                     f"tau = {d0 / T_design:.3f} T")
+        tr = tune_feedback(model, p, cmd.trolley, L_true,
+                           DelayedFeedback(gain=k0, delay=d0, switch_on=t3), t3 + 4.5,
+                           t3 + 4.5 + T_design, steps=6 if ctx.quick else 25,
+                           delay_bounds=(0.1 * T_design, 0.6 * T_design))
+        tuned.append(tr)
+    tr = min(tuned, key=lambda r: float(r.objective))
+    K_tu, g_tu = float(tr.gain), float(tr.delay) / T_design
+    ts_t, x_t, _ = run(K_tu, g_tu, 0.0)
+    sway45_t = float(np.abs(x_t[ts_t >= t3 + 4.5]).max())
+    res_t = float(np.abs(x_t[ts_t >= horizon - 2 * T_design]).max())
+    sig_t = check_gain(c4 * K_tu, g_tu * T_design * float(w_t) / (2 * math.pi), 0.0,
+                       warn=False)
     # the best gain for the 4.5 s objective at tau = 0.28 T (same grid: no recompile)
     scan = []
     if not ctx.quick:
@@ -276,8 +336,10 @@ def fig_3_8(ctx):
     a1.legend(fontsize=8)
     a2.plot(ts_ol, x_ol, label="IS only")
     a2.plot(ts_fb, x_fb, label="IS + FB, K = 0.4, tau = 0.28 T")
-    a2.plot(ts_o, x_o, label=f"IS + FB, optimized loop gain {float(opt.K):.3f}, "
+    a2.plot(ts_o, x_o, label=f"IS + FB, max-damping loop gain {float(opt.K):.3f}, "
                              f"gamma {float(opt.gamma):.3f}")
+    a2.plot(ts_t, x_t, label=f"IS + FB, tuned for 4.5 s by gradient: K = {K_tu:.3f}, "
+                             f"tau = {g_tu:.3f} T")
     a2.axvline(t3, color="k", lw=0.5)
     a2.axvline(t3 + 4.5, color="k", lw=0.5, ls=":")
     a2.plot([t3 + 4.5], [FIG_3_8["sway_after"]], "kv", label="text: < 0.05 m after 4.5 s")
@@ -288,7 +350,8 @@ def fig_3_8(ctx):
     ctx.savefig(fig, "fig-3.8.png")
 
     why = (f"the first pocket's best damping is {offer:.3f} 1/s (sigma = {float(opt.sigma):.3f} "
-           f"omega_o); reaching 0.05 m in 4.5 s from {res_ol:.2f} m needs {need:.3f} 1/s")
+           f"omega_o; the other pockets damp less, fig-3.6/pocket-* rows); reaching 0.05 m "
+           f"in 4.5 s from {res_ol:.2f} m needs {need:.3f} 1/s")
     return [
         compare("fig-3.8/without-feedback/residual_m", "residual sway, shaper only",
                 res_ol, FIG_3_8["residual"], unit="m", tolerance=0.05,
@@ -314,10 +377,56 @@ def fig_3_8(ctx):
                 note=f"loop gain c4 K = {float(opt.K):.4f}, tau = {float(opt.gamma):.4f} T"),
         compare("fig-3.8/ramped/sway_after_4.5s_m", "sway 4.5 s after, K=0.4 ramped in T/4",
                 sway45_r, unit="m", note="C^2 switch-on (no jump in trolley acceleration)"),
+        compare("fig-3.8/with-feedback/time_to_0.05m_s", "time after switch-on (= end of the "
+                "maneuver) from which the sway stays below 0.05 m", t05, 4.5, unit="s",
+                tolerance=0.0, reason="upper bound in the text (4.5 s; 5 s in the conclusions)",
+                note="K = 0.4, tau = 0.28 T, switched on at the end of the maneuver"),
+        compare("fig-3.8/with-feedback/sway_after_5s_m", "sway 5 s after switch-on (the "
+                "conclusions' wording)", sway5, unit="m"),
+        compare("fig-3.8/loop-gain-0.4/sway_after_4.5s_m", "sway 4.5 s after switch-on with "
+                "khat = 0.4 k3 / c4 (loop gain of (3.11) exactly 0.4)", sway45_l, unit="m",
+                note=f"time to stay below 0.05 m: {t05_l:.2f} s; c4 = {c4:.4f}"),
+        compare("fig-3.8/tuned/sway_after_4.5s_m", "sway 4.5 s after switch-on, (K, tau) tuned "
+                "by gradient through the delay simulation", sway45_t, unit="m",
+                note=f"K = {K_tu:.4f} (loop gain {c4 * K_tu:.4f}), tau = {g_tu:.4f} T(17.5 m); "
+                     f"objective: p = 8 soft max over [4.5 s, 4.5 s + T], "
+                     f"{float(tr.objective):.4f} m; {len(starts)} start(s); residual in the "
+                     f"last 2 periods {res_t:.4f} m; linear sigma {sig_t:.4f} omega_o "
+                     f"({'stable' if sig_t < 0 else 'UNSTABLE'})"),
+        compare("fig-3.8/tuned/K", "tuned gain K", K_tu),
+        compare("fig-3.8/tuned/gamma", "tuned delay tau / T(17.5 m)", g_tu, unit="T"),
     ] + scan
 
 
-def _operator_run(ctx, fraction, seed, controlled):
+OPERATOR_CABLES = (1.0, 1.6, 2.0, 2.25)  # the session's cable range (random_operator)
+
+
+def _damping_over_cables(p, L_mid, K_loop, gamma):
+    """Decay rates [1/s] of the linear loop (3.11) at each cable length of OPERATOR_CABLES for
+    a design (loop gain, gamma) made at L_mid: khat = K k3(L) keeps K, the fixed delay gives
+    gamma(L) = gamma T(L_mid) / T(L), the loop gain is c4(L) K (arrays broadcast)."""
+    w0, b0 = linear_coefficients(p, L_mid)
+    c40 = float(b0 * p.vertical_cable_projection(L_mid))
+    out = []
+    for L in OPERATOR_CABLES:
+        w, b = linear_coefficients(p, L)
+        c4 = float(b * p.vertical_cable_projection(L))
+        z = jax.vmap(lambda k, g: rightmost_root(k, g, NU))(
+            jnp.ravel(jnp.asarray(K_loop * c4 / c40)), jnp.ravel(jnp.asarray(gamma * float(w)
+                                                                            / float(w0))))
+        out.append(-np.asarray(z.real).reshape(np.shape(K_loop)) * float(w))
+    return np.stack(out)
+
+
+def _robust_design(p, L_mid, n=61):
+    """(loop gain, gamma) at L_mid maximising the WORST decay rate over the cable range."""
+    Kg, gg = np.meshgrid(np.linspace(0.05, 0.95, n), np.linspace(0.05, 0.5, n))
+    worst = np.nanmin(_damping_over_cables(p, L_mid, Kg, gg), axis=0)
+    i = int(np.nanargmax(worst))
+    return float(Kg.flat[i]), float(gg.flat[i]), float(worst.flat[i])
+
+
+def _operator_run(ctx, fraction, seed, controlled, design="max-damping"):
     p = CraneParams.scale_model()
     n_t, n_h = (3, 2) if not controlled else (4, 4)
     sess = random_operator(seed, p, n_trolley_cycles=n_t, n_hoist_cycles=n_h,
@@ -328,9 +437,13 @@ def _operator_run(ctx, fraction, seed, controlled):
     c4 = float(b * p.vertical_cable_projection(L_mid))
     T = 2 * math.pi / float(w)
     if controlled:
-        opt = max_damping(NU, 0.4, 0.28)
+        if design == "max-damping":
+            opt = max_damping(NU, 0.4, 0.28)
+            K_loop, gam = float(opt.K), float(opt.gamma)
+        else:
+            K_loop, gam, _ = _robust_design(p, L_mid)
         fb = DelayedFeedback.with_loop_delay(
-            float(opt.K) / c4, float(opt.gamma) * T, sensor_delay=0.015, servo_bandwidth=30.0,
+            K_loop / c4, gam * T, sensor_delay=0.015, servo_bandwidth=30.0,
             quantization=2 * math.pi / 10000)
         sol = simulate_feedback(model, p, sess.trolley, sess.hoist, fb, (0.0, sess.duration),
                                 steps_per_delay=48)
@@ -338,7 +451,9 @@ def _operator_run(ctx, fraction, seed, controlled):
         f = np.asarray(sol.trolley_position)
         acc = np.asarray(sol.trolley_acceleration)
         L = np.asarray(sol.cable_length)
-        extra = dict(K=float(opt.K), gamma=float(opt.gamma), gain=fb.gain, delay=fb.delay)
+        rates = _damping_over_cables(p, L_mid, np.array(K_loop), np.array(gam))
+        extra = dict(K=K_loop, gamma=gam, gain=fb.gain, delay=fb.delay,
+                     rates=[float(r) for r in rates])
     else:
         ts = np.linspace(0.0, sess.duration, 3000)
         sol = simulate(model, p, sess.trolley, sess.hoist, (0.0, sess.duration), saveat=ts)
@@ -349,6 +464,7 @@ def _operator_run(ctx, fraction, seed, controlled):
         extra = {}
     steps = sess.trolley.acceleration_steps()
     st = settling_times(ts, x, steps)
+    extra["report"] = settling_report(ts, x, steps)
     return sess, ts, x, f, acc, L, st, extra, T
 
 
@@ -397,7 +513,7 @@ def fig_4_6(ctx):
     rows = [
         compare("fig-4.6/controller-on/max_sway_m", "max payload sway", float(np.abs(x).max()),
                 unit="m", note="during the moves (transient sway cannot be removed by feedback)"),
-        compare("fig-4.6/controller-on/settle_time_max_s", "longest time to |sway| < 5 mm after "
+        compare("fig-4.6/controller-on/settle_time_max_s", "longest time to abs(sway) < 5 mm after "
                 "an acceleration step", float(fin.max()) if fin.size else math.nan,
                 FIG_4_6_SETTLE, unit="s", tolerance=0.0,
                 reason="upper bound in the text; see steps_settled",
@@ -416,5 +532,51 @@ def fig_4_6(ctx):
                 ex["K"], note=f"gamma = {ex['gamma']:.4f}, T = {T:.4f} s at L = 1.6 m; "
                               f"encoder 10000 counts/rev, 15 ms sensor delay, 30 rad/s servo "
                               "folded into the loop delay"),
+        compare("fig-4.6/controller-on/worst_decay_rate", "smallest linear decay rate over "
+                "the session's cable lengths", min(ex["rates"]), unit="1/s",
+                note="at L = " + ", ".join(f"{L:g} m: {r:.3f}" for L, r in
+                                          zip(OPERATOR_CABLES, ex["rates"]))
+                     + " (designed at 1.6 m; the delay is fixed, gamma moves with T(L))"),
     ]
+    rows += _step_rows("fig-4.6/controller-on", ex["report"])
+    settled = [r["settle"] for r in ex["report"] if r["status"] == "settled"]
+    rows.append(compare("fig-4.6/controller-on/settled_within_4s", "steps settled below 5 mm "
+                        "within 4 s of their end", float(sum(t < 4.0 for t in settled)),
+                        note=f"of {len(ex['report'])} steps; "
+                             f"{sum(r['status'] != 'settled' for r in ex['report'])} had the "
+                             "next stick movement before the sway settled"))
+    # a design for the whole cable range: max over (K, gamma) of the WORST decay rate
+    ctx.progress("robust design over the cable range")
+    sess2, ts2, x2, f2, acc2, L2, st2, ex2, _ = _operator_run(ctx, 1.0, 46, controlled=True,
+                                                              design="robust")
+    fin2 = st2[np.isfinite(st2)]
+    rows += [
+        compare("fig-4.6/robust-design/loop_gain", "loop gain maximising the worst decay rate "
+                "over L = 1-2.25 m", ex2["K"], note=f"gamma = {ex2['gamma']:.4f} at 1.6 m; "
+                "decay rates " + ", ".join(f"{L:g} m: {r:.3f}" for L, r in
+                                           zip(OPERATOR_CABLES, ex2["rates"])) + " 1/s"),
+        compare("fig-4.6/robust-design/settle_time_max_s", "longest settling time, robust "
+                "design", float(fin2.max()) if fin2.size else math.nan, FIG_4_6_SETTLE,
+                unit="s", tolerance=0.0, reason="upper bound in the text",
+                note=f"{fin2.size} of {len(st2)} steps measurable (same operator, seed 46)"),
+        compare("fig-4.6/robust-design/settle_time_median_s", "median settling time, robust "
+                "design", float(np.median(fin2)) if fin2.size else math.nan, unit="s"),
+        compare("fig-4.6/robust-design/max_sway_m", "max payload sway, robust design",
+                float(np.abs(x2).max()), unit="m"),
+    ]
+    rows += _step_rows("fig-4.6/robust-design", ex2["report"])
+    return rows
+
+
+def _step_rows(prefix, report):
+    """One row per acceleration step (settled or not, with why)."""
+    rows = []
+    for i, r in enumerate(report, 1):
+        rows.append(compare(
+            f"{prefix}/step-{i:02d}/settle_time_s", f"time after step {i} ends until abs(sway) "
+            "stays < 5 mm", r["settle"], unit="s",
+            note=f"{r['status']}; step {r['start']:.2f}-{r['end']:.2f} s, window to the next "
+                 f"stick movement {r['window']:.2f} s, peak abs(sway) in it "
+                 f"{1e3 * r['peak_after']:.1f} mm, at its end {1e3 * r['sway_at_window_end']:.1f}"
+                 " mm"))
     return rows

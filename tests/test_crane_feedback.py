@@ -9,9 +9,10 @@ import pytest
 
 from jaxshape.crane import CraneParams, DoublePendulum, simulate
 from jaxshape.crane.feedback import (DelayedFeedback, FeedbackSolution, characteristic,
-                                     check_gain, linear_coefficients, rightmost_root,
-                                     simulate_feedback, stability_boundaries, stability_chart)
-from jaxshape.crane.operator import random_operator, settling_times
+                                     check_gain, linear_coefficients, pocket_optima,
+                                     rightmost_root, simulate_feedback, stability_boundaries,
+                                     stability_chart, tune_feedback)
+from jaxshape.crane.operator import random_operator, settling_report, settling_times
 from jaxshape.numerics import solve_delay
 
 NU = 0.0033
@@ -90,6 +91,22 @@ def test_boundaries_both_signs():
     # the printed (3.19) sign (-) is the K < 0 family only
     mag = np.sqrt(4 * NU**2 + lam**2 * (lam**2 + 4 * NU**2 - 1) ** 2) / (lam * (lam**2 + 4 * NU**2))
     assert np.allclose(-mag, np.asarray(b[-1][0]))
+
+
+def test_pocket_optima_every_pocket():
+    ch = stability_chart(NU, np.linspace(-0.99, 0.99, 31), np.linspace(0.01, 1.0, 31))
+    pk = pocket_optima(ch, steps=200)
+    # two pockets in 0 < gamma < 1: K > 0 below gamma = 1/2, K < 0 above (the weakly stable
+    # strip at K ~ 0 does not join them: pockets are where the feedback adds damping)
+    assert len(pk) == 2
+    (k1, g1, s1, _), (k2, g2, s2, _) = pk[0]["optimum"], pk[1]["optimum"]
+    assert k1 > 0 and g1 < 0.5 and k2 < 0 and 0.5 < g2 < 1.0
+    for p_, s_ in ((pk[0], s1), (pk[1], s2)):
+        assert p_["inside"] and s_ <= p_["grid"][2] + 1e-12
+    assert -s1 > 0.33 and -s2 > 0.17  # first pocket damps most
+    # the optimum's root is truly the rightmost (argument principle, independent of Newton)
+    assert _zeros_right_of(k1, g1, NU, s1 + 1e-4) == 0
+    assert _zeros_right_of(k2, g2, NU, s2 + 1e-4) == 0
 
 
 def _linear_311(t, y, yd, dyd, args):
@@ -200,3 +217,55 @@ def test_operator_limits_and_reproducible():
     st = settling_times(np.array([0, 1, 2, 3, 10.0]), np.array([0.1, 0.01, 0.001, 0.001, 0.0]),
                         np.array([[0.0, 0.5]]))
     assert st[0] == pytest.approx(1.5)
+    # every step reported, with why it is (not) measurable
+    # each stick movement restarts a decaying sway 0.05 exp(-(t - start)) [m]: below 5 mm
+    # ln(10) s after the start
+    ts = np.linspace(0.0, 20.0, 20001)
+    starts = np.array([0.0, 1.0, 8.0])
+    last = starts[np.maximum(np.searchsorted(starts, ts, side="left") - 1, 0)]
+    rep = settling_report(ts, -0.05 * np.exp(-(ts - last)),
+                          np.stack([starts, starts + 0.5], axis=1))
+    assert [r["status"] for r in rep] == ["window too short", "settled", "settled"]
+    assert rep[0]["window"] == pytest.approx(0.5)
+    assert rep[0]["sway_at_window_end"] == pytest.approx(0.05 * np.exp(-0.5), rel=1e-3)
+    for r in rep[1:]:
+        assert r["settle"] == pytest.approx(np.log(10.0) - 0.5, abs=2e-3)
+
+
+@pytest.mark.slow
+def test_tune_feedback_gradient_matches_finite_differences(crane):
+    from jaxshape.crane.feedback import _tuning_value_and_grad
+
+    p, L, w, c4 = crane
+    T = 2 * np.pi / w
+    model = DoublePendulum()
+    y0 = model.initial_state(p, L, 0.0, sway=0.02)
+    # an open-loop free swing, feedback from t = 2 T: tune over [3 T, 4 T]
+    fb = DelayedFeedback(gain=0.3 / c4, delay=0.3 * T, switch_on=2 * T)
+    res = tune_feedback(model, p, 0.0, L, fb, 3 * T, 4 * T, steps=4, steps_per_delay=12,
+                        y0=y0)
+    path = np.asarray(res.path)
+    assert path.shape == (4, 3) and float(res.objective) <= path[0, 2]
+    # gradient of the objective in (gain, delay / delay0) vs central differences
+    import jaxshape.crane.feedback as F
+    calls = {}
+
+    def spy(x, *a):
+        calls["a"] = a
+        return _tuning_value_and_grad(x, *a)
+
+    F._tuning_value_and_grad, orig = spy, F._tuning_value_and_grad
+    try:
+        tune_feedback(model, p, 0.0, L, fb, 3 * T, 4 * T, steps=1, steps_per_delay=12,
+                      y0=y0)
+    finally:
+        F._tuning_value_and_grad = orig
+    a = calls["a"]
+    x = jnp.array([0.3 / c4, 1.0])
+    v, g = _tuning_value_and_grad(x, *a)
+    for i in range(2):
+        e = np.zeros(2)
+        e[i] = 1e-5
+        fd = (float(_tuning_value_and_grad(x + e, *a)[0])
+              - float(_tuning_value_and_grad(x - e, *a)[0])) / 2e-5
+        assert abs(float(g[i]) - fd) < 1e-5 * max(1.0, abs(fd)), (i, g, fd)

@@ -49,7 +49,8 @@ __all__ = [
     "characteristic", "rightmost_root", "stability_chart", "StabilityChart",
     "stability_boundaries", "max_damping", "trace_pocket_boundary", "DelayedFeedback",
     "check_gain", "simulate_feedback", "FeedbackSolution", "DampingOptimum",
-    "linear_coefficients", "simulate_controlled",
+    "linear_coefficients", "simulate_controlled", "tune_feedback", "FeedbackTuning",
+    "pocket_optima",
 ]
 
 TWO_PI = 2.0 * math.pi
@@ -631,6 +632,54 @@ def max_damping(nu, K0, gamma0, *, steps: int = 300, lr: float = 0.02,
     return DampingOptimum(K=best[0], gamma=best[1], sigma=z.real, lam=z.imag, path=path)
 
 
+def pocket_optima(chart: StabilityChart, *, min_cells: int = 4, steps: int = 300,
+                  lr: float | None = None, n_chain: int = 12) -> list[dict]:
+    """Maximum damping in EVERY stability pocket of a chart (not only the first).
+
+    The pockets are the connected components (4-neighbour, `scipy.ndimage.label`), with at
+    least ``min_cells`` cells, of the cells where the feedback ADDS damping, sigma < -nu (the
+    K = 0 value): near K = 0 the chart is stable for every delay (sigma = -nu -
+    K sin(2 pi gamma) / 2 + O(K^2)), and that weakly stable strip joins all pockets into one
+    stable set, so "stable" alone cannot separate them. In each, `max_damping` starts from
+    the grid cell of most negative sigma; the Adam step is scaled to the pocket's extent
+    (default lr = 0.02 x min(1, smaller side / 0.5), `max_damping`'s 0.02 for the first pocket)
+    so the ascent stays inside it. Returns one
+    dict per pocket, sorted by the delay of its start: ``label``, ``cells``, ``K_range``,
+    ``gamma_range``, ``grid`` (K, gamma, sigma of the best cell) and ``optimum`` (K, gamma,
+    sigma, lam after the ascent); ``inside`` says whether the optimum's nearest grid cell
+    belongs to the same pocket.
+    """
+    from scipy import ndimage
+
+    sig = np.asarray(chart.sigma)
+    K = np.asarray(chart.K)
+    g = np.asarray(chart.gamma)
+    nu = float(concrete_values(jnp.asarray(chart.nu)))
+    lab, n = ndimage.label(np.isfinite(sig) & (sig < -nu - 1e-9))
+    out = []
+    for i in range(1, n + 1):
+        m = lab == i
+        if m.sum() < min_cells:
+            continue
+        ig, ik = np.nonzero(m)
+        j = np.argmin(np.where(m, sig, np.inf))
+        jg, jk = divmod(int(j), sig.shape[1])
+        k_rng = (float(K[ik.min()]), float(K[ik.max()]))
+        g_rng = (float(g[ig.min()]), float(g[ig.max()]))
+        side = max(min(k_rng[1] - k_rng[0], g_rng[1] - g_rng[0]), 1e-3)
+        step = lr if lr is not None else 0.02 * min(1.0, side / 0.5)
+        opt = max_damping(chart.nu, float(K[jk]), float(g[jg]), steps=steps, lr=step,
+                          n_chain=n_chain)
+        ko, go = float(opt.K), float(opt.gamma)
+        near = lab[int(np.argmin(np.abs(g - go))), int(np.argmin(np.abs(K - ko)))]
+        out.append(dict(label=i, cells=int(m.sum()), K_range=k_rng, gamma_range=g_rng,
+                        grid=(float(K[jk]), float(g[jg]), float(sig[jg, jk])),
+                        optimum=(ko, go, float(opt.sigma), float(opt.lam)),
+                        inside=bool(near == i)))
+    out.sort(key=lambda d: (d["grid"][1], d["grid"][0]))
+    return out
+
+
 @eqx.filter_jit
 def _sigma_and_grad(nu, x, n_chain):
     return jax.value_and_grad(lambda y: _rightmost(y[0], y[1], nu, n_chain, 60).real)(x)
@@ -699,3 +748,124 @@ def trace_pocket_boundary(nu, K0, gamma0, *, ds: float = 0.01, max_points: int =
         if len(pts) > 10 and np.linalg.norm(x - pts[0]) < 1.5 * ds:
             break
     return np.array(pts)
+
+
+# ====================================================================== design in the time domain
+class FeedbackTuning(eqx.Module):
+    """Result of `tune_feedback`: the tuned ``gain`` K [1] and ``delay`` [s], the objective
+    there [m], and the path (gain, delay, objective) of the iterations."""
+
+    gain: Array
+    delay: Array
+    objective: Array
+    path: Array
+
+
+@eqx.filter_jit
+def _tuning_value_and_grad(x, model, params, trolley, hoist, fb0, hist, t_on, d0, t_samples,
+                           n_per, n_int, pnorm):
+    from ..numerics.delay import solve_delay
+
+    n = model.state_size
+
+    def objective(x):
+        fb = eqx.tree_at(lambda f: (f.gain, f.delay), fb0, (x[0], x[1] * d0))
+        sol = solve_delay(_closed_loop_field, t_on, None, hist, fb.delay,
+                          (model, params, trolley, hoist, fb), steps_per_delay=n_per,
+                          n_intervals=n_int, stage_loop=True, throw=False)
+        ys = sol.evaluate(t_samples)[:, :n]
+        L = jax.vmap(lambda t: hoist.evaluate(t)[0])(t_samples)
+        x_cg = jax.vmap(lambda y, l_: model.payload_position(y, l_, params)[0])(ys, L)
+        # soft maximum of |sway| over the window: the p-norm mean (-> max as p grows)
+        return jnp.mean(jnp.abs(x_cg) ** pnorm) ** (1.0 / pnorm)
+
+    # forward mode, two tangents in one vmapped pass (the four-bar's lineax solve is cheaper
+    # to differentiate forwards than to reverse through the delay scan)
+    vals, ders = jax.vmap(lambda e: jax.jvp(objective, (x,), (e,)))(jnp.eye(2))
+    return vals[0], ders
+
+
+def tune_feedback(model, params, trolley, hoist, feedback: DelayedFeedback, t_measure: float,
+                  t_end: float, *, steps: int = 30, lr: float = 0.03,
+                  delay_bounds: tuple[float, float] | None = None, steps_per_delay: int = 12,
+                  pnorm: float = 8.0, n_samples: int = 240, y0=None) -> FeedbackTuning:
+    """Tune (gain, delay) of ``feedback`` for the sway over [t_measure, t_end] by gradient.
+
+    Objective: the p-norm mean (a soft maximum) of the payload's horizontal CG offset
+    relative to the trolley [m] on ``n_samples`` times in [t_measure, t_end], from the closed
+    loop integrated by `jaxshape.numerics.solve_delay` (the neutral delay equation of
+    `simulate_feedback`, from ``feedback.switch_on``; the open-loop history is computed once,
+    it depends on neither the gain nor the delay). The gradient with respect to the gain AND
+    the delay is taken through the delay solver (forward mode; the step h = delay / N moves
+    with the delay); Adam (optax) in (gain, delay / delay_0) with the delay projected onto
+    ``delay_bounds`` [s] (default 0.3x-2x the initial delay). Not the asymptotic damping: a
+    finite-time objective, where the switch-on transient counts. The open loop runs from
+    t = 0 (state ``y0``, default rest). Verify the result with
+    `simulate_feedback` and `check_gain` (the objective window does not guarantee stability).
+    """
+    import optax
+
+    from .profiles import as_profile
+    from .simulate import simulate
+
+    require_x64("crane.tune_feedback")
+    trolley = as_profile(0.0 if trolley is None else trolley)
+    hoist = as_profile(hoist)
+    d0 = float(concrete_values(jnp.asarray(feedback.delay)))
+    ton = float(concrete_values(jnp.asarray(feedback.switch_on)))
+    lo, hi = delay_bounds if delay_bounds is not None else (0.3 * d0, 2.0 * d0)
+    if not 0 < lo < hi:
+        raise ValueError(f"tune_feedback: delay_bounds = {(lo, hi)} must satisfy 0 < lo < hi")
+    if not ton < t_measure < t_end:
+        raise ValueError(f"tune_feedback: need switch_on < t_measure < t_end, got {ton}, "
+                         f"{t_measure}, {t_end}")
+    if not ton - hi > 0:
+        raise ValueError(f"tune_feedback: switch_on = {ton} s must exceed the largest delay "
+                         f"{hi} s (the history comes from the open-loop solve from t = 0)")
+    n = model.state_size
+    # open-loop history on [switch_on - hi, switch_on], fine fixed grid (Hermite, exact rhs
+    # derivatives): independent of the tuned parameters, so computed once
+    dt = min(0.02, (hi - lo) / 50)
+    m = int(np.ceil(hi / dt))
+    ts_h = ton - hi + (hi / m) * np.arange(m + 1)
+    ts_ol = np.concatenate([[0.0], ts_h]) if ts_h[0] > 0 else ts_h
+    ol = simulate(model, params, trolley, hoist, (0.0, ton), y0=y0, saveat=ts_ol, rtol=1e-10,
+                  atol=1e-10)
+    yb = ol.ys[-(m + 1):]
+
+    def deriv(t, y):
+        _, _, a = trolley.evaluate(t)
+        L, Lv, La = hoist.evaluate(t)
+        return model.rhs(y, a, L, Lv, La, params)
+
+    dyb = jax.vmap(deriv)(jnp.asarray(ts_h), yb)
+    z = jnp.zeros((yb.shape[0], 2))
+    hist = _HermiteHistory(t0=jnp.asarray(ton - hi), dt=jnp.asarray(hi / m),
+                           ys=jnp.concatenate([yb, z], axis=1),
+                           dys=jnp.concatenate([dyb, z], axis=1))
+    n_int = int(np.ceil((t_end - ton) / lo)) + 1
+    t_samples = jnp.linspace(t_measure, t_end, int(n_samples))
+    args = _as_array_tree((model, params, trolley, hoist, feedback))
+    fb0 = args[4]
+    opt = optax.adam(optax.exponential_decay(lr, transition_steps=max(int(steps), 1),
+                                             decay_rate=0.1))
+    x = jnp.array([float(concrete_values(jnp.asarray(feedback.gain))), 1.0])
+    st = opt.init(x)
+    path = []
+    best = (np.inf, x)
+    for _ in range(int(steps)):
+        val, g = _tuning_value_and_grad(x, *args[:4], fb0, hist, jnp.asarray(ton),
+                                        jnp.asarray(d0), t_samples, int(steps_per_delay),
+                                        n_int, float(pnorm))
+        v = float(val)
+        path.append([float(x[0]), float(x[1]) * d0, v])
+        if v < best[0]:
+            best = (v, x)
+        upd, st = opt.update(g, st, x)
+        x = x + upd
+        x = jnp.stack([x[0], jnp.clip(x[1], lo / d0, hi / d0)])
+        # (the schedule below decays the step: the finite-time objective is a soft max of
+        # oscillating samples, rough on the scale of a few per cent of the delay)
+    v, xb = best
+    return FeedbackTuning(gain=xb[0], delay=xb[1] * d0, objective=jnp.asarray(v),
+                          path=jnp.asarray(np.array(path)))

@@ -17,6 +17,8 @@ cable lengths, random speeds (a fraction of the allowed speed), pauses and overl
 within Table 4.1's limits (or a fraction of them).
 """
 
+import math
+
 import equinox as eqx
 import jax.numpy as jnp
 import numpy as np
@@ -162,4 +164,43 @@ def settling_times(ts, sway_m, steps, threshold: float = 5e-3, min_window: float
     return np.array(out)
 
 
-__all__ += ["settling_times"]
+def settling_report(ts, sway_m, steps, threshold: float = 5e-3, min_window: float = 4.0):
+    """Every acceleration step, settled or not (the per-step detail of `settling_times`).
+
+    Settling time: from the END of the step until |sway| stays below ``threshold`` [m] up to
+    the start of the next stick movement (the next step's start, or the end of the record).
+    Returns one dict per step, in time order: ``start``, ``end``, ``window`` [s] (next start
+    minus end; <= 0 when the next movement starts during this ramp), ``settle`` [s] (nan if
+    it did not settle inside the window), ``status`` ("settled", "not settled" when the window
+    is at least ``min_window``, "window too short" otherwise, "overlapped" for window <= 0),
+    ``sway_at_window_end`` [m] (max |sway| over the last 0.5 s of the window) and
+    ``peak_after`` [m] (max |sway| in the window).
+    """
+    ts, sway_m = np.asarray(ts), np.abs(np.asarray(sway_m))
+    steps = np.asarray(steps)
+    steps = steps[np.argsort(steps[:, 0])]
+    out = []
+    for i, (s, e) in enumerate(steps):
+        nxt = steps[i + 1, 0] if i + 1 < len(steps) else ts[-1]
+        d = dict(start=float(s), end=float(e), window=float(nxt - e), settle=math.nan,
+                 sway_at_window_end=math.nan, peak_after=math.nan)
+        m = (ts >= e) & (ts <= nxt)
+        if nxt <= e or not m.any():
+            d["status"] = "overlapped"
+            out.append(d)
+            continue
+        tw, aw = ts[m], sway_m[m]
+        d["peak_after"] = float(aw.max())
+        d["sway_at_window_end"] = float(aw[tw >= tw[-1] - 0.5].max())
+        above = np.nonzero(aw >= threshold)[0]
+        if above.size == 0:
+            d["settle"], d["status"] = 0.0, "settled"
+        elif above[-1] == tw.size - 1:
+            d["status"] = "not settled" if nxt - e >= min_window else "window too short"
+        else:
+            d["settle"], d["status"] = float(tw[above[-1] + 1] - e), "settled"
+        out.append(d)
+    return out
+
+
+__all__ += ["settling_times", "settling_report"]
