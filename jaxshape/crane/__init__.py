@@ -28,6 +28,8 @@ from .feedback import (
     max_damping as max_damping,
     trace_pocket_boundary as trace_pocket_boundary,
     check_gain as check_gain,
+    pocket_optima as pocket_optima,
+    tune_feedback as tune_feedback,
 )
 from .operator import random_operator as random_operator, settling_times as settling_times
 from .shapers import (
