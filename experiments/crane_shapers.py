@@ -27,7 +27,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxshape.crane import shapers as sh
-from jaxshape.crane.design import (TwoStepDesign, optimize_shaper, robust_samples)
+from jaxshape.crane.design import optimize_shaper, robust_samples
 from jaxshape.crane.models import DoublePendulum, FourBar
 from jaxshape.crane.params import CraneParams
 from jaxshape.crane.profiles import PiecewiseConstantAcceleration
@@ -93,7 +93,7 @@ def _full():
 
 def _hoist_plan(p, depths, acc=0.75, vel=1.5):
     L = [float(p.cable_length_for_cg_depth(d)) for d in depths]
-    return sh.HoistPlan.moves(p, L[0], L[1:], max_acceleration=acc, max_velocity=vel)
+    return _padded(sh.HoistPlan.moves(p, L[0], L[1:], max_acceleration=acc, max_velocity=vel))
 
 
 # ====================================================================== Figs 3.3-3.5
@@ -104,7 +104,7 @@ _L_SS = 17.5
 @experiment("fig-3.3", title="SS shaper (LDP vs NDP) on the simplified model, L = 17.5 m")
 def fig_3_3(ctx):
     p = _full()
-    plan = sh.HoistPlan.constant(p, _L_SS)
+    plan = _padded(sh.HoistPlan.constant(p, _L_SS))
     plt = figure_style()
     fig, ax = plt.subplots(2, 1, figsize=(7, 5.5))
     rows = []
@@ -146,7 +146,7 @@ def fig_3_3(ctx):
 @experiment("fig-3.4", title="SS shapers NSP / LDP / NDP on the four-bar model, L = 17.5 m")
 def fig_3_4(ctx):
     p = _full()
-    plan = sh.HoistPlan.constant(p, _L_SS)
+    plan = _padded(sh.HoistPlan.constant(p, _L_SS))
     plt = figure_style()
     fig, ax = plt.subplots(2, 1, figsize=(7, 5.5))
     rows = []
@@ -178,14 +178,15 @@ def fig_3_4(ctx):
 @experiment("fig-3.5", title="SS-NDP sensitivity to the cable length (four-bar)")
 def fig_3_5(ctx):
     p = _full()
-    c = sh.SingleStep("NDP").command(p, 50.0, sh.HoistPlan.constant(p, _L_SS), _SS_LIMITS)
+    c = sh.SingleStep("NDP").command(p, 50.0, _padded(sh.HoistPlan.constant(p, _L_SS)),
+                                     _SS_LIMITS)
     te = float(c.end_time)
     dls = [-1.0, -0.5, 0.0, 0.5, 1.0]
     plt = figure_style()
     fig, ax = plt.subplots(figsize=(7, 3.5))
     rows = []
     for dl in dls:
-        plan = sh.HoistPlan.constant(p, _L_SS + dl)
+        plan = _padded(sh.HoistPlan.constant(p, _L_SS + dl))
         ts, x, _ = _run(p, c.trolley, plan, te + 30.0)
         m = _metrics(ts, x, 0, 0, te)
         ax.plot(ts, 100 * x, label=f"L = {_L_SS + dl:g} m")
@@ -237,6 +238,33 @@ def table_3_1(ctx):
                                 cw.switching_times[0], ref[0], unit="s", tolerance=1e-4,
                                 reason="the text drops q^(-1/4); including it overshoots the "
                                        "printed value on the other side"))
+            rows += _table_alternatives(p, lim, plan, a, b, z, np.asarray(ref))
+    return rows
+
+
+def _table_alternatives(p, lim, plan, a, b, z, ref):
+    """Diagnosis of the 35->20 row: the max |error| of (t_a1, t_o, t_c1, t_a2) for the hoist
+    assumptions the text leaves open. (An off-repo scan, /tmp/S/fit.py in the issue-7 report,
+    also froze omega and mu per step or per stage, dropped the l'' term of (3.22) and read l
+    as the cable length or the CG depth: every variant is further off than the adopted one.)"""
+    alts = {
+        "adopted (CG depth, trolley at t = 2 s)": ("adopted", z),
+        "trolley and hoist start together": (
+            "trolley-with-hoist",
+            sh.DoubleStep().command(p, 50.0, plan, lim, start=0.0).switching_times),
+        "35 and 20 m read as cable lengths": (
+            "L-is-cable-length",
+            sh.DoubleStep().command(p, 50.0, _padded(sh.HoistPlan.moves(
+                p, a, [b], max_acceleration=0.75, max_velocity=1.5)), lim,
+                start=2.0).switching_times),
+    }
+    rows = []
+    for what, (tag, zz) in alts.items():
+        zz = np.asarray(zz)[:4]
+        rows.append(compare(f"table-3.1/35-20/alt-{tag}/max_abs_error_s",
+                            f"max |t - printed| over t_a1..t_a2: {what}",
+                            float(np.max(np.abs(zz - ref))), unit="s",
+                            note="times " + ", ".join(f"{t:.4f}" for t in zz)))
     return rows
 
 
@@ -470,87 +498,146 @@ def catalogue(ctx):
 
 
 # ====================================================================== optimised shapers
-def _steps(ctx, normal):
-    return max(4, normal // 4) if ctx.quick else normal
+def _steps(ctx, normal, quick=None):
+    return (max(4, normal // 4) if quick is None else quick) if ctx.quick else normal
+
+
+def _rigid(lim, start):
+    bt, bj = sh.rigid_body_command(50.0, lim, start)
+    return PiecewiseConstantAcceleration(bt, jnp.cumsum(bj), start_time=start)
+
+
+def _cost(res, which):
+    h = res["history"]
+    return h[0]["loss"] if which == "initial" else min(x["loss"] for x in h)
 
 
 @experiment("design", title="Shapers optimised through the four-bar DAE vs DS and rigid body")
 def design(ctx):
+    """Per transfer, all from the DS shaper and on the same cost
+    J = (r / r_DS)^2 + 0.02 t_end / t_DS (DS: J = 1.02):
+    "optimized": switching intervals by Levenberg-Marquardt (forward-mode Jacobian through
+    diffrax); "adam-times": intervals by Adam (cosine-decayed rate); "adam-levels": intervals
+    AND the four step levels by projected Adam (levels kept in [0.25, 1] a_max), same steps
+    and rate: the gain from freeing the levels is adam-levels vs adam-times."""
     rows = []
+    n_adam = _steps(ctx, 40, 4)
     for key in _TRANSFERS:
         p, plan, lim, c = _transfer(key)
-        res = optimize_shaper(p, 50.0, _padded(plan), lim, start=2.0, steps=_steps(ctx, 25),
+        res = optimize_shaper(p, 50.0, plan, lim, start=2.0, steps=_steps(ctx, 25, 6),
                               progress=ctx.progress)
-        prof = res["profile"]
-        zt = np.asarray(prof.switch_times)
-        te = float(zt[-1])
-        ts, x, _ = _run(p, prof, plan, te + 20.0)
-        m = _metrics(ts, x, zt[3], zt[4], te)
-        z = np.asarray(c.switching_times)
-        ts, x, _ = _run(p, c.trolley, plan, float(c.end_time) + 20.0)
-        m_ds = _metrics(ts, x, 2.0 + z[3], z[4], float(c.end_time))
-        bt, bj = sh.rigid_body_command(50.0, lim, 2.0)
-        rb = PiecewiseConstantAcceleration(bt, jnp.cumsum(bj), start_time=2.0)
-        ts, x, _ = _run(p, rb, plan, float(bt[-1]) + 20.0)
-        m_rb = _metrics(ts, x, 0, 0, float(bt[-1]))
-        for nm, mm, t in (("optimized", m, te), ("DS", m_ds, float(c.end_time)),
-                          ("rigid-body", m_rb, float(bt[-1]))):
+        res_t = optimize_shaper(p, 50.0, plan, lim, start=2.0, method="adam", steps=n_adam,
+                                progress=ctx.progress)
+        res_lv = optimize_shaper(p, 50.0, plan, lim, start=2.0, levels=True, steps=n_adam,
+                                 progress=ctx.progress)
+        rb = _rigid(lim, 2.0)
+        runs = {"optimized": res["profile"], "adam-times": res_t["profile"],
+                "adam-levels": res_lv["profile"], "DS": c.trolley, "rigid-body": rb}
+        ms = {}
+        for nm, prof in runs.items():
+            zt = np.asarray(prof.switch_times)
+            te = float(zt[-1])
+            ts, x, _ = _run(p, prof, plan, te + 20.0)
+            ms[nm] = m = (_metrics(ts, x, 0, 0, te) if nm == "rigid-body"
+                          else _metrics(ts, x, zt[3], zt[4], te))
             rows += [compare(f"design/{key}/{nm}/residual_m", f"{nm}: residual sway",
-                             mm["residual"], unit="m"),
-                     compare(f"design/{key}/{nm}/total_time", f"{nm}: transfer time", t,
+                             m["residual"], unit="m"),
+                     compare(f"design/{key}/{nm}/total_time", f"{nm}: transfer time", te,
                              unit="s")]
-        ctx.progress(f"{key}: optimized {te:.2f} s / {1e3 * m['residual']:.1f} mm; DS "
-                     f"{float(c.end_time):.2f} s / {1e3 * m_ds['residual']:.1f} mm; rigid "
-                     f"{float(bt[-1]):.2f} s / {1e3 * m_rb['residual']:.1f} mm")
+        lv = np.asarray(res_lv["design"].levels)
+        rows += [compare(f"design/{key}/optimized/lm_steps", "Levenberg-Marquardt iterations",
+                         res["num_steps"]),
+                 compare(f"design/{key}/optimized/cost", "J at the LM optimum (DS: 1.02; "
+                         "the time term alone is about 0.02)", _cost(res, "best"))]
+        for nm, r in (("adam-times", res_t), ("adam-levels", res_lv)):
+            rows.append(compare(f"design/{key}/{nm}/cost", f"best J seen in {n_adam} Adam "
+                                "steps", _cost(r, "best")))
+        rows.append(compare(f"design/{key}/adam-levels/cost_gain",
+                            "relative decrease of J from freeing the levels (Adam vs Adam)",
+                            1 - _cost(res_lv, "best") / _cost(res_t, "best")))
+        rows += [compare(f"design/{key}/adam-levels/level_{i}", f"step level {nm} / a_max",
+                         lv[i])
+                 for i, nm in enumerate(("accel 1", "accel 2", "decel 1", "decel 2"))]
+        ctx.progress(f"{key}: LM {ms['optimized']['residual'] * 1e3:.2f} mm / "
+                     f"{float(runs['optimized'].switch_times[-1]):.3f} s; Adam "
+                     f"{ms['adam-times']['residual'] * 1e3:.2f} mm, +levels "
+                     f"{ms['adam-levels']['residual'] * 1e3:.2f} mm (levels "
+                     f"{np.round(lv, 3).tolist()}); DS {1e3 * ms['DS']['residual']:.1f} mm; "
+                     f"rigid {1e3 * ms['rigid-body']['residual']:.0f} mm")
     return rows
+
+
+_INDUSTRIAL = 0.05  # +-50 mm within 5 s of the trolley stopping
 
 
 @experiment("robust", title="Robust shaper over cable-length and kbar samples (answers Fig 3.5)")
 def robust(ctx):
+    """Robust two-step shaper: Levenberg-Marquardt on the sample-mean cost over cable
+    offsets {-1, 0, +1} m x kbar {0.8, 1.2} m (6 vmapped four-bar simulations), vs DS, ZVD
+    and NDP, each designed for the nominal 20 m CG depth. Residual vs cable-length error,
+    and the industrial acceptance test (|sway| <= 50 mm from 5 s after the stop on)."""
     p = _full()
     lim = sh.TrolleyLimits.of(p)
     plan = _hoist_plan(p, [20.0, 20.0])
     samples = robust_samples(p, [-1.0, 0.0, 1.0], [0.8, 1.2])
-    res = optimize_shaper(p, 50.0, _padded(plan), lim, start=0.0, samples=samples,
-                          steps=_steps(ctx, 25), time_weight=0.01, progress=ctx.progress)
+    res = optimize_shaper(p, 50.0, plan, lim, start=0.0, samples=samples,
+                          steps=_steps(ctx, 30, 6), time_weight=0.01, progress=ctx.progress)
     robust_prof = res["profile"]
     ds = sh.DoubleStep().command(p, 50.0, plan, lim)
     zvd = sh.Convolved(sh.ZVD()).command(p, 50.0, plan, lim)
     ndp = sh.SingleStep("NDP").command(p, 50.0, plan, sh.TrolleyLimits(0.5, 3.0, 8.0))
     dls = np.linspace(-1.5, 1.5, 7) if not ctx.quick else np.array([-1.0, 0.0, 1.0])
-    curves = {}
-    rows = []
+    curves, c5 = {}, {}
+    rows = [compare("robust/robust/lm_steps", "Levenberg-Marquardt iterations",
+                    res["num_steps"]),
+            compare("robust/robust/sample_rms_mean_m", "mean RMS residual over the 6 design "
+                    "samples (DS start: see note)", float(np.mean(res["residual_rms"])),
+                    unit="m", note=f"initial {float(np.mean(res['initial_residual_rms'])):.4g} m")]
     for name, prof in (("robust", robust_prof), ("DS", ds.trolley), ("ZVD", zvd.trolley),
                        ("NDP", ndp.trolley)):
         te = float(prof.switch_times[-1])
-        out = []
+        out, out5 = [], []
         for dl in dls:
             pl = eqx.tree_at(lambda h: h.profile.initial_position, plan,
                              plan.profile.initial_position + dl)
             ts, x, _ = _run(p, prof, pl, te + 20.0)
             m = _metrics(ts, x, 0, 0, te)
             out.append(m["residual"])
+            out5.append(m["within5"])
             if abs(dl) in (0.0, 1.0):
                 rows.append(compare(f"robust/{name}/dL={dl:+g}/residual_m",
                                     f"{name}: residual with cable error {dl:+g} m",
                                     m["residual"], unit="m"))
+                rows.append(compare(f"robust/{name}/dL={dl:+g}/sway_5s_after_stop_m",
+                                    f"{name}: max sway from 5 s after the stop, cable error "
+                                    f"{dl:+g} m (target 50 mm)", m["within5"], unit="m",
+                                    note=f"meets +-50 mm: {m['within5'] <= _INDUSTRIAL}"))
             if dl == 0.0:
                 rows += [compare(f"robust/{name}/total_time", f"{name}: transfer time", te,
                                  unit="s"),
                          compare(f"robust/{name}/sway_5s_after_stop_m",
                                  f"{name}: max sway from 5 s after the stop (target 50 mm)",
                                  m["within5"], unit="m",
-                                 note=f"meets +-50 mm: {m['within5'] <= 0.05}")]
-        curves[name] = out
-        ctx.progress(f"{name}: {te:.2f} s, residual vs dL {np.round(1e3 * np.array(out), 1)}")
+                                 note=f"meets +-50 mm: {m['within5'] <= _INDUSTRIAL}")]
+        ok = [d for d, s in zip(dls, out5) if s <= _INDUSTRIAL]
+        rows.append(compare(f"robust/{name}/industrial_pass_fraction",
+                            "fraction of the cable errors in [-1.5, 1.5] m meeting +-50 mm "
+                            "within 5 s of the stop", len(ok) / len(dls),
+                            note="passes at dL = " + ", ".join(f"{d:+g}" for d in ok)))
+        curves[name], c5[name] = out, out5
+        ctx.progress(f"{name}: {te:.2f} s, residual vs dL {np.round(1e3 * np.array(out), 1)}"
+                     f" mm; 5 s after stop {np.round(1e3 * np.array(out5), 1)} mm")
     plt = figure_style()
-    fig, ax = plt.subplots(figsize=(7, 4))
-    for name, out in curves.items():
-        ax.plot(dls, 1e3 * np.array(out), "o-", label=name)
-    ax.axhline(50, ls=":", c="k", label="industrial +-50 mm")
-    ax.set_xlabel("cable length error [m]")
-    ax.set_ylabel("residual sway [mm]")
-    ax.set_title("CG depth 20 m, S = 50 m (robust: L +-1 m, kbar 0.8/1.2 m)", fontsize=9)
-    ax.legend()
+    fig, ax = plt.subplots(1, 2, figsize=(11, 4))
+    for name in curves:
+        ax[0].semilogy(dls, 1e3 * np.array(curves[name]), "o-", label=name)
+        ax[1].semilogy(dls, 1e3 * np.array(c5[name]), "o-", label=name)
+    for a_ in ax:
+        a_.axhline(50, ls=":", c="k", label="industrial +-50 mm")
+        a_.set_xlabel("cable length error [m]")
+        a_.legend(fontsize=8)
+    ax[0].set_ylabel("max residual sway after the stop [mm]")
+    ax[1].set_ylabel("max sway from 5 s after the stop [mm]")
+    fig.suptitle("CG depth 20 m, S = 50 m (robust: L +-1 m, kbar 0.8/1.2 m)", fontsize=9)
     ctx.savefig(fig, "robust-sensitivity.png")
     return rows

@@ -1,6 +1,7 @@
 """Tests of the crane input shapers (issue 7): jaxshape.crane.shapers."""
 
 import diffrax
+import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -59,8 +60,9 @@ def test_ds_fixed_length_closed_form(params, ds_fixed):
 def test_ds_hoisting_satisfies_printed_constraints(params, ds_hoist):
     z = ds_hoist.switching_times
     T = z[4]
-    for zs, s in ((z[:4], 2.0), (z[5:], T)):
-        r = sh.double_step_constraints(zs, params, ds_hoist.hoist, s, 0.5, 3.0)
+    check = eqx.filter_jit(sh.double_step_constraints)  # eager: ~20 s of op dispatch
+    for zs, s in ((z[:4], jnp.asarray(2.0)), (z[5:], T)):
+        r = check(zs, params, ds_hoist.hoist, s, jnp.asarray(0.5), jnp.asarray(3.0))
         assert np.max(np.abs(np.asarray(r))) < 1e-10
     # the distance and the final velocity are exact
     te = ds_hoist.end_time
@@ -71,28 +73,38 @@ def test_ds_hoisting_satisfies_printed_constraints(params, ds_hoist):
     assert float(z[0]) < 3.0 - 0.3
 
 
-def _linear_3_21(params, hoist, trolley, t0, t1):
+def _linear_field(t, y, args):
     """(3.21) with the corrected forcing (L - alpha R) fddot / D (seed erratum), l = k3(L)."""
+    params, hoist, trolley = args
     a = (params.trolley_spacing - params.spreader_spacing) / params.spreader_spacing
     R = params.cg_offset
+    L, Ld, Ldd = hoist.kinematics(t)
+    l, ld, _ = sh._hanging(params, L, Ld, Ldd)
+    D = sh._denominator(params, l)
+    w = sh.linear_frequency(params, L, Ld, Ldd)
+    mu = sh.hoist_damping(params, L, Ld)
+    acc = trolley.acceleration(t)
+    return jnp.stack([y[1], -2 * mu * y[1] - w**2 * y[0] - (l - a * R) * acc / D])
 
-    def f(t, y, args):
-        L, Ld, Ldd = hoist.kinematics(t)
-        l, ld, _ = sh._hanging(params, L, Ld, Ldd)
-        D = sh._denominator(params, l)
-        w = sh.linear_frequency(params, L, Ld, Ldd)
-        mu = sh.hoist_damping(params, L, Ld)
-        acc = trolley.acceleration(t)
-        return jnp.stack([y[1], -2 * mu * y[1] - w**2 * y[0] - (l - a * R) * acc / D])
 
+@eqx.filter_jit
+def _linear_solve(params, hoist, trolley, t0, t1):
     ts = jnp.linspace(t0, t1, 400)
     bps = jnp.concatenate([trolley.breakpoints, hoist.breakpoints])
     ctrl = diffrax.ClipStepSizeController(diffrax.PIDController(rtol=1e-10, atol=1e-12),
                                           jump_ts=bps)
-    sol = diffrax.diffeqsolve(diffrax.ODETerm(f), diffrax.Dopri8(), t0, t1, 0.01,
-                              jnp.zeros(2), saveat=diffrax.SaveAt(ts=ts),
-                              stepsize_controller=ctrl, max_steps=20000)
-    return np.asarray(ts), np.asarray(sol.ys)
+    sol = diffrax.diffeqsolve(diffrax.ODETerm(_linear_field), diffrax.Dopri8(), t0, t1, 0.01,
+                              jnp.zeros(2), args=(params, hoist, trolley),
+                              saveat=diffrax.SaveAt(ts=ts), stepsize_controller=ctrl,
+                              max_steps=20000)
+    return ts, sol.ys
+
+
+def _linear_3_21(params, hoist, trolley, t0, t1):
+    # one compilation for every call: arrays only (floats would be static under filter_jit)
+    p = jax.tree_util.tree_map(lambda x: jnp.asarray(x, float), params)
+    ts, ys = _linear_solve(p, hoist, trolley, jnp.asarray(t0, float), jnp.asarray(t1, float))
+    return np.asarray(ts), np.asarray(ys)
 
 
 def test_ds_linear_model_zero_residual(params, ds_fixed, ds_hoist):
@@ -117,10 +129,57 @@ def test_ds_gradient_matches_finite_difference(params, limits):
         p = CraneParams.full_scale(radius_of_gyration=kbar)
         return sh.DoubleStep().command(p, 50.0, plan, limits, start=2.0).switching_times[0]
 
-    g = jax.grad(ta1)(jnp.asarray(1.0))
+    # forward mode through the implicit derivative of the Newton solve (cheaper to compile
+    # than reverse mode; the same derivative)
+    g = jax.jacfwd(ta1)(jnp.asarray(1.0))
     fd = central_difference(lambda k: float(ta1(jnp.asarray(k))), 1.0, 1e-4)
     assert abs(float(g)) > 1e-3
     assert_rel(float(g), fd, 1e-5, "d t_a1 / d kbar")
+
+
+def test_ds_variants_share_one_solve(params, limits, ds_hoist):
+    # printed_signs / wkb_amplitude / frequency are traced flags of one compiled DS solve;
+    # values from the per-variant compilations of the previous session (report issue 7):
+    # t_a1 = 3.97732 with the printed exponent signs, 2.72038 with the WKB amplitude factor.
+    plan = ds_hoist.hoist
+    z_ps = sh.DoubleStep(printed_signs=True).command(params, 50.0, plan, limits, start=2.0)
+    z_wkb = sh.DoubleStep(wkb_amplitude=True).command(params, 50.0, plan, limits, start=2.0)
+    assert_rel(float(z_ps.switching_times[0]), 3.9773199055, 1e-8, "printed signs t_a1")
+    assert_rel(float(z_wkb.switching_times[0]), 2.7203782458, 1e-8, "WKB t_a1")
+    # the nonlinear variant differs from the linear one by the O(xi^2) frequency factors
+    z_nl = sh.DoubleStep(frequency="nonlinear").command(params, 50.0, plan, limits, start=2.0)
+    d = abs(float(z_nl.switching_times[1] - ds_hoist.switching_times[1]))
+    assert 1e-5 < d < 0.05
+
+
+def test_two_step_design_levels(limits):
+    # With free levels the profile still covers S, reaches v_max, ends at rest, stays in
+    # |a| <= a_max; levels None is the same profile as levels = 1.
+    from jaxshape.crane.design import TwoStepDesign
+    u = jnp.array([2.5, 1.4, 2.4, 1.3])
+    p1 = TwoStepDesign(u).profile(50.0, limits, 2.0)
+    p2 = TwoStepDesign(u).with_levels(1.0).profile(50.0, limits, 2.0)
+    np.testing.assert_allclose(np.asarray(p1.switch_times), np.asarray(p2.switch_times),
+                               rtol=1e-15)
+    d = TwoStepDesign(u, jnp.array([0.6, 0.9, 0.8, 0.45]))
+    prof = d.profile(50.0, limits, 2.0)
+    t = np.asarray(prof.switch_times)
+    assert np.all(np.diff(t) >= 0)
+    assert abs(float(prof.position(t[-1] + 1.0)) - 50.0) < 1e-9
+    assert abs(float(prof.velocity(t[-1]))) < 1e-12
+    assert abs(float(prof.velocity(0.5 * (t[3] + t[4]))) - 3.0) < 1e-12
+    assert np.max(np.abs(np.asarray(prof.levels))) <= 0.5 * (1 + 1e-15)
+    np.testing.assert_allclose(np.asarray(prof.levels)[[0, 2, 4, 6]],
+                               0.5 * np.array([0.6, 0.9, -0.8, -0.45]), rtol=1e-15)
+    # drive-limit enforcement is by projection in Adam only: LM refuses free levels
+    from jaxshape.crane.design import optimize_shaper
+    from jaxshape.crane.params import CraneParams
+    p = CraneParams.full_scale()
+    with pytest.raises(ValueError, match="levels=True needs method='adam'"):
+        optimize_shaper(p, 50.0, _plan(p, 20.0, 20.0), limits, levels=True,
+                        method="levenberg-marquardt")
+    with pytest.raises(ValueError, match="method"):
+        optimize_shaper(p, 50.0, _plan(p, 20.0, 20.0), limits, method="sgd")
 
 
 def test_ds_distance_too_short(params, limits):
@@ -172,7 +231,7 @@ def test_single_step_variants(params):
 
 def test_coefficients_match_printed_closed_forms(params):
     # omega_o and c4 printed with (2.15) are right for k1 = 1 (seed errata)
-    w0, c1, c2, c3, c4 = (float(x) for x in sh._coefficients_autodiff(params, 17.5))
+    w0, c1, c2, c3, c4 = (float(x) for x in sh._coefficients(params, 17.5))  # jitted
     d, w, R, kb, L = 2.825, 1.4125, 2.5, 1.0, 17.5
     k1, k3 = (d - w) / w, np.sqrt(L * L - 0.25 * (d - w) ** 2)
     G0 = kb**2 * k1**2 + (k3 - k1 * R) ** 2
@@ -213,9 +272,15 @@ def test_insensitivity_bands():
     assert widths["ZV"] < widths["MZV"] < widths["ZVD"] < widths["ZVDD"]
 
 
+def _oscillator(t, y, args):
+    w, trolley = args
+    return jnp.stack([y[1], -w**2 * y[0] - trolley.acceleration(t)])
+
+
 def test_convolved_command_matches_linear_oscillator():
     # A ZVD-shaped rigid-body move on a linear oscillator x'' + w^2 x = -u(t) (diffrax) leaves
     # the residual predicted by residual_vibration when w is off-design.
+    from jaxshape.crane.profiles import PiecewiseConstantAcceleration
     params = CraneParams.full_scale()
     lim = sh.TrolleyLimits(0.5, 3.0)
     w_design, w_true = 0.8, 0.92
@@ -223,21 +288,24 @@ def test_convolved_command_matches_linear_oscillator():
     shaped = sh.Convolved(sh.ZVD(), omega=w_design).command(params, 50.0, plan, lim)
     te = float(shaped.end_time)
     assert abs(float(shaped.trolley.position(te)) - 50.0) < 1e-9
+    bt, bj = sh.rigid_body_command(50.0, lim)
+    k = shaped.trolley.switch_times.shape[0]
+    # the unshaped move padded with zero-jump switches to the shaped one's size: one
+    # compiled diffrax solve serves both
+    base = PiecewiseConstantAcceleration(
+        jnp.concatenate([bt, jnp.full((k - 4,), bt[-1])]),
+        jnp.concatenate([jnp.cumsum(bj), jnp.zeros((k - 4,))]))
 
+    @jax.jit
     def run(trolley):
-        def f(t, y, args):
-            return jnp.stack([y[1], -w_true**2 * y[0] - trolley.acceleration(t)])
-
         ctrl = diffrax.ClipStepSizeController(diffrax.PIDController(rtol=1e-10, atol=1e-12),
                                               jump_ts=trolley.breakpoints)
-        sol = diffrax.diffeqsolve(diffrax.ODETerm(f), diffrax.Dopri8(), 0.0, te, 0.01,
-                                  jnp.zeros(2), stepsize_controller=ctrl, max_steps=20000)
+        sol = diffrax.diffeqsolve(diffrax.ODETerm(_oscillator), diffrax.Dopri8(), 0.0, te,
+                                  0.01, jnp.zeros(2), args=(w_true, trolley),
+                                  stepsize_controller=ctrl, max_steps=20000)
         y = sol.ys[-1]
-        return float(jnp.hypot(y[0], y[1] / w_true))
+        return jnp.hypot(y[0], y[1] / w_true)
 
-    bt, bj = sh.rigid_body_command(50.0, lim)
-    from jaxshape.crane.profiles import PiecewiseConstantAcceleration
-    base = PiecewiseConstantAcceleration(bt, jnp.cumsum(bj))
-    ratio = run(shaped.trolley) / run(base)
+    ratio = float(run(shaped.trolley)) / float(run(base))
     assert_rel(ratio, float(sh.residual_vibration(sh.ZVD(), w_design, w_true)), 1e-6,
                "shaped / unshaped residual")
