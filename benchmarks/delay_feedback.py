@@ -263,21 +263,27 @@ def main(quick: bool = False) -> dict:
     ch = stability_chart(NU, K, g)
     ch.sigma.block_until_ready()
     compile_chart = time.perf_counter() - t0
-    t0 = time.perf_counter()
-    ch = stability_chart(NU, K + 1e-13, g)
-    ch.sigma.block_until_ready()
-    ours_chart = time.perf_counter() - t0
+    ours_chart = math.inf
+    for r in range(2):  # best of 2 for both sides
+        t0 = time.perf_counter()
+        ch = stability_chart(NU, K + 1e-13 * (r + 1), g)
+        ch.sigma.block_until_ready()
+        ours_chart = min(ours_chart, time.perf_counter() - t0)
     rng = np.random.default_rng(0)
     m = 100 if quick else 400
     idx = rng.integers(0, n * n, size=m)
-    t0 = time.perf_counter()
-    diffs = []
-    for k in idx:
-        ig, ik = divmod(int(k), n)
-        guesses = np.asarray(_guesses(jnp.asarray(K[ik]), jnp.asarray(g[ig]), NU, 12))
-        s = _scipy_point(K[ik], g[ig], NU, guesses)
-        diffs.append(abs(s - float(ch.sigma[ig, ik])))
-    scipy_chart = (time.perf_counter() - t0) / m * n * n
+    sigma_np = np.asarray(ch.sigma)
+    guess = [np.asarray(_guesses(jnp.asarray(K[int(k) % n]), jnp.asarray(g[int(k) // n]), NU,
+                                 12)) for k in idx]  # the starting guesses, not timed
+    scipy_chart = math.inf
+    for r in range(2):
+        t0 = time.perf_counter()
+        diffs = []
+        for k, gs in zip(idx, guess):
+            ig, ik = divmod(int(k), n)
+            s = _scipy_point(K[ik], g[ig], NU, gs)
+            diffs.append(abs(s - sigma_np[ig, ik]))
+        scipy_chart = min(scipy_chart, (time.perf_counter() - t0) / m * n * n)
     print(f"{n}x{n} chart: jaxshape {ours_chart:.2f} s (compile {compile_chart:.1f} s) vs "
           f"scipy root loop {scipy_chart:.1f} s (scaled from {m} points); "
           f"median |sigma difference| {np.median(diffs):.1e}, "

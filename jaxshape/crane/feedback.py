@@ -85,8 +85,12 @@ def _guesses(K, gamma, nu, n_chain):
 
 def _newton_all(z, K, gamma, nu, iters):
     def body(_, z):
-        d = characteristic(z, K, gamma, nu)
-        dd = _dD_dz(z, K, gamma, nu)
+        # D and D' of (C) sharing one complex exponential (the chart's cost is this loop)
+        q = z * z + 2.0 * nu * z
+        dq = 2.0 * z + 2.0 * nu
+        ke = K * jnp.exp(-TWO_PI * gamma * z)
+        d = q + 1.0 + ke * q
+        dd = dq + ke * (dq - TWO_PI * gamma * q)
         step = d / dd
         # damp huge steps (Newton far from a root of an exponential polynomial)
         mag = jnp.abs(step)
@@ -161,7 +165,10 @@ class StabilityChart(eqx.Module):
 def _chart_core(nu, K_grid, gamma_grid, chunk, n_chain, mesh=None):
     G, KK = jnp.meshgrid(gamma_grid, K_grid, indexing="ij")
     batch = (KK.ravel(), G.ravel())
-    z = sweep(lambda kg: _rightmost(kg[0], kg[1], nu, n_chain, 60), batch, chunk=chunk,
+    # 30 Newton iterations instead of 60, half the cost: sigma identical to 60 iterations
+    # within 7.5e-16 on the 500 x 500 benchmark chart (first pocket) and within 4.3e-10 on
+    # Fig. 3.6's 301 x 301 chart (abs(K) < 1, gamma < 2; no stability verdict changes)
+    z = sweep(lambda kg: _rightmost(kg[0], kg[1], nu, n_chain, 30), batch, chunk=chunk,
               mesh=mesh)
     return z.real.reshape(G.shape), z.imag.reshape(G.shape)
 
