@@ -1,26 +1,36 @@
 """Benchmark: simulating the four-bar DAE crane model (issue 6).
 
 1. Single: a 50 m bang-coast-bang transfer (0.5 m/s^2, 3 m/s, L = 17.5 m, 30 s) on the full
-   DAE `FourBar` (acceleration-level saddle-point solve per evaluation, Baumgarte terms).
-   jaxshape: `crane.simulate` (diffrax Dopri8, adaptive, piecewise between switching times),
-   under `jax.jit`, after compile (the un-jitted call, with its Python-side argument
-   handling, is reported beside it). Baseline: scipy `solve_ivp(method="DOP853")` at the same rtol = atol on
-   the same equations (the very `FourBar.rhs`, jitted, called from scipy), also integrated
-   piecewise between the switching times (scipy's best case).
+   DAE `FourBar()` (default: acceleration-level saddle-point solve per evaluation by
+   block elimination with the diagonal mass matrix and a `lineax` solve of the 2x2 Schur
+   complement; Baumgarte terms). jaxshape: `crane.simulate` (diffrax Dopri8, adaptive,
+   piecewise between switching times), under `jax.jit`, after compile (the un-jitted call,
+   with its Python-side argument handling, is reported beside it). Baseline: scipy
+   `solve_ivp(method="DOP853")` at the same rtol = atol on the same equations (the very
+   `FourBar().rhs`, jitted, called from scipy), also integrated piecewise between the
+   switching times (scipy's best case), same time span.
 2. Batch: 256 cable lengths 15-35 m by one vmapped `simulate` vs the scipy loop (timed on a
-   subsample of the loop, scaled per solve). Reported for the default lineax LU saddle-point
-   solve and for ``FourBar(saddle_point="schur")`` (same equations, 2x2 Schur complement by
-   hand: no LAPACK call per evaluation). The JSON line reports the lineax default.
-3. Gradient: value-and-gradient of the final sway with respect to the first switching time
-   (`jax.value_and_grad`, reverse mode through diffrax's checkpointed adjoint) over the
-   forward cost; forward-mode (`diffrax.ForwardMode` + `jax.jacfwd`) is reported beside it.
+   subsample of the loop, scaled per solve). diffrax under vmap steps all lanes together
+   until the slowest is done: the lanes' step counts are reported (max / mean = the
+   wasted fraction). `FourBar(saddle_point="lu")` (the whole 5x5 system by lineax LU, the
+   former default) is reported beside it, single and batched.
+3. Gradient: `jax.value_and_grad` of the final sway with respect to the first switching
+   time over the forward cost. The reported (target) number is the library's DEFAULT path
+   for `jax.grad` of a `simulate` output: with few perturbed inputs (here the 4 switching
+   times of the profile, at most `FORWARD_SENSITIVITY_MAX_INPUTS`) the VJP is assembled
+   from forward sensitivities (`diffrax.ForwardMode`, tangents vmapped, primal once).
+   Beside it: diffrax's checkpointed reverse mode forced explicitly
+   (``adjoint=RecursiveCheckpointAdjoint(checkpoints=max_steps)``, which the default falls
+   back to for many perturbed inputs) and `jax.jacfwd` with ``adjoint=ForwardMode()``.
 
 Targets: >= 10x single, >= 100x batched, gradient <= 4x forward. Timings are minima of
-repeated runs (shared machine); compile time is reported separately.
+repeated runs (shared machine; forward and gradient timed interleaved); compile time is
+reported separately.
 """
 
 import argparse
 import json
+import logging
 import os
 import time
 
@@ -36,11 +46,13 @@ import numpy as np  # noqa: E402
 import scipy.integrate  # noqa: E402
 
 from jaxshape.crane import CraneParams, FourBar, PiecewiseConstantAcceleration, simulate  # noqa: E402,E501
+from jaxshape.crane.simulate import FORWARD_SENSITIVITY_MAX_INPUTS  # noqa: E402
 
 P = CraneParams.full_scale()
 MODEL = FourBar()
-SCHUR = FourBar(saddle_point="schur")  # same equations, 2x2 Schur complement by hand
+LU = FourBar(saddle_point="lu")  # same equations, the whole 5x5 system by lineax LU
 TOL = 1e-8
+MAX_STEPS = 4096
 T_END = 30.0
 SWITCH = (0.0, 6.0, 16.0 + 2.0 / 3.0, 22.0 + 2.0 / 3.0)
 LEVELS = (0.5, 0.0, -0.5, 0.0)
@@ -51,10 +63,13 @@ def _trolley(t1=SWITCH[1]):
     return PiecewiseConstantAcceleration(ts, jnp.asarray(LEVELS))
 
 
+def _jax_solve(L, t1=SWITCH[1], adjoint=None, model=MODEL):
+    return simulate(model, P, _trolley(t1), L, (0.0, T_END), rtol=TOL, atol=TOL,
+                    check_limits=False, adjoint=adjoint, max_steps=MAX_STEPS)
+
+
 def _jax_final(L, t1=SWITCH[1], adjoint=None, model=MODEL):
-    sol = simulate(model, P, _trolley(t1), L, (0.0, T_END), rtol=TOL, atol=TOL,
-                   check_limits=False, adjoint=adjoint, max_steps=4096)
-    return sol.ys[-1]
+    return _jax_solve(L, t1, adjoint, model).ys[-1]
 
 
 def _best_time(fn, repeat):
@@ -85,10 +100,26 @@ def _scipy_final(L):
     return y, nfev
 
 
+def _interleaved(fns, repeat):
+    """Minimum time of each fn, timed round-robin (load changes hit all alike)."""
+    for f in fns:
+        jax.block_until_ready(f())
+    out = [[] for _ in fns]
+    for _ in range(repeat):
+        for i, f in enumerate(fns):
+            t0 = time.perf_counter()
+            jax.block_until_ready(f())
+            out[i].append(time.perf_counter() - t0)
+    return [float(np.min(o)) for o in out]
+
+
 def main(quick: bool = False) -> dict:
+    # jitcdde (delay_feedback benchmark, same `jaxshape bench` process) lowers the root
+    # logging level to DEBUG; keep JAX's compile logs quiet here.
+    logging.getLogger("jax").setLevel(logging.WARNING)
     n_batch = 64 if quick else 256
     n_loop = 4 if quick else 16
-    repeat = 3 if quick else 5
+    repeat = 3 if quick else 7
     L0 = 17.5
 
     # ---- single
@@ -96,12 +127,14 @@ def main(quick: bool = False) -> dict:
     t0 = time.perf_counter()
     y_jax = jax.block_until_ready(single(L0))
     compile_single = time.perf_counter() - t0
-    jax_single = _best_time(lambda: single(L0), repeat)
+    steps_single = int(_jax_solve(L0).num_steps)
     # the same through the un-jitted Python entry point (profile checks skipped, argument
     # conversion and dispatch included)
     jax.block_until_ready(_jax_final(L0))
-    jax_single_python = _best_time(lambda: _jax_final(L0), repeat)
+    single_lu = jax.jit(lambda L: _jax_final(L, model=LU))
     y_sp, nfev = _scipy_final(L0)  # also warms the jitted rhs
+    jax_single, jax_single_python, jax_single_lu = _interleaved(
+        [lambda: single(L0), lambda: _jax_final(L0), lambda: single_lu(L0)], repeat)
     scipy_single = _best_time(lambda: _scipy_final(L0)[0], repeat)
     err = float(np.max(np.abs(np.asarray(y_jax) - y_sp)))
 
@@ -111,13 +144,10 @@ def main(quick: bool = False) -> dict:
     t0 = time.perf_counter()
     jax.block_until_ready(batched(Ls))
     compile_batch = time.perf_counter() - t0
-    jax_batch = _best_time(lambda: batched(Ls), max(2, repeat // 2))
-    batched_schur = jax.jit(jax.vmap(lambda L: _jax_final(L, model=SCHUR)))
-    jax.block_until_ready(batched_schur(Ls))
-    jax_batch_schur = _best_time(lambda: batched_schur(Ls), max(2, repeat // 2))
-    single_schur = jax.jit(lambda L: _jax_final(L, model=SCHUR))
-    jax.block_until_ready(single_schur(L0))
-    jax_single_schur = _best_time(lambda: single_schur(L0), repeat)
+    lane_steps = np.asarray(jax.jit(jax.vmap(lambda L: _jax_solve(L).num_steps))(Ls))
+    batched_lu = jax.jit(jax.vmap(lambda L: _jax_final(L, model=LU)))
+    jax_batch, jax_batch_lu = _interleaved([lambda: batched(Ls), lambda: batched_lu(Ls)],
+                                           max(2, repeat // 2))
     idx = np.linspace(0, n_batch - 1, n_loop).astype(int)
     t0 = time.perf_counter()
     for i in idx:
@@ -127,57 +157,83 @@ def main(quick: bool = False) -> dict:
     # ---- gradient
     fwd = jax.jit(lambda t1: _jax_final(L0, t1)[0])
     vg = jax.jit(jax.value_and_grad(lambda t1: _jax_final(L0, t1)[0]))
+    rev = diffrax.RecursiveCheckpointAdjoint(checkpoints=MAX_STEPS)
+    vg_rev = jax.jit(jax.value_and_grad(lambda t1: _jax_final(L0, t1, rev)[0]))
     jf = jax.jit(jax.jacfwd(lambda t1: _jax_final(L0, t1, diffrax.ForwardMode())[0]))
     t0 = time.perf_counter()
-    jax.block_until_ready((fwd(6.0), vg(6.0), jf(6.0)))
+    jax.block_until_ready((fwd(6.0), vg(6.0)))
     compile_grad = time.perf_counter() - t0
-    t_fwd = _best_time(lambda: fwd(6.0), repeat)
-    t_vg = _best_time(lambda: vg(6.0), repeat)
-    t_jf = _best_time(lambda: jf(6.0), repeat)
+    jax.block_until_ready((vg_rev(6.0), jf(6.0)))
+    t_fwd, t_vg, t_rev, t_jf = _interleaved(
+        [lambda: fwd(6.0), lambda: vg(6.0), lambda: vg_rev(6.0), lambda: jf(6.0)], repeat)
+    g_default, g_rev, g_jf = float(vg(6.0)[1]), float(vg_rev(6.0)[1]), float(jf(6.0))
+    h = 1e-4
+    g_fd = float((fwd(6.0 + h) - fwd(6.0 - h)) / (2 * h))
 
+    sp_single, sp_batch, ratio = scipy_single / jax_single, scipy_batch / jax_batch, t_vg / t_fwd
+    cases = [
+        dict(case="single", jaxshape_s=jax_single, baseline_s=scipy_single, speedup=sp_single,
+             target=10.0, compile_s=compile_single),
+        dict(case="batched", jaxshape_s=jax_batch, baseline_s=scipy_batch, speedup=sp_batch,
+             target=100.0, compile_s=compile_batch),
+        dict(case="gradient", jaxshape_s=t_vg, baseline_s=t_fwd, speedup=ratio, target=4.0,
+             lower_is_better=True, compile_s=compile_grad),
+        dict(case="single-lu (info)", jaxshape_s=jax_single_lu, baseline_s=scipy_single,
+             speedup=scipy_single / jax_single_lu, target=None),
+        dict(case="batched-lu (info)", jaxshape_s=jax_batch_lu, baseline_s=scipy_batch,
+             speedup=scipy_batch / jax_batch_lu, target=None),
+        dict(case="gradient-reverse (info)", jaxshape_s=t_rev, baseline_s=t_fwd,
+             speedup=t_rev / t_fwd, target=None, lower_is_better=True),
+        dict(case="gradient-jacfwd (info)", jaxshape_s=t_jf, baseline_s=t_fwd,
+             speedup=t_jf / t_fwd, target=None, lower_is_better=True),
+    ]
     res = dict(
         single=dict(jaxshape_s=jax_single, jaxshape_unjitted_call_s=jax_single_python,
-                    scipy_s=scipy_single,
-                    speedup=scipy_single / jax_single, scipy_nfev=nfev,
-                    max_state_difference=err),
+                    scipy_s=scipy_single, speedup=sp_single, scipy_nfev=nfev,
+                    jaxshape_steps=steps_single, max_state_difference=err,
+                    lu_s=jax_single_lu, speedup_lu=scipy_single / jax_single_lu),
         batch=dict(n=n_batch, jaxshape_s=jax_batch, scipy_s=scipy_batch,
-                   scipy_timed_solves=n_loop, speedup=scipy_batch / jax_batch,
-                   jaxshape_schur_s=jax_batch_schur,
-                   speedup_schur=scipy_batch / jax_batch_schur),
-        single_schur=dict(jaxshape_s=jax_single_schur,
-                          speedup=scipy_single / jax_single_schur),
-        gradient=dict(forward_s=t_fwd, value_and_grad_s=t_vg, ratio=t_vg / t_fwd,
-                      jacfwd_forward_mode_s=t_jf, jacfwd_ratio=t_jf / t_fwd),
+                   scipy_timed_solves=n_loop, speedup=sp_batch,
+                   lane_steps_min=int(lane_steps.min()), lane_steps_max=int(lane_steps.max()),
+                   lane_steps_mean=float(lane_steps.mean()),
+                   lu_s=jax_batch_lu, speedup_lu=scipy_batch / jax_batch_lu),
+        gradient=dict(forward_s=t_fwd, value_and_grad_default_s=t_vg, ratio=ratio,
+                      default_path=(f"forward sensitivities (<= {FORWARD_SENSITIVITY_MAX_INPUTS}"
+                                    " perturbed inputs; here 4)"),
+                      value_and_grad_reverse_s=t_rev, reverse_ratio=t_rev / t_fwd,
+                      jacfwd_forward_mode_s=t_jf, jacfwd_ratio=t_jf / t_fwd,
+                      grad_default=g_default, grad_reverse=g_rev, grad_jacfwd=g_jf,
+                      grad_central_fd=g_fd),
         compile_s=dict(single=compile_single, batch=compile_batch, gradient=compile_grad),
     )
     print(f"single 50 m transfer (FourBar DAE, rtol=atol={TOL:g}): jaxshape "
-          f"{jax_single * 1e3:.2f} ms, scipy DOP853 {scipy_single * 1e3:.1f} ms "
-          f"({nfev} rhs evals) -> {res['single']['speedup']:.1f}x; |state diff| {err:.1e}; "
-          f"un-jitted simulate() call {jax_single_python * 1e3:.2f} ms "
+          f"{jax_single * 1e3:.2f} ms ({steps_single} steps), scipy DOP853 "
+          f"{scipy_single * 1e3:.1f} ms ({nfev} rhs evals) -> {sp_single:.1f}x; |state diff| "
+          f"{err:.1e}; un-jitted simulate() call {jax_single_python * 1e3:.2f} ms "
           f"({scipy_single / jax_single_python:.1f}x)")
     print(f"batch of {n_batch} cable lengths: jaxshape {jax_batch * 1e3:.1f} ms, scipy loop "
-          f"{scipy_batch:.2f} s (from {n_loop} timed solves) -> {res['batch']['speedup']:.0f}x")
-    print(f"FourBar(saddle_point='schur') (same equations, hand 2x2 Schur solve): single "
-          f"{jax_single_schur * 1e3:.2f} ms ({scipy_single / jax_single_schur:.1f}x), batch "
-          f"{jax_batch_schur * 1e3:.1f} ms ({scipy_batch / jax_batch_schur:.0f}x)")
-    print(f"gradient wrt switching time: forward {t_fwd * 1e3:.2f} ms, value_and_grad "
-          f"{t_vg * 1e3:.2f} ms ({t_vg / t_fwd:.2f}x), jacfwd ForwardMode {t_jf * 1e3:.2f} ms "
-          f"({t_jf / t_fwd:.2f}x)")
+          f"{scipy_batch:.2f} s (from {n_loop} timed solves) -> {sp_batch:.0f}x; lane steps "
+          f"{lane_steps.min()}-{lane_steps.max()} (mean {lane_steps.mean():.0f}: "
+          f"{lane_steps.max() / lane_steps.mean():.2f}x the mean work)")
+    print(f"FourBar(saddle_point='lu') (same equations, 5x5 lineax LU): single "
+          f"{jax_single_lu * 1e3:.2f} ms ({scipy_single / jax_single_lu:.1f}x), batch "
+          f"{jax_batch_lu * 1e3:.1f} ms ({scipy_batch / jax_batch_lu:.0f}x)")
+    print(f"gradient wrt switching time: forward {t_fwd * 1e3:.2f} ms; value_and_grad "
+          f"(default path: forward sensitivities) {t_vg * 1e3:.2f} ms ({ratio:.2f}x); "
+          f"checkpointed reverse mode {t_rev * 1e3:.2f} ms ({t_rev / t_fwd:.2f}x); jacfwd "
+          f"ForwardMode {t_jf * 1e3:.2f} ms ({t_jf / t_fwd:.2f}x); dsway/dt1 default "
+          f"{g_default:.10f}, reverse {g_rev:.10f}, jacfwd {g_jf:.10f}, central FD {g_fd:.10f}")
     print(f"compile: single {compile_single:.1f} s, batch {compile_batch:.1f} s, "
-          f"gradient (fwd+vg+jacfwd) {compile_grad:.1f} s")
+          f"gradient (fwd+value_and_grad) {compile_grad:.1f} s")
     res["summary"] = {
         "benchmark": "crane_sim",
         "jaxshape_s": jax_single,
         "baseline_s": scipy_single,
-        "speedup": scipy_single / jax_single,
+        "speedup": sp_single,
         "compile_s": compile_single,
-        "target": ">= 10x single, >= 100x batched (256), gradient <= 4x forward",
-        "batched_speedup": scipy_batch / jax_batch,
-        "speedup_schur": scipy_single / jax_single_schur,
-        "batched_speedup_schur": scipy_batch / jax_batch_schur,
-        "gradient_ratio": t_vg / t_fwd,
-        "gradient_ratio_forward_mode": t_jf / t_fwd,
+        "target": 10.0,
     }
+    res["cases"] = cases
     return res
 
 

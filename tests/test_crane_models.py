@@ -7,6 +7,7 @@ profile structure, same number of output times, explicit y0), so the profiles ar
 trolley at rest / a fixed cable).
 """
 
+import importlib
 import math
 
 import diffrax
@@ -202,6 +203,36 @@ def test_gradient_wrt_switching_time_matches_finite_differences():
     assert abs(float(fd) - float(fd2)) < 1e-7  # FD itself is converged to ~1e-7
     assert float(g) == pytest.approx(float(fd), rel=2e-6, abs=1e-8)
     assert abs(float(g)) > 1e-4
+
+
+def _sp_final(t1, adjoint=None):
+    # same solve structure as the `maneuver` fixture: the forward solves share its compile
+    model = SimplePendulum()
+    return run(model, trolley_ss(t1), hoist_30_to_20(), model.initial_state(P, 30.0),
+               adjoint=adjoint).sway[-1]
+
+
+def test_default_gradient_path_forward_sensitivities():
+    """jax.grad through simulate's default adjoint with few perturbed inputs (the 4
+    switching times): VJP from forward sensitivities, vs central FD."""
+    g = jax.grad(_sp_final)(5.9)
+    h = 1e-4
+    fd = (_sp_final(5.9 + h) - _sp_final(5.9 - h)) / (2 * h)
+    assert abs(float(g)) > 1e-3
+    assert float(g) == pytest.approx(float(fd), rel=1e-6)
+
+
+@pytest.mark.slow
+def test_default_gradient_reverse_fallback(monkeypatch):
+    """Above FORWARD_SENSITIVITY_MAX_INPUTS the default is diffrax's checkpointed reverse
+    mode: same gradient as the forward-sensitivity path and as an explicit adjoint."""
+    sim_mod = importlib.import_module("jaxshape.crane.simulate")
+    g_fwd = jax.grad(_sp_final)(5.9)
+    g_rev = jax.grad(lambda t: _sp_final(t, diffrax.RecursiveCheckpointAdjoint(16384)))(5.9)
+    monkeypatch.setattr(sim_mod, "FORWARD_SENSITIVITY_MAX_INPUTS", 0)
+    g_fallback = jax.grad(_sp_final)(5.9)
+    assert float(g_fwd) == pytest.approx(float(g_rev), rel=1e-9)
+    assert float(g_fallback) == pytest.approx(float(g_rev), rel=1e-12)
 
 
 @pytest.mark.slow

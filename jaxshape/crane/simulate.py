@@ -126,6 +126,89 @@ def _simulate_core(model, params, trolley, hoist, t0, t1, y0, ts, rtol, atol, so
                          num_steps=sol.stats["num_steps"])
 
 
+# Inputs to `_simulate_core` that can carry a gradient, in order.
+_DIFF_ARGS = ("params", "trolley", "hoist", "t0", "t1", "y0", "ts", "rtol", "atol", "dt0")
+# Reverse mode through `simulate` (default adjoint): when at most this many scalar inputs
+# are perturbed, the VJP is assembled from forward sensitivities (one `diffrax.ForwardMode`
+# solve with all tangent directions vmapped, computed with the primal solve); above it,
+# diffrax's checkpointed reverse mode. Measured on the 50 m benchmark transfer (gradient of
+# the final sway w.r.t. a switching time, 4 perturbed scalars): value_and_grad / forward
+# ~3x by forward sensitivities vs ~6-7x by checkpointed reverse mode, whose backward pass
+# re-runs each step's 14-stage loop twice (equinox's nested checkpointed while loops).
+FORWARD_SENSITIVITY_MAX_INPUTS = 16
+
+
+def _core(model, diff, adjoint, **kw):
+    return _simulate_core(model, **dict(zip(_DIFF_ARGS, diff)), adjoint=adjoint, **kw)
+
+
+@eqx.filter_custom_vjp
+def _simulate_grad(diff, model, solver, max_steps, fixed, final_only):
+    return _core(model, diff, diffrax.RecursiveCheckpointAdjoint(checkpoints=max_steps),
+                 solver=solver, max_steps=max_steps, fixed=fixed, final_only=final_only)
+
+
+def _perturbed_leaves(perturbed, diff):
+    leaves, treedef = jax.tree_util.tree_flatten(diff)
+    flags = treedef.flatten_up_to(perturbed)
+    idx = [i for i, (x, f) in enumerate(zip(leaves, flags))
+           if f is True and eqx.is_inexact_array(x)]
+    return leaves, treedef, idx, [int(np.prod(leaves[i].shape)) for i in idx]
+
+
+def _is_none(x):
+    return x is None
+
+
+@_simulate_grad.def_fwd
+def _simulate_grad_fwd(perturbed, diff, model, solver, max_steps, fixed, final_only):
+    leaves, treedef, idx, sizes = _perturbed_leaves(perturbed, diff)
+    kw = dict(solver=solver, max_steps=max_steps, fixed=fixed, final_only=final_only)
+    if sum(sizes) <= FORWARD_SENSITIVITY_MAX_INPUTS:
+        def f(v):
+            new, off = list(leaves), 0
+            for i, size in zip(idx, sizes):
+                new[i] = jnp.reshape(v[off:off + size], leaves[i].shape).astype(leaves[i].dtype)
+                off += size
+            return _core(model, treedef.unflatten(new), diffrax.ForwardMode(), **kw)
+
+        v0 = jnp.concatenate([jnp.ravel(leaves[i]) for i in idx]).astype(float)
+        # all tangent directions in one vmapped forward-mode solve; the primal (and the
+        # adaptive step sequence) is computed once, unbatched
+        out, jac = jax.vmap(lambda e: eqx.filter_jvp(f, (v0,), (e,)), out_axes=(None, 0))(
+            jnp.eye(v0.shape[0], dtype=v0.dtype))
+        return out, ("forward", jac)
+    out, vjp = eqx.filter_vjp(lambda d: _core(
+        model, d, diffrax.RecursiveCheckpointAdjoint(checkpoints=max_steps), **kw), diff)
+    return out, ("reverse", (vjp, eqx.filter(out, eqx.is_inexact_array)))
+
+
+@_simulate_grad.def_bwd
+def _simulate_grad_bwd(residuals, grad_obj, perturbed, diff, model, solver, max_steps, fixed,
+                       final_only):
+    kind, res = residuals
+    if kind == "reverse":
+        vjp, out_float = res
+        ct = jax.tree_util.tree_map(
+            lambda o, g: None if o is None else (jnp.zeros_like(o) if g is None else g),
+            out_float, grad_obj, is_leaf=_is_none)
+        (grad,) = vjp(ct)
+        return grad
+    cts = jax.tree_util.tree_leaves(grad_obj, is_leaf=_is_none)
+    jacs = jax.tree_util.tree_leaves(res, is_leaf=_is_none)
+    assert len(cts) == len(jacs)
+    leaves, treedef, idx, sizes = _perturbed_leaves(perturbed, diff)
+    g = jnp.zeros((sum(sizes),))
+    for ct, J in zip(cts, jacs):
+        if ct is not None and J is not None:
+            g = g + jnp.tensordot(J, ct, axes=ct.ndim)
+    out, off = [None] * len(leaves), 0
+    for i, size in zip(idx, sizes):
+        out[i] = jnp.reshape(g[off:off + size], leaves[i].shape).astype(leaves[i].dtype)
+        off += size
+    return treedef.unflatten(out)
+
+
 @eqx.filter_jit
 def _profile_samples(profile, ts, refs):
     return jax.vmap(profile.evaluate)(ts, refs)
@@ -260,16 +343,22 @@ def simulate(
             raise ValueError(f"simulate: y0 has shape {y0.shape}, {type(model).__name__} "
                              f"needs ({model.state_size},)")
     solver = diffrax.Dopri8() if solver is None else solver
-    # One checkpoint per step: the state is tiny, and log(max_steps) checkpoints (diffrax's
-    # default) would recompute the forward solve many times during backpropagation.
-    adjoint = (diffrax.RecursiveCheckpointAdjoint(checkpoints=max_steps) if adjoint is None
-               else adjoint)
-    sol = _simulate_core(model, _as_array_tree(params), _as_array_tree(trolley),
-                         _as_array_tree(hoist), t0, t1, y0, ts, jnp.asarray(rtol, float),
-                         jnp.asarray(atol, float), solver, max_steps, adjoint,
-                         None if steps_per_segment is None
-                         else jnp.asarray(1.0 / steps_per_segment) if dt0 is None else dt0,
-                         steps_per_segment is not None, saveat is None)
+    # adjoint None: `_simulate_grad` (reverse mode by forward sensitivities for few
+    # perturbed inputs, else diffrax's RecursiveCheckpointAdjoint with one checkpoint per
+    # step: the state is tiny, and log(max_steps) checkpoints would recompute the forward
+    # solve many times during backpropagation).
+    diff = (_as_array_tree(params), _as_array_tree(trolley), _as_array_tree(hoist), t0, t1,
+            y0, ts, jnp.asarray(rtol, float), jnp.asarray(atol, float),
+            None if steps_per_segment is None
+            else jnp.asarray(1.0 / steps_per_segment) if dt0 is None else dt0)
+    fixed, final_only = steps_per_segment is not None, saveat is None
+    if adjoint is None:
+        # not wrapped in a jit of its own: jit would instantiate every input's tangent and
+        # hide which inputs are perturbed (the choice of gradient path below)
+        sol = _simulate_grad(diff, model, solver, max_steps, fixed, final_only)
+    else:
+        sol = _core(model, diff, adjoint, solver=solver, max_steps=max_steps, fixed=fixed,
+                    final_only=final_only)
     if throw:
         res = sol.result
         if concrete_values(res._value) is not None:
@@ -278,5 +367,9 @@ def simulate(
                 raise RuntimeError(f"crane.simulate failed: {diffrax.RESULTS[res]} "
                                    "(pass throw=False to get the result code instead)")
         else:
-            sol = res.error_if(sol, res != diffrax.RESULTS.successful)
+            # stop_gradient: the code comes out of a custom_vjp, whose integer outputs
+            # still carry (zero) tangents that error_if's unvmap_max cannot differentiate
+            bad = jax.lax.stop_gradient(res._value) != diffrax.RESULTS.successful._value
+            sol = eqx.error_if(sol, bad, "crane.simulate failed (pass throw=False to get "
+                               "the diffrax result code instead)")
     return sol
