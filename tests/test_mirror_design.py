@@ -65,3 +65,21 @@ def test_redesign_reaches_margin_and_lowers_vp_vs_hand():
     hand = MirrorParams.table_6_1(beam_length=45e-6, alpha=0.2, beta=1.0)
     assert res.min_ratio >= 1.35 - 2e-3
     assert res.pull_in_voltage <= float(exact_pull_in(hand).voltage) * 1.01
+
+
+@pytest.mark.slow  # ~40 s CPU of XLA compilation (gradient of the fold + branch grid)
+def test_cli_short_run_writes_json_and_png(tmp_path):
+    # End to end: a short run (3 steps, 4-point branch grid) writes the summary and the
+    # history figure; the default run (250 steps) is checked in the report, not here.
+    out = tmp_path / "cli"
+    assert de.cli_main(["--margin", "0.4", "--steps", "3", "--grid", "4",
+                        "--out", str(out)]) == 0
+    import json
+
+    summary = json.loads((out / "summary.json").read_text())
+    r = summary["results"][0]
+    assert summary["steps"] == 3 and summary["grid"] == 4 and r["margin"] == 0.4
+    assert math.isfinite(r["pull_in_voltage_V"]) and 10.0 < r["pull_in_voltage_V"] < 40.0
+    assert set(r["variables_SI"]) == {"l", "alpha", "beta"}
+    png = (out / "design_history.png").read_bytes()
+    assert png[:8] == b"\x89PNG\r\n\x1a\n" and len(png) > 10_000

@@ -105,3 +105,32 @@ def test_optimized_command_beats_energy_balance(params):
     assert o.residual_energy < e0
     assert np.all(o.voltages[:-1] <= o.v_max + 1e-9)
     assert math.isfinite(o.residual_energy)
+
+
+def test_rom_model_bad_inputs(params):
+    with pytest.raises(ValueError, match="model"):
+        sh.optimize_command(params, 0.1, model="fem")
+    with pytest.raises(ValueError, match="rom_modes"):
+        sh.command_residual_energy(params, [11.0, 14.6], [0.0, 1e-5], model="rom",
+                                   rom_modes=(3, 0))
+
+
+@pytest.mark.slow  # ~1-2 min of XLA compilation (gradient through Kvaerno5 on the ROM)
+def test_rom_residual_gradient_vs_finite_differences(params):
+    # Gradient of the ROM residual energy with respect to V_1 and the switching time,
+    # through the diffrax (Kvaerno5) simulation of the Galerkin ROM, vs central FD.
+    T = float(params.time_scale)
+    tg = sh.rom_target_voltage(params, 0.15)
+    assert abs(float(tg.theta) - 0.15) < 1e-10
+
+    def f(x):
+        return sh.command_residual_energy(params, jnp.stack([x[0], tg.voltage]),
+                                          jnp.stack([0.0, x[1]]), model="rom")
+
+    x = jnp.array([11.03, 655.7 * T])
+    g = jax.grad(f)(x)
+    assert float(f(x)) > 0
+    for i, h in enumerate([1e-4, 1e-3 * T]):
+        d = jnp.zeros(2).at[i].set(h)
+        fd = (float(f(x + d)) - float(f(x - d))) / (2 * h)
+        assert_rel(float(g[i]), fd, 1e-4, f"d E_rom / d x[{i}]")

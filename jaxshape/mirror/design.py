@@ -290,7 +290,11 @@ def cli_main(argv: list[str] | None = None) -> int:
     ap.add_argument("--margin", type=float, default=0.4)
     ap.add_argument("--vary", default="l,alpha,beta",
                     help=f"comma-separated subset of {','.join(VARIABLES)}")
-    ap.add_argument("--steps", type=int, default=200)
+    # 250 steps from the original design reach the 0.4 margin (the penalty phase first
+    # overshoots into the feasible set for ~150 steps); 200 did not (measured).
+    ap.add_argument("--steps", type=int, default=250)
+    ap.add_argument("--grid", type=int, default=16,
+                    help="points on the stable branch [0, V_p) for min omega_2/(2 omega_1)")
     ap.add_argument("--lr", type=float, default=0.05)
     ap.add_argument("--pareto", default="",
                     help="comma-separated margins for the Pareto front (one vmapped run)")
@@ -301,14 +305,22 @@ def cli_main(argv: list[str] | None = None) -> int:
     out.mkdir(parents=True, exist_ok=True)
     margins = [a.margin] + ([float(x) for x in a.pareto.split(",")] if a.pareto else [])
     base = MirrorParams.table_6_1()
-    print(f"jaxshape design mirror: vary {vary}, margins {margins}, {a.steps} Adam steps "
-          f"(compiling...)", flush=True)
+    if a.steps < 1 or a.grid < 4:
+        print(f"error: --steps = {a.steps} must be >= 1 and --grid = {a.grid} >= 4",
+              file=sys.stderr)
+        return 2
+    print(f"jaxshape design mirror: vary {vary}, margins {margins}, {a.steps} Adam steps, "
+          f"{a.grid}-point branch grid (compiling...)", flush=True)
+    import time
+
+    t0 = time.perf_counter()
     try:
         res = optimize_design(base, margins, vary=vary, steps=a.steps,
-                              learning_rate=a.lr)
+                              learning_rate=a.lr, n_grid=a.grid)
     except ValueError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
+    print(f"optimized in {time.perf_counter() - t0:.1f} s (compile included)", flush=True)
     for r in res:
         print(f"  margin {r.margin:.3f}: V_p = {r.pull_in_voltage:.4f} V, min ratio "
               f"{r.min_ratio:.4f}, feasible {r.feasible}, " +
@@ -349,7 +361,7 @@ def cli_main(argv: list[str] | None = None) -> int:
                     pull_in_theta=r.pull_in_theta, min_ratio=r.min_ratio,
                     feasible=r.feasible, variables_SI=r.variables,
                     final_loss=float(r.history["loss"][-1])) for r in res]
-    (out / "summary.json").write_text(json.dumps(dict(vary=vary, steps=a.steps,
+    (out / "summary.json").write_text(json.dumps(dict(vary=vary, steps=a.steps, grid=a.grid,
                                                       results=summary), indent=2))
     print(f"wrote {out / 'summary.json'} and PNGs", flush=True)
     return 0

@@ -77,7 +77,7 @@ from .lumped import LumpedMirror
 from .params import MirrorParams
 from .statics import exact_pull_in
 
-Method = Literal["energy-balance", "no-bending", "linear"]
+Method = Literal["energy-balance", "no-bending", "linear", "simulated"]
 
 
 def _arrays(tree):
@@ -280,7 +280,7 @@ def _eb_step(model: LumpedMirror, target: Target, x0, v0, state, weights):
     mech = 0.5 * k11 * tc2 * (th_d**2 - x0[0] ** 2) - 0.5 * m11 * tc2 * v0[0] ** 2
     bend = (0.5 * k22 * d2 * (u_p**2 - x0[1] ** 2) + 0.5 * m22 * d2 * (ud_p**2 - v0[1] ** 2)
             - p.mirror_mass * p.gravity * p.gap * (u_p - x0[1]))
-    bend_w, nl_w = weights  # traced flags: one compilation serves every method
+    bend_w, nl_w, el_w = weights  # traced flags: one compilation serves every method
     bend = bend_w * bend
     dC = es.capacitance(p, th_d, u_p) - es.capacitance(p, x0[0], x0[1])
     v1_sq = (mech + bend + el) / (0.5 * dC)
@@ -301,7 +301,7 @@ def _eb_step(model: LumpedMirror, target: Target, x0, v0, state, weights):
     vel = jax.vmap(lambda t: jax.jvp(xt, (t,), (jnp.ones_like(t),))[1])(tq)
     mu = model.damping
     power = mu[0] * tc2 * vel[:, 0] ** 2 + mu[1] * d2 * vel[:, 1] ** 2
-    el_new = 0.5 * tp * jnp.sum(jnp.asarray(gw) * power)
+    el_new = el_w * 0.5 * tp * jnp.sum(jnp.asarray(gw) * power)
     return (xp[1], vp[1], el_new), v1, v1_sq, tp, found
 
 
@@ -329,7 +329,62 @@ def _equilibrium_at(p: MirrorParams, voltage, guess=None):
     return x
 
 
+def _eb_step_sim(model: LumpedMirror, target: Target, x0, v0, state, weights):
+    """The same pass with the first-order solution replaced by the lumped model itself
+    (diagnosis, method ``"simulated"``): t_p is the first turning point of theta in a
+    diffrax simulation of the step V_1, and u, udot, EL are read from it (EL integrated
+    alongside the state). It isolates the error of the first-order solution (10.1)."""
+    p = model.params
+    _, _, el_w = weights
+    # V_1 from the balance exactly as `_eb_step` (same formula, same state).
+    u_p, ud_p, el = state
+    tc2, d2 = p.theta_cr**2, p.gap**2
+    k11, k22 = model.stiffness
+    m11, m22 = model.mass
+    th_d = target.theta
+    mech = 0.5 * k11 * tc2 * (th_d**2 - x0[0] ** 2) - 0.5 * m11 * tc2 * v0[0] ** 2
+    bend = (0.5 * k22 * d2 * (u_p**2 - x0[1] ** 2) + 0.5 * m22 * d2 * (ud_p**2 - v0[1] ** 2)
+            - p.mirror_mass * p.gravity * p.gap * (u_p - x0[1]))
+    dC = es.capacitance(p, th_d, u_p) - es.capacitance(p, x0[0], x0[1])
+    v1_sq = (mech + bend + el) / (0.5 * dC)
+    v1 = jnp.sqrt(jnp.maximum(v1_sq, 0.0))
+    mu = model.damping
+
+    def field(t, y, args):
+        dy = model.vector_field(t, y[:4], lambda _: v1)
+        power = mu[0] * tc2 * y[2] ** 2 + mu[1] * d2 * y[3] ** 2
+        return jnp.concatenate([dy, power[None]])
+
+    guess = 0.5 * (x0 + jnp.stack([th_d, target.u]))
+    w1 = model.frequencies_at(_equilibrium_at(p, v1, guess), v1)[0]
+    t_hi = 3.0 * math.pi / w1
+    sol = diffrax.diffeqsolve(
+        diffrax.ODETerm(field), diffrax.Tsit5(), 0.0, t_hi, 0.1, jnp.concatenate(
+            [x0, v0, jnp.zeros(1)]), saveat=diffrax.SaveAt(dense=True),
+        stepsize_controller=diffrax.PIDController(rtol=1e-10, atol=1e-13), max_steps=16384)
+    direction = jnp.sign(th_d - x0[0])
+    dth = lambda t: direction * sol.evaluate(t)[2]
+    ts = 0.5 * math.pi / w1 + jnp.linspace(0.0, 1.0, 400) * (2.4 * math.pi / w1)
+    d = jax.vmap(dth)(ts)
+    neg = d <= 0
+    k = jnp.argmax(neg)
+    found = jnp.any(neg) & (k > 0)
+    lo, hi = ts[jnp.maximum(k - 1, 0)], ts[k]
+
+    def bis(_, lh):
+        a, b = lh
+        m = 0.5 * (a + b)
+        pos = dth(m) > 0
+        return jnp.where(pos, m, a), jnp.where(pos, b, m)
+
+    lo, hi = jax.lax.fori_loop(0, 60, bis, (lo, hi))
+    tp = 0.5 * (lo + hi)
+    yp = sol.evaluate(tp)
+    return (yp[1], yp[3], el_w * yp[4]), v1, v1_sq, tp, found
+
+
 _eb_step_jit = eqx.filter_jit(_eb_step)
+_eb_step_sim_jit = eqx.filter_jit(_eb_step_sim)
 
 
 # ------------------------------------------------------------------------ simulation
@@ -417,8 +472,9 @@ def simulate_command(params: MirrorParams, levels, switch_times, *, t_end, quali
     if v0 is None:
         v0 = jnp.zeros(2)
     y0 = jnp.concatenate([jnp.asarray(x0, float), jnp.asarray(v0, float)])
-    t, ys, v, dead, _ = _simulate_core(model, levels, ts, jnp.asarray(t_end, float), y0,
-                                       n_save, rtol, atol)
+    lv, sw = _pad(np.asarray(levels), np.asarray(ts))  # one compilation for 1-4 levels
+    t, ys, v, dead, _ = _simulate_core(model, jnp.asarray(lv), jnp.asarray(sw),
+                                       jnp.asarray(t_end, float), y0, n_save, rtol, atol)
     return Response(t, ys[:, 0], ys[:, 1], ys[:, 2], ys[:, 3], v, dead)
 
 
@@ -528,26 +584,34 @@ class ShapedCommand(NamedTuple):
 def shape_voltage(params: MirrorParams, theta_d, *, quality_factor=None,
                   method: Method = "energy-balance", x0=None, v0=None,
                   max_iter: int = 40, tol: float = 1e-10, simulate: bool = True,
-                  band: float = 0.02, periods: float = 8.0) -> ShapedCommand:
+                  band: float = 0.02, periods: float = 8.0,
+                  damping_loss_factor: float = 1.0) -> ShapedCommand:
     """Two-impulse shaper of Section 10.2 driving the mirror to theta_d (nondim.).
 
-    - `quality_factor`: None (undamped, Section 10.2.1) or Q (both modes, Section 10.2.2).
+    - `quality_factor`: None (undamped, Section 10.2.1), Q (both modes, Section 10.2.2)
+      or a pair (Q_torsion, Q_bending), e.g. (5, inf) for damping on torsion only.
     - `method`: ``"energy-balance"`` (10.7)/(10.9) with the bending energy;
       ``"no-bending"`` drops the bending terms from the balance (Fig. 10.4's erroneous
-      design); ``"linear"`` uses the linear solution (no phase modulation) for t_p.
+      design); ``"linear"`` uses the linear solution (no phase modulation) for t_p;
+      ``"simulated"`` (diagnosis) takes t_p, u(t_p), udot(t_p) and EL from a simulation
+      of the lumped model instead of the first-order solution (10.1).
     - `x0`, `v0`: initial state (theta, u) and rates; default rest at V = 0. For
       successive switching pass the previous target (theta_d, u_d).
     - `simulate`: simulate the shaped and unshaped commands on the lumped model for
       `periods` linear periods after t_p and report `Metrics` (band: settling band as a
       fraction of the step).
 
+    - `damping_loss_factor`: multiplies EL (10.8). 1 (default) is the seed's corrected
+      (10.8) without the printed 1/2; 0.5 is (10.8) as printed (diagnosis of Fig. 10.5).
+
     The iteration starts with u = u_0, udot = 0, EL = 0 (step 1) and stops when V_1
     changes by less than ``tol`` relative, or after ``max_iter`` passes.
     """
     require_x64("mirror.shape_voltage")
-    if method not in ("energy-balance", "no-bending", "linear"):
+    if method not in ("energy-balance", "no-bending", "linear", "simulated"):
         raise ValueError(f"method={method!r}: valid values are 'energy-balance', "
-                         "'no-bending', 'linear' (optimized commands: optimize_command)")
+                         "'no-bending', 'linear', 'simulated' (optimized commands: "
+                         "optimize_command)")
     params = _arrays(params)
     _check_theta(params, theta_d)
     q = _q_pair(quality_factor)
@@ -562,11 +626,13 @@ def shape_voltage(params: MirrorParams, theta_d, *, quality_factor=None,
                          f"{float(x0[0])}: nothing to switch")
     state = (x0[1], v0[1], jnp.asarray(0.0))
     weights = (jnp.asarray(0.0 if method == "no-bending" else 1.0),
-               jnp.asarray(0.0 if method == "linear" else 1.0))
+               jnp.asarray(0.0 if method == "linear" else 1.0),
+               jnp.asarray(float(damping_loss_factor)))
     hist_v, hist_t, hist_el = [], [], []
     converged = False
     for it in range(max_iter):
-        state, v1, v1_sq, tp, found = _eb_step_jit(model, target, x0, v0, state, weights)
+        step = _eb_step_sim_jit if method == "simulated" else _eb_step_jit
+        state, v1, v1_sq, tp, found = step(model, target, x0, v0, state, weights)
         if float(v1_sq) <= 0:
             raise ValueError(
                 f"theta_d = {theta_d}: the energy balance (10.9) gives V_1^2 = "
@@ -604,11 +670,13 @@ def _evaluate(model, voltages, switch, t_end, x0, v0, target, T, band, n_save=40
     xd = jnp.stack([target.theta, target.u])
     out = []
     for lv, sw in ((voltages, switch), (voltages[-1:], np.zeros(0))):
-        t, ys, v, dead, ends = _simulate_core(model, jnp.asarray(lv, float),
-                                              jnp.asarray(sw, float),
+        # Padded with zero-length leading segments: the shaped and the unshaped command
+        # share one compilation (ends[-2] is then y0 for the unshaped step).
+        lvp, swp = _pad(lv, sw)
+        t, ys, v, dead, ends = _simulate_core(model, jnp.asarray(lvp), jnp.asarray(swp),
                                               jnp.asarray(t_end, float), y0, n_save,
                                               1e-9, 1e-11)
-        y_last = ends[-2] if len(lv) > 1 else y0
+        y_last = ends[-2]
         er = float(residual_energy(model, y_last, lv[-1], xd)) if not bool(dead) else math.inf
         resp = Response(t, ys[:, 0], ys[:, 1], ys[:, 2], ys[:, 3], v, dead)
         out.append(response_metrics(resp, float(x0[0]), float(target.theta),
@@ -626,12 +694,31 @@ def shaped_response(params, cmd: ShapedCommand, *, t_end, quality_factor=None,
 
 
 # ------------------------------------------------------------- optimized commands
+#: ROM used by the optimization through the simulation: odd torsion modes i = 1, 3, 5 and
+#: the first symmetric bending mode. Its fastest mode (torsion i = 5, omega ~ 13.6 / T at
+#: 0 V for the Chapter 10 mirror) is ~2600 x omega_1, so an explicit solver needs ~4 steps
+#: per T; the text's 9 + 3 (omega_max ~ 50 / T) would need ~4 x more steps per gradient.
+ROM_MODES = (3, 1)
+
+#: Most levels an optimized command has (N = 2, 3, 4); commands are padded to this many
+#: levels with zero-length segments so that every N shares one compiled objective.
+_MAX_LEVELS = 4
+
+Model = Literal["lumped", "rom"]
+
+
 class OptimizedCommand(NamedTuple):
     """An N-step command optimized through the simulation.
 
-    `voltages` [V] (N levels, the last = V_2 of theta_d), `times` (N, nondim.; times[0]
-    = 0), `times_s` [s], `history` (objective per step), `residual_energy` [J] at the
-    last switch (nominal parameters), `v_max` [V] the peak bound used.
+    `voltages` [V] (N levels, the last holds theta_d statically on the model used),
+    `times` (N, nondim.; times[0] = 0), `times_s` [s], `history` (objective per step),
+    `residual_energy` at the last switch (nominal parameters; [J] for the lumped model,
+    ROM energy units (nondimensional, (5.26)) for the ROM), `v_max` [V] the peak bound,
+    `robust`, `model` ("lumped" | "rom"), `rom_modes` (odd torsion, bending) or None,
+    `residual_relative`: residual energy over the torsional strain energy of the target
+    equilibrium (1/2 k11 theta_cr^2 theta_d^2 lumped; sum Lambda_i p_i^2 ROM),
+    `gradient_check`: with ``check_gradient=True``, (kind, slot, AD, FD, rel. error) per
+    optimization variable at the start.
     """
 
     voltages: np.ndarray
@@ -641,6 +728,10 @@ class OptimizedCommand(NamedTuple):
     residual_energy: float
     v_max: float
     robust: bool
+    model: str = "lumped"
+    rom_modes: tuple | None = None
+    residual_relative: float = float("nan")
+    gradient_check: list | None = None
 
 
 def _perturbed(params: MirrorParams, rel: float, n: int = 3):
@@ -664,6 +755,11 @@ def _model(params, q):
     return eqx.tree_at(lambda m: (m.params, m.quality_factor), template, (params, q))
 
 
+def _durations(t_sw):
+    starts = jnp.concatenate([jnp.zeros(1), t_sw[:-1]])
+    return jnp.maximum(t_sw - starts, 0.0)
+
+
 def _command_residual(params, q, levels, switch_s, x_guess):
     """Residual energy [J] at the last switch for a command whose switch times are in
     SECONDS (so perturbed parameters, with another time scale T, see the same physical
@@ -671,9 +767,7 @@ def _command_residual(params, q, levels, switch_s, x_guess):
     model = _model(params, q)
     x0 = _rest(params)
     y0 = jnp.concatenate([x0, jnp.zeros(2)])
-    t_sw = switch_s / params.time_scale
-    starts = jnp.concatenate([jnp.zeros(1), t_sw[:-1]])
-    dur = jnp.maximum(t_sw - starts, 0.0)
+    dur = _durations(switch_s / params.time_scale)
     _, ends, dead, _ = _segments_solve(model, levels[:-1], dur, y0, 2, 1e-9, 1e-11,
                                        touch_event=False)
     xe = _equilibrium_at(params, levels[-1], x_guess)
@@ -681,127 +775,437 @@ def _command_residual(params, q, levels, switch_s, x_guess):
     return jnp.where(dead, 1e3 * jnp.abs(e) + 1.0, e)
 
 
-def command_residual_energy(params: MirrorParams, voltages, times_s, *, quality_factor=None):
-    """Residual vibration energy [J] of the command (levels ``voltages`` switched at
-    ``times_s`` [s], times_s[0] = 0) at its last switch, from rest. Differentiable in
-    voltages, times and params."""
+# ---- the same through the Galerkin ROM (jaxshape.mirror.rom)
+def _rom_model(params, modes, zeta):
+    from .rom import galerkin_model
+
+    return galerkin_model(params, modes[0], modes[1], damping_ratio=zeta)
+
+
+def _rom_zeta(quality_factor):
+    if quality_factor is None:
+        return None
+    q = float(np.asarray(quality_factor))  # one Q for every ROM mode
+    if not q > 0:
+        raise ValueError(f"quality_factor = {q} is invalid: must be > 0 (None: undamped)")
+    return 0.5 / q
+
+
+def _rom_hamiltonian(model, y, voltage):
+    """Energy of the ROM at constant voltage: 1/2 xdot^T M xdot + Pi(x) (M = 2 M_L of
+    `jaxshape.mirror.rom`, conserved when undamped; nondimensional units of (5.26))."""
+    n = model.size
+    x, v = y[:n], y[n:]
+    return 0.5 * v @ (model.mass @ v) + model.potential(x, model.gamma_6(voltage))
+
+
+def _rom_equilibrium(model, voltage, guess):
+    """ROM equilibrium grad Pi = 0 at ``voltage`` by Newton from a nearby ``guess``
+    (implicit gradients with respect to the voltage and the parameters)."""
+    x, _ = newton_solve(lambda x, a: a[0].residual(x, a[1]), jax.lax.stop_gradient(guess),
+                        (model, model.gamma_6(voltage)))
+    return x
+
+
+def _rom_segments(model, levels, durations, y0, rtol=1e-8, atol=1e-10,
+                  max_steps: int = 8192, solver=None):
+    """Final state after the piecewise-constant segments (rescaled time per segment, as
+    `_segments_solve`); no touchdown event (a collapse shows as a failed solve)."""
+
+    def field(s, y, args):
+        v, dur = args
+        return dur * model.vector_field(s, y, lambda _: v)
+
+    term = diffrax.ODETerm(field)
+
+    def seg(carry, vd):
+        y, dead = carry
+        v, dur = vd
+        dur = jnp.where(dead, 0.0, dur)
+        sol = diffrax.diffeqsolve(
+            term, diffrax.Tsit5() if solver is None else solver, 0.0, 1.0, 1e-3, y,
+            args=(v, dur), saveat=diffrax.SaveAt(t1=True),
+            stepsize_controller=diffrax.PIDController(rtol=rtol, atol=atol),
+            max_steps=max_steps, throw=False,
+            # Store every step for the reverse pass (8192 x 2 n floats is small): the
+            # default binomial checkpointing recomputes the ~3000 stiff steps of a
+            # segment several times, ~5 x the cost of one gradient here (measured).
+            adjoint=diffrax.RecursiveCheckpointAdjoint(checkpoints=max_steps))
+        y_end = sol.ys[-1]
+        ok = jnp.all(jnp.isfinite(y_end)) & (sol.result == diffrax.RESULTS.successful)
+        dead_new = dead | ~ok
+        return (jnp.where(dead_new, y, y_end), dead_new), sol.stats["num_steps"]
+
+    (y, dead), nsteps = jax.lax.scan(seg, (y0, jnp.asarray(False)), (levels, durations))
+    return y, dead, nsteps
+
+
+#: ROM integration for the optimization: L-stable ESDIRK (the fast torsion modes are
+#: quasi-static, so an explicit solver is stability-bound at ~11,000 steps per t_p,
+#: Kvaerno5 accuracy-bound at ~100; end states agree to ~1e-7, see the experiment rows).
+_ROM_OPT = dict(rtol=1e-7, atol=1e-9, max_steps=1024)
+
+
+def _rom_command_residual(params, zeta, modes, levels, switch_s, x_guess, opts=None):
+    """ROM residual energy (nondimensional) at the last switch, from rest at V = 0,
+    relative to the ROM equilibrium of ``params`` at the final level."""
+    model = _rom_model(params, modes, zeta)
+    # Rest at V = 0 is linear: p = 0, q = gamma_5 phi / (2 gamma_2 Upsilon) (exact).
+    x0 = model.expand(jnp.zeros(()), jnp.zeros(()), jnp.zeros(()))
+    y0 = jnp.concatenate([x0, jnp.zeros_like(x0)])
+    dur = _durations(switch_s / params.time_scale)
+    o = dict(_ROM_OPT, solver=diffrax.Kvaerno5()) if opts is None else opts
+    y_end, dead, _ = _rom_segments(model, levels[:-1], dur, y0, **o)
+    xe = _rom_equilibrium(model, levels[-1], x_guess)
+    e = _rom_hamiltonian(model, y_end, levels[-1]) - _rom_hamiltonian(
+        model, jnp.concatenate([xe, jnp.zeros_like(xe)]), levels[-1])
+    return jnp.where(dead, 1e3 * jnp.abs(e) + 1.0, e)
+
+
+class RomTarget(NamedTuple):
+    """ROM static target: `voltage` [V] holding the tilt `theta` [1] on the ROM, its
+    deflection `u`, coefficients `x` (p, q), and `energy_scale` = sum Lambda_i p_i^2
+    (torsional strain energy, ROM units) used to normalise residual energies."""
+
+    voltage: Array
+    theta: Array
+    u: Array
+    x: Array
+    energy_scale: Array
+
+
+@eqx.filter_jit
+def _rom_target_core(model, theta_d, x_guess, v_guess):
+    def r(y, a):
+        mdl, th = a
+        x, v = y[:-1], y[-1]
+        res = mdl.residual(x, mdl.gamma_6(v))
+        return jnp.concatenate([res, (mdl.mirror_state(x)[0] - th)[None]])
+
+    y, res = newton_solve(r, jnp.concatenate([x_guess, v_guess[None]]), (model, theta_d))
+    x = y[:-1]
+    th, u = model.mirror_state(x)
+    p, _ = model.split(x)
+    return RomTarget(y[-1], th, u, x, jnp.sum(model.torsion.Lambda * p**2)), res
+
+
+def rom_target_voltage(params: MirrorParams, theta_d, n_torsion: int = ROM_MODES[0],
+                       n_bending: int = ROM_MODES[1]) -> RomTarget:
+    """Voltage [V] that holds the mirror tilt theta_d statically on the Galerkin ROM
+    (odd torsion, bending modes): grad Pi(x; gamma_6(V)) = 0 and theta_m(x) = theta_d
+    solved together by Newton (from the ROM equilibrium at the lumped-model voltage).
+    Valid range: 0 < theta_d < theta_p (the exact pull-in angle; the ROM's is close)."""
+    from .rom import rom_static_equilibrium
+
+    require_x64("mirror.rom_target_voltage")
+    _check_theta(params, theta_d)
+    params = _arrays(params)
+    v_l = target_voltage(params, theta_d).voltage
+    x_g = rom_static_equilibrium(params, v_l, n_torsion, n_bending).x
+    model = _rom_model(params, (n_torsion, n_bending), None)
+    out, res = _rom_target_core(model, jnp.asarray(theta_d, float), x_g, v_l)
+    if res != RESULTS.successful or not bool(jnp.isfinite(out.voltage)):
+        raise RuntimeError(f"rom_target_voltage: Newton failed for theta_d = {theta_d}")
+    return out
+
+
+def _check_model(model, rom_modes):
+    if model not in ("lumped", "rom"):
+        raise ValueError(f"model={model!r}: valid values are 'lumped' and 'rom'")
+    if model == "rom":
+        nm = tuple(rom_modes) if isinstance(rom_modes, (tuple, list)) else ()
+        ok = len(nm) == 2 and all(isinstance(v, (int, np.integer)) and not isinstance(v, bool)
+                                  and v >= 1 for v in nm)
+        if not ok:
+            raise ValueError(f"rom_modes = {rom_modes!r} is invalid: (n_torsion, n_bending) "
+                             "with n_torsion >= 1 odd torsion modes and n_bending >= 1 "
+                             "bending modes")
+
+
+def _pad(levels, switch):
+    """Pad a command to `_MAX_LEVELS` levels with zero-length leading segments."""
+    lv = np.asarray(levels, float).reshape(-1)
+    sw = np.asarray(switch, float).reshape(-1)
+    k = _MAX_LEVELS - lv.size
+    if k < 0:
+        return lv, sw
+    return (np.concatenate([np.full(k, lv[0]), lv]),
+            np.concatenate([np.zeros(k), sw]))
+
+
+def _residual_fn(kind, params, q, zeta, modes):
+    if kind == "rom":
+        return lambda p, lv, sw, xg: _rom_command_residual(p, zeta, modes, lv, sw, xg)
+    return lambda p, lv, sw, xg: _command_residual(p, q, lv, sw, xg)
+
+
+class _Problem(eqx.Module):
+    """Everything the optimization's compiled step needs, as traced arrays (so one
+    compilation serves every N, theta_d, bound and weight); only the model kind, the
+    ROM size and robust/nominal are static."""
+
+    params: MirrorParams
+    batch: MirrorParams | None
+    q: Array
+    zeta: Array | None
+    v2: Array
+    vmax: Array
+    tp_s: Array
+    e_scale: Array
+    x_guess: Array
+    mask: Array
+    duration_weight: Array
+    kind: str = eqx.field(static=True)
+    modes: tuple = eqx.field(static=True)
+
+
+def _unpack(z, pr: _Problem):
+    # Logistic onto (0, v_max) for the levels, softplus (units of t_p) for durations;
+    # masked-off slots have zero length (padding for N < 4).
+    lev = pr.vmax * jax.nn.sigmoid(z[0])
+    dur = pr.tp_s * jax.nn.softplus(z[1]) * pr.mask
+    return jnp.concatenate([lev, pr.v2[None]]), jnp.cumsum(dur)
+
+
+def _loss(z, pr: _Problem):
+    levels, sw = _unpack(z, pr)
+    f = _residual_fn(pr.kind, pr.params, pr.q, pr.zeta, pr.modes)
+    if pr.batch is not None:
+        e = jnp.mean(jax.vmap(lambda p: f(p, levels, sw, pr.x_guess))(pr.batch))
+    else:
+        e = f(pr.params, levels, sw, pr.x_guess)
+    return e / pr.e_scale + pr.duration_weight * sw[-1] / pr.tp_s
+
+
+_OPTIMIZERS: dict = {}
+
+
+def _adam(lr, steps):
+    # One optax object per (learning rate, steps): filter_jit hashes it (static), so a
+    # new optax.adam per call would recompile the step. Cosine decay to 5 % settles the
+    # iterate (a constant rate oscillates about the minimum: measured at N = 4).
+    key = (lr, steps)
+    if key not in _OPTIMIZERS:
+        _OPTIMIZERS[key] = optax.adam(optax.cosine_decay_schedule(lr, steps, alpha=0.05))
+    return _OPTIMIZERS[key]
+
+
+_value_grad = eqx.filter_jit(jax.value_and_grad(lambda z, pr: _loss(z, pr)))
+
+
+@eqx.filter_jit
+def _adam_update(z, g, state, opt):
+    upd, state = opt.update(g, state, z)
+    return optax.apply_updates(z, upd), state
+
+
+def _opt_step(z, state, pr: _Problem, opt, samples=None):
+    # Robust: the mean over the perturbed sets is taken here, one compiled nominal
+    # value-and-gradient per set. A vmap over the sets inside the gradient compiles a
+    # second, much larger program (measured 264 s vs ~90 s under load) for no speed-up
+    # on CPU (the adaptive solves of the sets take different step counts).
+    if samples is None:
+        val, g = _value_grad(z, pr)
+    else:
+        vals, grads = zip(*(_value_grad(z, s) for s in samples))
+        val = sum(vals) / len(vals)
+        g = jax.tree_util.tree_map(lambda *a: sum(a) / len(a), *grads)
+    z, state = _adam_update(z, g, state, opt)
+    return z, state, val, g
+
+
+def _fd_check(z, g, pr, nlev, h: float = 1e-3):
+    # Central differences of the compiled objective in each active variable: level and
+    # duration of every non-padded slot (a forward-only compilation, shared by all N).
+    out = []
+    for part in (0, 1):
+        for i in range(nlev):
+            def shift(d):
+                zz = [z[0], z[1]]
+                zz[part] = zz[part].at[i].add(d)
+                return tuple(zz)
+
+            fd = (float(_objective_jit(shift(h), pr)) - float(_objective_jit(shift(-h), pr)))
+            fd /= 2 * h
+            ad = float(g[part][i])
+            out.append((("level", "duration")[part], i, ad, fd, abs(ad / fd - 1)))
+    return out
+
+
+@eqx.filter_jit
+def _objective_jit(z, pr: _Problem):
+    return _loss(z, pr)
+
+
+def command_residual_energy(params: MirrorParams, voltages, times_s, *, quality_factor=None,
+                            model: Model = "lumped", rom_modes=ROM_MODES):
+    """Residual vibration energy of the command (levels ``voltages`` switched at
+    ``times_s`` [s], times_s[0] = 0) at its last switch, from rest at V = 0, about the
+    equilibrium at the last level: [J] on the lumped model (7.8); on the Galerkin ROM
+    (``model="rom"``, ``rom_modes`` = (odd torsion, bending)) in the ROM's
+    nondimensional energy units (5.26). Differentiable in voltages, times and params."""
     require_x64("mirror.command_residual_energy")
+    _check_model(model, rom_modes)
     params = _arrays(params)
     lv = jnp.asarray(voltages, float)
     _check_levels(lv)
+    sw = jnp.asarray(times_s, float)[1:]
+    k = _MAX_LEVELS - lv.shape[0]
+    if k > 0:  # zero-length leading segments: one compilation for N = 1 ... 4 levels
+        lv = jnp.concatenate([jnp.broadcast_to(lv[0], (k,)), lv])
+        sw = jnp.concatenate([jnp.zeros(k), sw])
+    if model == "rom":
+        from .rom import rom_static_equilibrium
+
+        guess = rom_static_equilibrium(jax.lax.stop_gradient(params),
+                                       jax.lax.stop_gradient(lv[-1]), *rom_modes).x
+        return _rom_residual_jit(params, _rom_zeta(quality_factor), tuple(rom_modes), lv, sw,
+                                 guess)
     guess = _equilibrium_at(params, lv[-1])
-    return eqx.filter_jit(_command_residual)(params, _q_pair(quality_factor), lv,
-                                             jnp.asarray(times_s, float)[1:], guess)
+    return eqx.filter_jit(_command_residual)(params, _q_pair(quality_factor), lv, sw, guess)
+
+
+_rom_residual_jit = eqx.filter_jit(_rom_command_residual)
 
 
 def optimize_command(params: MirrorParams, theta_d, *, n_steps: int = 2, quality_factor=None,
                      start: ShapedCommand | None = None, v_max=None, robust: bool = False,
                      perturbation: float = 0.05, duration_weight: float = 1e-4,
-                     steps: int = 150, learning_rate: float = 0.02,
-                     progress=None) -> OptimizedCommand:
+                     steps: int = 150, learning_rate: float = 0.02, progress=None,
+                     model: Model = "rom", rom_modes=ROM_MODES,
+                     check_gradient: bool = False) -> OptimizedCommand:
     """Optimize the levels and switching times of an N-step command (N = 2, 3, 4) by
-    gradient (optax Adam) through the diffrax simulation of the lumped model.
+    gradient (optax Adam) through a diffrax simulation of the Galerkin ROM
+    (``model="rom"``, default: ``rom_modes`` = (odd torsion modes, bending modes),
+    default `ROM_MODES`) or of the lumped model (``model="lumped"``).
 
     Objective: residual vibration energy at the last switch (nonlinear, about the
-    target equilibrium), normalised by the static energy 1/2 k11 theta_cr^2 theta_d^2,
-    plus ``duration_weight`` x (command duration / t_p of the start shaper). The last
-    level is V_2 (the static voltage of theta_d); the others are bounded to
-    [0, v_max] (default: the start shaper's peak level, so no more peak voltage than
-    the energy-balance shaper). Durations are positive (softplus). With ``robust=True`` the
-    residual is averaged over the 3 x 3 grid of beam thickness and gap scaled by
-    1 +- ``perturbation`` (vmap). Start: the energy-balance shaper, with its first
-    interval split into N - 1 equal steps at V_1.
+    target equilibrium of the model), over the torsional strain energy of the target
+    (1/2 k11 theta_cr^2 theta_d^2 lumped, sum Lambda_i p_i^2 ROM), plus
+    ``duration_weight`` x (command duration / t_p of the start shaper). The last level
+    holds theta_d statically on the model used (V_2 of (6.8) lumped; `rom_target_voltage`
+    ROM); the others are bounded to [0, v_max] (default: the start shaper's peak level,
+    so no more peak voltage than the energy-balance shaper). Durations are positive
+    (softplus). With ``robust=True`` the residual is averaged over the 3 x 3 grid of beam
+    thickness and gap scaled by 1 +- ``perturbation`` (vmap). Start: the energy-balance
+    shaper (lumped model), with its first interval split into N - 1 equal steps at V_1.
+    ``check_gradient=True`` compares the first step's gradient (through the simulation)
+    with central finite differences of the objective in the optimization variables
+    (step 1e-3) and returns the per-variable relative errors in `gradient_check`.
     """
     require_x64("mirror.optimize_command")
     if n_steps not in (2, 3, 4):
         raise ValueError(f"n_steps = {n_steps}: valid values are 2, 3, 4")
+    _check_model(model, rom_modes)
+    rom_modes = tuple(int(m) for m in rom_modes)
     params = _arrays(params)
     q = _q_pair(quality_factor)
+    zeta = _rom_zeta(quality_factor) if model == "rom" else None
     if start is None:
         start = shape_voltage(params, theta_d, quality_factor=quality_factor, simulate=False)
-    target = target_voltage(params, theta_d)
-    v2 = target.voltage
+    if model == "rom":
+        tg = rom_target_voltage(params, theta_d, *rom_modes)
+        v2, xg, e_scale = tg.voltage, tg.x, tg.energy_scale
+    else:
+        target = target_voltage(params, theta_d)
+        v2, xg = target.voltage, jnp.stack([target.theta, target.u])
+        e_scale = 0.5 * params.torsional_stiffness * params.theta_cr**2 * theta_d**2
     vmax = float(np.max(start.voltages)) if v_max is None else float(v_max)
     if vmax <= 0 or not math.isfinite(vmax):
         raise ValueError(f"v_max = {vmax} V is invalid: must be finite and > 0 V")
+    if float(v2) > vmax:
+        vmax = float(v2)  # the holding level itself is never above the bound's meaning
     T = params.time_scale
     tp_s = float(start.times_s[1])
-    e_scale = 0.5 * params.torsional_stiffness * params.theta_cr**2 * theta_d**2
     nlev = n_steps - 1
-    lev0 = np.full(nlev, min(float(start.voltages[0]), vmax * 0.999))
-    dur0 = np.full(nlev, tp_s / nlev)
-    # Unconstrained variables: levels through a logistic onto (0, v_max), durations
-    # (in units of t_p) through softplus.
-    z_lev = jnp.asarray(np.log(lev0 / (vmax - lev0)))
-    z_dur = jnp.asarray(np.log(np.expm1(dur0 / tp_s)))
-    z = (z_lev, z_dur)
-    batch = _perturbed(params, perturbation) if robust else None
-    xg = jnp.stack([target.theta, target.u])
-
-    def unpack(z):
-        lev = vmax * jax.nn.sigmoid(z[0])
-        dur = tp_s * jax.nn.softplus(z[1])
-        levels = jnp.concatenate([lev, v2[None]])
-        sw = jnp.cumsum(dur)
-        return levels, sw
-
-    def loss(z):
-        levels, sw = unpack(z)
-        if robust:
-            e = jax.vmap(lambda p: _command_residual(p, q, levels, sw, xg))(batch)
-            e = jnp.mean(e)
-        else:
-            e = _command_residual(params, q, levels, sw, xg)
-        return e / e_scale + duration_weight * sw[-1] / tp_s
-
-    opt = optax.adam(learning_rate)
+    slots = _MAX_LEVELS - 1
+    lev0 = np.full(slots, min(float(start.voltages[0]), vmax * 0.999))
+    dur0 = np.full(slots, tp_s / nlev)
+    mask = (np.arange(slots) < nlev).astype(float)
+    z = (jnp.asarray(np.log(lev0 / (vmax - lev0))), jnp.asarray(np.log(np.expm1(dur0 / tp_s))))
+    pr = _Problem(params, None, q,
+                  None if zeta is None else jnp.asarray(zeta), jnp.asarray(v2, float),
+                  jnp.asarray(vmax), jnp.asarray(tp_s), jnp.asarray(e_scale, float),
+                  jnp.asarray(xg, float), jnp.asarray(mask), jnp.asarray(duration_weight),
+                  model, rom_modes if model == "rom" else ())
+    samples = None
+    if robust:
+        batch = _perturbed(params, perturbation)
+        m = batch.beam_thickness.shape[0]
+        samples = [eqx.tree_at(lambda r: r.params, pr,
+                               jax.tree_util.tree_map(lambda x, i=i: x[i], batch))
+                   for i in range(m)]
+    opt = _adam(float(learning_rate), int(steps))
     state = opt.init(z)
-
-    @eqx.filter_jit
-    def step(z, state):
-        val, g = jax.value_and_grad(loss)(z)
-        upd, state = opt.update(g, state, z)
-        return optax.apply_updates(z, upd), state, val
-
     hist = []
     best = (np.inf, z)
+    gcheck = None
     for k in range(steps):
-        z_new, state, val = step(z, state)
+        z_new, state, val, g = _opt_step(z, state, pr, opt, samples)
+        if check_gradient and k == 0 and not robust:
+            gcheck = _fd_check(z, g, pr, nlev)
         val = float(val)
         hist.append(val)
         if val < best[0]:
             best = (val, z)
         z = z_new
         if progress is not None and (k % 25 == 0 or k == steps - 1):
-            progress(f"optimize_command N={n_steps} robust={robust}: step {k} J={val:.3e}")
-    levels, sw = unpack(best[1])
-    e_nom = float(eqx.filter_jit(_command_residual)(params, q, levels, sw, xg))
-    times_s = np.concatenate([[0.0], np.asarray(sw)])
-    return OptimizedCommand(np.asarray(levels), times_s / float(T), times_s, np.array(hist),
-                            e_nom, vmax, robust)
+            progress(f"optimize_command {model} N={n_steps} robust={robust}: step {k} "
+                     f"J={val:.3e}")
+    levels, sw = _unpack(best[1], pr)
+    levels, sw = np.asarray(levels), np.asarray(sw)
+    # Drop the zero-length padding slots.
+    keep = np.concatenate([mask > 0, [True]])
+    levels, sw = levels[keep], sw[mask > 0]
+    lvp, swp = (jnp.asarray(a) for a in _pad(levels, sw))
+    if model == "rom":
+        e_nom = float(_rom_residual_jit(params, pr.zeta, rom_modes, lvp, swp, pr.x_guess))
+    else:
+        e_nom = float(eqx.filter_jit(_command_residual)(params, q, lvp, swp, pr.x_guess))
+    times_s = np.concatenate([[0.0], sw])
+    return OptimizedCommand(levels, times_s / float(T), times_s, np.array(hist), e_nom, vmax,
+                            robust, model, rom_modes if model == "rom" else None,
+                            e_nom / float(e_scale), gcheck)
 
 
 def robustness(params: MirrorParams, voltages, times_s, *, quality_factor=None,
-               perturbation: float = 0.05, n: int = 3):
-    """Residual energy [J] of a command (switch times in seconds) over the n x n grid of
-    beam thickness and gap scaled by 1 +- perturbation (vmap). Returns (factors_h,
-    factors_d, energies) with energies of shape (n*n,)."""
+               perturbation: float = 0.05, n: int = 3, model: Model = "lumped",
+               rom_modes=ROM_MODES):
+    """Residual energy of a command (switch times in seconds) over the n x n grid of
+    beam thickness and gap scaled by 1 +- perturbation (vmap): [J] lumped, ROM energy
+    units for ``model="rom"``. Returns (factors_h, factors_d, energies) with energies of
+    shape (n*n,). Commands are padded to 4 levels (one compilation for N = 2, 3, 4)."""
     require_x64("mirror.robustness")
+    _check_model(model, rom_modes)
     batch = _perturbed(params, perturbation, n)
     q = _q_pair(quality_factor)
-    lv = jnp.asarray(voltages, float)
-    _check_levels(lv)
-    sw = jnp.asarray(times_s, float)[1:]
-    xg = _equilibrium_at(_arrays(params), lv[-1])
-    e = eqx.filter_jit(jax.vmap(lambda p: _command_residual(p, q, lv, sw, xg)))(batch)
+    lv0 = jnp.asarray(voltages, float)
+    _check_levels(lv0)
+    lv, sw = _pad(np.asarray(voltages, float), np.asarray(times_s, float)[1:])
+    lv, sw = jnp.asarray(lv), jnp.asarray(sw)
+    if model == "rom":
+        from .rom import rom_static_equilibrium
+
+        xg = rom_static_equilibrium(_arrays(params), lv[-1], *rom_modes).x
+        zeta = _rom_zeta(quality_factor)
+        e = _rom_batch_jit(batch, zeta, tuple(rom_modes), lv, sw, xg)
+    else:
+        xg = _equilibrium_at(_arrays(params), lv[-1])
+        e = _lumped_batch_jit(batch, q, lv, sw, xg)
     base = _arrays(params)
     return (np.asarray(batch.beam_thickness / base.beam_thickness - 1),
             np.asarray(batch.gap / base.gap - 1), np.asarray(e))
 
 
+_rom_batch_jit = eqx.filter_jit(lambda b, z, m, lv, sw, xg: jax.vmap(
+    lambda p: _rom_command_residual(p, z, m, lv, sw, xg))(b))
+_lumped_batch_jit = eqx.filter_jit(lambda b, q, lv, sw, xg: jax.vmap(
+    lambda p: _command_residual(p, q, lv, sw, xg))(b))
+
+
 # ------------------------------------------------------------------- ROM side by side
 @eqx.filter_jit
-def _rom_simulate_core(model, levels, t_switch, t_end, y0, n_save, max_steps):
+def _rom_simulate_core(model, levels, t_switch, t_end, y0, n_save, max_steps, solver):
     starts = jnp.concatenate([jnp.zeros(1), t_switch])
     stops = jnp.concatenate([t_switch, t_end[None]])
     durations = jnp.maximum(stops - starts, 0.0)
@@ -823,10 +1227,11 @@ def _rom_simulate_core(model, levels, t_switch, t_end, y0, n_save, max_steps):
         y, dead = carry
         v, dur = vd
         dur = jnp.where(dead, 0.0, dur)
-        # The higher torsion modes are ~100x faster than the first: stiff-ish, so an
-        # implicit-explicit split is not worth it; Tsit5 with a generous step budget.
+        # The higher torsion modes are 10^3-10^4 x faster than the first and only
+        # quasi-statically excited: Kvaerno5 (L-stable) takes accuracy-bound steps
+        # where Tsit5 is stability-bound (~17 steps per T for 9 odd torsion modes).
         sol = diffrax.diffeqsolve(
-            term, diffrax.Tsit5(), 0.0, 1.0, 1e-3, y, args=(v, dur),
+            term, solver, 0.0, 1.0, 1e-3, y, args=(v, dur),
             saveat=diffrax.SaveAt(ts=s_grid, t1=True),
             stepsize_controller=diffrax.PIDController(rtol=1e-7, atol=1e-9),
             event=diffrax.Event(touch), max_steps=max_steps, throw=False)
@@ -847,15 +1252,18 @@ def _rom_simulate_core(model, levels, t_switch, t_end, y0, n_save, max_steps):
 def simulate_command_rom(params: MirrorParams, levels, switch_times, *, t_end,
                          quality_factor=None, start_voltage: float = 0.0,
                          n_torsion: int = 9, n_bending: int = 3,
-                         n_save: int = 200, max_steps: int = 2_000_000) -> Response:
+                         n_save: int = 200, max_steps: int = 2_000_000,
+                         solver: Literal["kvaerno5", "tsit5"] = "kvaerno5") -> Response:
     """Response of the Galerkin ROM (`jaxshape.mirror.rom`, n_torsion odd torsion and
     n_bending bending modes) to the same piecewise-constant command as
     `simulate_command`, from rest at the ROM equilibrium of ``start_voltage`` [V].
     Damping: modal ratio zeta = 1/(2 Q) on every zero-voltage mode (``None``: undamped).
     Returns the mirror tilt and deflection (6.15); rates are not returned (NaN).
-    ``collapsed`` is set on touchdown AND when the explicit solver runs out of
-    ``max_steps`` (the higher beam modes are 10^2-10^4 times faster than the first):
-    the saved trajectory is valid up to the last finite point either way."""
+    ``collapsed`` is set on touchdown AND when the solver runs out of ``max_steps`` (the
+    higher torsion modes are 10^3-10^4 times faster than the first): the saved
+    trajectory is valid up to the last finite point either way. ``solver``:
+    ``"kvaerno5"`` (default, L-stable ESDIRK: steps set by the accuracy of the slow
+    modes) or ``"tsit5"`` (explicit, stability-bound steps; the previous default)."""
     from .rom import galerkin_model, rom_static_equilibrium
 
     require_x64("mirror.simulate_command_rom")
@@ -869,8 +1277,13 @@ def simulate_command_rom(params: MirrorParams, levels, switch_times, *, t_end,
     model = galerkin_model(params, n_torsion, n_bending, damping_ratio=zeta)
     x0 = rom_static_equilibrium(params, start_voltage, n_torsion, n_bending).x
     y0 = jnp.concatenate([x0, jnp.zeros_like(x0)])
-    t, th, u, v, dead = _rom_simulate_core(model, levels, ts, jnp.asarray(t_end, float), y0,
-                                           n_save, max_steps)
+    if solver not in ("kvaerno5", "tsit5"):
+        raise ValueError(f"solver={solver!r}: valid values are 'kvaerno5', 'tsit5'")
+    slv = diffrax.Kvaerno5() if solver == "kvaerno5" else diffrax.Tsit5()
+    lv, sw = _pad(np.asarray(levels), np.asarray(ts))  # one compilation for 1-4 levels
+    t, th, u, v, dead = _rom_simulate_core(model, jnp.asarray(lv), jnp.asarray(sw),
+                                           jnp.asarray(t_end, float), y0, n_save,
+                                           max_steps, slv)
     nan = jnp.full_like(th, jnp.nan)
     return Response(t, th, u, nan, nan, v, dead)
 
