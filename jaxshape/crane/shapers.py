@@ -771,7 +771,10 @@ class DoubleStep(AbstractShaper):
         S = _f(distance)
         t0 = _f(start)
         a, v = limits.max_acceleration, limits.max_velocity
-        z, result = _ds_core(self._flags(), _arrays(params), S, hoist, t0, a, v)
+        # the plan's cable range is a static field (validation only): strip it, or every
+        # crane (full scale / scale model) would compile its own solve
+        z, result = _ds_core(self._flags(), _arrays(params), S, HoistPlan(hoist.profile),
+                             t0, a, v)
         z1, T, z2 = z[:4], z[4], z[5:]
         order_ok = _ordered(z1) & _ordered(z2)
         coast_ok = T >= t0 + z1[3] - 1e-9
