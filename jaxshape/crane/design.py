@@ -3,14 +3,16 @@
 - `sway_metrics(command, params, ...)`: simulate the four-bar DAE (2.1)-(2.3) for a shaped
   command and measure the sway after the acceleration stage and the residual after the
   trolley stops (payload CG offset from the trolley, [m]).
-- `TwoStepDesign`: the DS profile's free switching intervals (levels at +-a_max, top speed
-  v_max, distance S and the final rest enforced exactly by construction), from a
-  `DoubleStep` command.
-- `optimize_shaper(...)`: optax Adam on  J = mean_s r_s^2 / r_ref^2 + w t_end / t_ref,
+- `TwoStepDesign`: the DS profile's free switching intervals and (optionally) its four step
+  levels (fractions of a_max); top speed v_max, distance S and the final rest enforced
+  exactly by construction; from a `DoubleStep` command.
+- `optimize_shaper(...)`: minimises  J = mean_s r_s^2 / r_ref^2 + w t_end / t_ref,
   r_s the RMS residual offset over a window after the stop for each parameter sample s
   (one sample: the nominal plant; several: a robust shaper over cable-length and kbar
-  samples, vmapped), by `jax.value_and_grad` through `simulate` (diffrax, piecewise, so the
-  gradient with respect to a switching time is exact).
+  samples, vmapped), through `simulate` (diffrax, piecewise, so derivatives with respect
+  to a switching time are exact): Levenberg-Marquardt (optimistix; J is a sum of squares,
+  forward-mode Jacobian) for the intervals, or Adam (optax, reverse mode, cosine-decayed
+  rate) with the step levels projected onto [LEVEL_MIN, 1] a_max.
 - `cli_main(argv)`: ``jaxshape design crane --distance 50 --hoist 35:20 [--robust L=+-1]``.
 """
 
@@ -95,13 +97,23 @@ def _sim(params, trolley, hoist_profile, t_end, n, rtol):
                     rtol=rtol, atol=rtol, check_limits=False, throw=False)
 
 
-def residual_rms(params, trolley, hoist_profile, stop, window, *, n=64, rtol=1e-8):
+def _reverse_adjoint():
+    # Pinned to simulate's committed reverse-mode default (one checkpoint per step): a
+    # work-in-progress default in simulate.py (custom-VJP forward sensitivities) raised a
+    # custom_vjp structure error for these losses on 2026-12-13; see the issue-7 report.
+    return diffrax.RecursiveCheckpointAdjoint(checkpoints=16384)
+
+
+def residual_rms(params, trolley, hoist_profile, stop, window, *, n=64, rtol=1e-8,
+                 adjoint=None):
     """RMS of the payload's horizontal offset from the trolley [m] over
     [stop, stop + window] (n samples): a smooth residual-sway measure (sqrt 2 times it is
-    the amplitude of a sinusoidal residual)."""
+    the amplitude of a sinusoidal residual). ``adjoint``: passed to `simulate` (default:
+    reverse mode with one checkpoint per step)."""
     ts = stop + jnp.linspace(0.0, window, n)
     sol = simulate(FourBar(), params, trolley, hoist_profile, (0.0, stop + window),
-                   saveat=ts, rtol=rtol, atol=rtol, check_limits=False, throw=False)
+                   saveat=ts, rtol=rtol, atol=rtol, check_limits=False, throw=False,
+                   adjoint=_reverse_adjoint() if adjoint is None else adjoint)
     x = sol.payload_offset[:, 0]
     return jnp.sqrt(jnp.mean(x**2))
 
@@ -252,6 +264,7 @@ def _result_name(result):
 # Module-level (not closures) so that repeated optimisations share one compilation.
 def _offsets(design, data, n, rtol, adjoint=None):
     """Payload offsets x_s(t_k) [m] at n times over the window after the stop, per sample."""
+    adjoint = _reverse_adjoint() if adjoint is None else adjoint
     ps, dls, hoist, distance, limits, start, window = data
     prof = design.profile(distance, limits, start)
     stop = prof.switch_times[-1]
@@ -338,7 +351,12 @@ def cli_main(argv=None) -> int:
     ap.add_argument("--hoist", default="20:20", help="CG depth start:end [m]")
     ap.add_argument("--robust", default=None, help="e.g. L=+-1 or L=+-1,kbar=+-0.2")
     ap.add_argument("--scale-model", action="store_true", help="1:10 scale model (Table 4.1)")
-    ap.add_argument("--steps", type=int, default=30)
+    ap.add_argument("--steps", type=int, default=30,
+                    help="max Levenberg-Marquardt iterations / Adam steps")
+    ap.add_argument("--levels", action="store_true",
+                    help="also optimise the four step levels (projected Adam, |a| <= a_max)")
+    ap.add_argument("--method", choices=("levenberg-marquardt", "adam"), default=None,
+                    help="default: levenberg-marquardt, or adam with --levels")
     ap.add_argument("--time-weight", type=float, default=0.02)
     ap.add_argument("--out", default="results/design-crane")
     args = ap.parse_args(argv)
@@ -377,7 +395,8 @@ def cli_main(argv=None) -> int:
         progress(f"robust over {len(offs) * len(kbs)} samples (cable offsets {offs} m, "
                  f"kbar {kbs} m)")
     res = optimize_shaper(params, args.distance, hoist, limits, start=start, samples=samples,
-                          steps=args.steps, time_weight=args.time_weight, progress=progress)
+                          steps=args.steps, time_weight=args.time_weight, progress=progress,
+                          method=args.method, levels=args.levels)
     prof = res["profile"]
     plt_ = _figure_style()
     stop_ds, stop_opt = float(ds.end_time), float(prof.switch_times[-1])
@@ -385,6 +404,9 @@ def cli_main(argv=None) -> int:
     zt = np.asarray(prof.switch_times)
     m_opt = sway_metrics(params, prof, hoist.profile, zt[3], zt[4], stop_opt)
     summary = dict(distance=args.distance, hoist_cg_depth=[a, b], robust=args.robust,
+                   method=res["method"], iterations=res["num_steps"],
+                   levels=(None if res["design"].levels is None
+                           else np.asarray(res["design"].levels).tolist()),
                    trolley_start=start,
                    ds=dict(switching_times=z.tolist(), total_time=stop_ds,
                            after_acceleration_m=m_ds["after_acceleration"],
