@@ -1,10 +1,15 @@
 """Benchmark: shaper optimisation through the four-bar model (issue 7).
 
-1. One gradient step (value + gradient of the residual-sway loss with respect to the DS
-   switching intervals, through the diffrax four-bar simulation) over the cost of one
-   forward simulation of the same loss. Target: < 5x (reverse mode with checkpointing).
-2. Robust evaluation of the residual over 256 parameter samples (cable length, kbar):
-   one vmapped jitted call vs a Python loop over the (jitted) single-sample function.
+Cases (the `jaxshape bench` convention: one row each, with its own target):
+1. "gradient": one Adam step's work (value + gradient of the residual-sway loss with respect
+   to the DS switching intervals, reverse mode through the diffrax four-bar simulation) over
+   one forward evaluation of the same loss. Target <= 4x (issue 6's gradient-cost target).
+2. "lm-jacobian": one Levenberg-Marquardt iteration's derivative work (the forward-mode
+   Jacobian of the sampled residual offsets, 4 tangents, `diffrax.ForwardMode`) over one
+   forward evaluation. Same <= 4x target.
+3. "robust-vmap": the residual over 256 parameter samples (cable length, kbar) as one
+   vmapped jitted call vs a Python loop over the (jitted) single-sample function; target
+   >= 1x (the summary row of the benchmark).
 
     python benchmarks/shaper_opt.py [--quick]
 
@@ -24,8 +29,12 @@ import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 
 from jaxshape.crane import shapers as sh  # noqa: E402
+import diffrax  # noqa: E402
+
 from jaxshape.crane.design import (TwoStepDesign, _shift_hoist, residual_rms,  # noqa: E402
                                    robust_samples)
+from jaxshape.crane.simulate import simulate  # noqa: E402
+from jaxshape.crane.models import FourBar  # noqa: E402
 from jaxshape.crane.params import CraneParams  # noqa: E402
 
 
@@ -68,6 +77,30 @@ def main(quick: bool = False) -> dict:
     print(f"value + gradient:          {1e3 * t_vg:.1f} ms (compile {c_vg:.1f} s)")
     print(f"gradient step / forward:   {ratio_grad:.2f}x")
 
+    def offsets(u, params):  # the LM residual vector: sampled offsets after the stop
+        prof = TwoStepDesign(u).profile(50.0, lim, 2.0)
+        stop = prof.switch_times[-1]
+        ts = stop + jnp.linspace(0.0, window, 48)
+        sol = simulate(FourBar(), params, prof, plan.profile, (0.0, stop + window), saveat=ts,
+                       rtol=1e-8, atol=1e-8, check_limits=False, throw=False,
+                       adjoint=diffrax.ForwardMode())
+        return sol.payload_offset[:, 0]
+
+    off = eqx.filter_jit(offsets)
+    jac = eqx.filter_jit(jax.jacfwd(offsets))
+    t = time.perf_counter()
+    jax.block_until_ready(off(design.u, pa))
+    c_off = time.perf_counter() - t
+    t = time.perf_counter()
+    jax.block_until_ready(jac(design.u, pa))
+    c_jac = time.perf_counter() - t
+    t_off = _time(off, design.u, pa)
+    t_jac = _time(jac, design.u, pa)
+    ratio_jac = t_jac / t_off
+    print(f"forward offsets (ForwardMode adjoint): {1e3 * t_off:.1f} ms (compile {c_off:.1f} s)")
+    print(f"forward-mode Jacobian (4 tangents):    {1e3 * t_jac:.1f} ms (compile {c_jac:.1f} s)")
+    print(f"LM Jacobian / forward:                 {ratio_jac:.2f}x")
+
     n = 32 if quick else 256
     rng = np.random.default_rng(0)
     ps, dls = robust_samples(p, [0.0], [1.0])
@@ -93,10 +126,18 @@ def main(quick: bool = False) -> dict:
     speedup = t_loop / t_b
     print(f"robust residual, {n} samples: vmap {t_b:.2f} s (compile {c_b:.1f} s), "
           f"Python loop {t_loop:.2f} s: {speedup:.2f}x")
+    cases = [
+        dict(case="gradient", jaxshape_s=t_vg, baseline_s=t_fwd, speedup=ratio_grad,
+             target=4.0, lower_is_better=True, compile_s=c_fwd + c_vg),
+        dict(case="lm-jacobian", jaxshape_s=t_jac, baseline_s=t_off, speedup=ratio_jac,
+             target=4.0, lower_is_better=True, compile_s=c_off + c_jac),
+        dict(case="robust-vmap", jaxshape_s=t_b, baseline_s=t_loop, speedup=speedup,
+             target=1.0, compile_s=c_b),
+    ]
     out = dict(benchmark="shaper_opt", jaxshape_s=t_b, baseline_s=t_loop, speedup=speedup,
-               compile_s=c_fwd + c_vg + c_b, target="vmap >= 1x loop; grad/forward < 5x",
-               grad_over_forward=ratio_grad, forward_s=t_fwd, value_and_grad_s=t_vg,
-               samples=n)
+               compile_s=c_fwd + c_vg + c_off + c_jac + c_b, target=1.0, cases=cases,
+               grad_over_forward=ratio_grad, jacobian_over_forward=ratio_jac,
+               forward_s=t_fwd, value_and_grad_s=t_vg, samples=n)
     return out
 
 
