@@ -8,11 +8,12 @@ exact statics. "Increase" rows are (design - original) / original in percent.
 import numpy as np
 
 from jaxshape.mirror import (MirrorParams, equilibrium_branches, exact_pull_in,
-                             frequency_sweep)
+                             frequency_sweep, rom_pull_in)
 from jaxshape.mirror import design as de
 from jaxshape.report import HELD_OUT, compare, experiment, figure_style
 
 ORIGINAL = dict(beam_length=65e-6, alpha=0.06, beta=0.84)
+N_CURVE = 64  # points on the stable branch for every frequency curve (one compilation)
 DESIGNS = {
     "l65": ORIGINAL,
     "l45": dict(beam_length=45e-6, alpha=0.06, beta=0.84),
@@ -59,7 +60,7 @@ def redesign(ctx):
     for key, kw in DESIGNS.items():
         ctx.progress(f"frequencies and pull-in, {key}")
         p = MirrorParams.table_6_1(**kw)
-        curves[key] = de.frequency_curve(p, 48)
+        curves[key] = de.frequency_curve(p, N_CURVE)
         pis[key] = exact_pull_in(p)
     _figs(ctx, "l65", "l45", curves, "fig-9.11", "fig-9.12")
     _figs(ctx, "l65", "l45-a0.2-b1", curves, "fig-9.13", "fig-9.14")
@@ -73,13 +74,17 @@ def redesign(ctx):
                 "electrodes", inc_t("l45"), HELD_OUT, unit="%"),
         compare("sec-9.3/l45-a0.2-b1/V_p_increase", "pull-in voltage increase, l = 45 um, "
                 "alpha = 0.2, beta = 1", inc("l45-a0.2-b1"), 1.1, unit="%", tolerance=0.1,
-                reason="unexplained: our exact pull-in gives this value for the stated "
-                "parameters; the text's V_p values are not printed, so the cause (rounding "
-                "of alpha/beta, a different V_p solution) cannot be traced",
+                reason="like for like (exact vs exact, ROM vs ROM (+2.07 %), tan/sec vs "
+                "tan/sec (+1.89 %)) the increase is 1.9-2.1 %; only a mixed baseline gives "
+                "~1.1 %: the new design's exact V_p over the original's ROM V_p (ours "
+                "+1.01 %, Table 6.2's printed 17.83 V +1.05 %), see the V_p_increase_* "
+                "rows; the text does not print its V_p values, so this is the likely "
+                "cause, not a proof",
                 note=f"V_p = {float(pis['l45-a0.2-b1'].voltage):.4f} V vs {v0:.4f} V"),
         compare("sec-9.3/l45-a0.2-b1/theta_p_increase", "pull-in angle increase, l = 45 um, "
                 "alpha = 0.2, beta = 1", inc_t("l45-a0.2-b1"), unit="%"),
     ]
+    vps_rom = {}
     for key in DESIGNS:
         c = curves[key]
         r = np.asarray(c.ratio)
@@ -95,9 +100,13 @@ def redesign(ctx):
             note=f"at V = {float(c.voltage[k]):.3f} V; V_p = {float(c.pull_in_voltage):.4f} V"))
         rows.append(compare(f"sec-9.3/{key}/V_p", "pull-in voltage", float(pis[key].voltage),
                             unit="V"))
+        rows.append(compare(f"sec-9.3/{key}/ratio_at_pull_in", "omega_2/(2 omega_1) - 1 at "
+                            "the end of the stable branch (lumped)", 100 * (r[-1] - 1),
+                            unit="%", note=f"max over [0, V_p): {100 * (r.max() - 1):.2f} %"))
         # The same ratio on the Galerkin ROM (9 odd torsion + 3 bending modes).
         p = MirrorParams.table_6_1(**DESIGNS[key])
-        _, vp_rom = frequency_sweep(p, np.array([0.0]), model="rom", num_modes=2)
+        vp_rom = rom_pull_in(p).voltage
+        vps_rom[key] = float(vp_rom)
         vs = float(vp_rom) * np.linspace(0.0, 0.995, 40)
         om, _ = frequency_sweep(p, vs, model="rom", num_modes=2)
         rr = np.asarray(om[:, 1] / (2 * om[:, 0]))
@@ -108,6 +117,33 @@ def redesign(ctx):
             unit="%", tolerance=0.1,
             reason="not reproduced on the ROM either (see the lumped row)",
             note=f"at V = {vs[kr]:.3f} V; ROM V_p = {float(vp_rom):.4f} V"))
+    # Trace of the text's +1.1 %: the new design's V_p against every baseline the text
+    # could have used (exact statics, ROM, Table 6.2's printed values, tan/sec forces).
+    p_new = MirrorParams.table_6_1(**DESIGNS["l45-a0.2-b1"])
+    p_old = MirrorParams.table_6_1(**ORIGINAL)
+    v_new, v_new_rom = float(pis["l45-a0.2-b1"].voltage), vps_rom["l45-a0.2-b1"]
+    v_new_ts = float(exact_pull_in(p_new, electrostatics="exact").voltage)
+    v_old_ts = float(exact_pull_in(p_old, electrostatics="exact").voltage)
+    cands = [
+        ("exact-vs-exact-l45", "exact new vs exact l = 45 um, original electrodes", v_new,
+         float(pis["l45"].voltage)),
+        ("rom-vs-rom", "ROM (9, 3) new vs ROM (9, 3) original", v_new_rom, vps_rom["l65"]),
+        ("exact-vs-rom", "exact new vs ROM (9, 3) original", v_new, vps_rom["l65"]),
+        ("rom-vs-exact", "ROM (9, 3) new vs exact original", v_new_rom, v0),
+        ("exact-vs-table-6.2-exact", "exact new vs Table 6.2's printed exact 17.74 V", v_new,
+         17.74),
+        ("exact-vs-table-6.2-rom", "exact new vs Table 6.2's printed ROM 17.83 V", v_new,
+         17.83),
+        ("rom-vs-table-6.2-rom", "ROM (9, 3) new vs Table 6.2's printed ROM 17.83 V",
+         v_new_rom, 17.83),
+        ("tansec-vs-tansec", "tan/sec electrostatics (5.9), new vs original", v_new_ts,
+         v_old_ts),
+    ]
+    for tag, what, a, b in cands:
+        rows.append(compare(f"sec-9.3/l45-a0.2-b1/V_p_increase_{tag}",
+                            f"V_p increase of the alpha 0.2, beta 1 design, {what}",
+                            100 * (a / b - 1), unit="%",
+                            note=f"{a:.4f} V vs {b:.4f} V; text: +1.1 %"))
     return rows
 
 
@@ -117,15 +153,15 @@ def gradient_redesign(ctx):
     base = MirrorParams.table_6_1(**ORIGINAL)
     margins = [0.4] if ctx.quick else [0.2, 0.3, 0.35, 0.4]
     steps = 60 if ctx.quick else 250
-    ctx.progress(f"optax redesign, margins {margins} (one vmapped run), {steps} steps")
-    res = de.optimize_design(base, margins, vary=("l", "alpha", "beta"), steps=steps,
-                             learning_rate=0.05, n_grid=16)
     hand = MirrorParams.table_6_1(**DESIGNS["l45-a0.2-b1"])
-    hand_c = de.frequency_curve(hand, 48)
+    hand_c = de.frequency_curve(hand, N_CURVE)
     hand_margin = float(np.min(np.asarray(hand_c.ratio))) - 1
-    ctx.progress(f"hand design margin {hand_margin:.4f}: optimizing at that margin")
-    at_hand = de.optimize_design(base, [hand_margin], vary=("l", "alpha", "beta"),
-                                 steps=steps, learning_rate=0.05, n_grid=16)[0]
+    # The hand design's margin rides in the same vmapped run (one compilation, one scan).
+    ctx.progress(f"optax redesign, margins {margins} + the hand design's {hand_margin:.4f} "
+                 f"(one vmapped run), {steps} steps")
+    res = de.optimize_design(base, margins + [hand_margin], vary=("l", "alpha", "beta"),
+                             steps=steps, learning_rate=0.05, n_grid=16)
+    res, at_hand = res[:-1], res[-1]
     plt = figure_style()
     r04 = next(r for r in res if abs(r.margin - 0.4) < 1e-12)
     fig, ax = plt.subplots(1, 2, figsize=(13, 4.2))
@@ -145,7 +181,7 @@ def gradient_redesign(ctx):
     ax[1].plot(ms * 100, vs, "o-", label="gradient optimum (l, alpha, beta)")
     ax[1].plot([hand_margin * 100], [float(hand_c.pull_in_voltage)], "s",
                label="hand design of Sec. 9.3 (l 45, alpha 0.2, beta 1)")
-    ax[1].plot([100 * (float(np.min(np.asarray(de.frequency_curve(base, 48).ratio))) - 1)],
+    ax[1].plot([100 * (float(np.min(np.asarray(de.frequency_curve(base, N_CURVE).ratio))) - 1)],
                [float(exact_pull_in(base).voltage)], "^", label="original (l 65, 0.06, 0.84)")
     ax[1].set_xlabel("margin: min omega_2/(2 omega_1) - 1 [%]")
     ax[1].set_ylabel("pull-in voltage V_p [V]")
@@ -157,7 +193,7 @@ def gradient_redesign(ctx):
         tag = f"margin-{r.margin:.3f}"
         # Verify on a finer grid than the optimization's.
         p = de.design_params(base, r)
-        fine = float(np.min(np.asarray(de.frequency_curve(p, 64).ratio)))
+        fine = float(np.min(np.asarray(de.frequency_curve(p, N_CURVE).ratio)))
         rows += [
             compare(f"sec-9.3-opt/{tag}/V_p", f"optimal pull-in voltage, margin {r.margin:.3f}",
                     r.pull_in_voltage, unit="V",

@@ -50,6 +50,7 @@ from .shaping import (
     optimize_command as optimize_command,
     OptimizedCommand as OptimizedCommand,
     command_residual_energy as command_residual_energy,
+    rom_target_voltage as rom_target_voltage,
 )
 from . import design as design
 from .design import (
