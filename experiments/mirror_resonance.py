@@ -39,10 +39,10 @@ def _segments(p, a):
     return out
 
 
-def _amp_diff(mms_branches, p, a):
+def _amp_diff(mms_branches, p, a, j=0):
     """For each (p, a) of another method: relative difference to the closest multiple-
-    scales solution at the same parameter."""
-    segs = [s for b in mms_branches for s in _segments(b.parameter, b.amplitudes[:, 0])]
+    scales solution (amplitude of mode j + 1) at the same parameter."""
+    segs = [s for b in mms_branches for s in _segments(b.parameter, b.amplitudes[:, j])]
     out = []
     for pi, ai in zip(p, a):
         cands = [np.interp(pi, sp, sa) for sp, sa in segs if sp[0] <= pi <= sp[-1]]
@@ -275,6 +275,83 @@ def fig_8_5(ctx):
     return rows
 
 
+def _fig_9_4_isolas(ctx, axs, vdc, fr):
+    """The text's 'another small branch of solutions at sigma_1 ~ -0.00018' (11 V): search
+    for equilibria of (9.13) off the continued branches (seeded Newton grid), continue
+    any found; and locate the secondary (2:1) peak of a_2 on the main branch."""
+    sig = np.linspace(-1e-3, 4e-4, 29 if ctx.quick else 57)
+    iso, n_ok, n_off = R.find_isolated_branches(fr, 0.1, sig)
+    for k, b in enumerate(iso):
+        for j in range(2):
+            _plot_branch(axs[j], b.parameter, b.amplitudes[:, j], b.stable, "tab:orange",
+                         "isolated branch (9.13)" if k == 0 else None)
+    rows = [compare(f"fig-9.4/V_dc={vdc:g}/n_isolated_branches", "branches of (9.13) off the "
+                    "continued curve (seeded Newton search + continuation)", len(iso),
+                    note=f"{n_ok} converged Newton solves at {len(sig)} sigma_1 values, "
+                    f"{n_off} distinct solutions off the continued branches"
+                    + (f"; isola sigma_1 range {[(round(float(b.parameter.min()), 7), round(float(b.parameter.max()), 7)) for b in iso]}" if iso else ""))]
+    if vdc == 11.0:
+        b = fr.branches[0]
+        a2, pp = b.amplitudes[:, 1], b.parameter
+        peak1 = pp[int(np.argmax(b.amplitudes[:, 0]))]
+        loc = [i for i in range(1, len(a2) - 1) if a2[i] > a2[i - 1] and a2[i] >= a2[i + 1]
+               and pp[i] < peak1 - 5e-5]
+        if loc:
+            i = max(loc, key=lambda i: a2[i])
+            for j in range(2):
+                axs[j].axvline(-0.00018, color="gray", ls=":", lw=0.8)
+            axs[1].annotate("2:1 peak", (pp[i], a2[i]), fontsize=7)
+            eqs = fr.modulation
+            half = 0.5 * float(eqs.omega[1] - 2 * eqs.omega[0])
+            rows.append(compare(
+                "fig-9.4/V_dc=11/sigma_second_branch", "sigma_1 of the second (2:1) branch: "
+                "local peak of a_2 on the main curve", float(pp[i]), -0.00018, unit="1/T",
+                tolerance=0.1, reason="model difference: in the lumped model the second "
+                "branch at 11 V is a small peak of a_2 ON the main curve near sigma_1 = "
+                "sigma_2/2, not a separate branch; its position follows sigma_2, which "
+                "differs from the text's (2:1 at 13.0 V here, 13.2 V there)",
+                note=f"a_2 = {a2[i]:.3g}, a_1 = {b.amplitudes[i, 0]:.3g} there; sigma_2/2 = "
+                f"{half:.4g}"))
+    return rows
+
+
+def _fig_9_4_shooting(ctx, axs, vdc, fr):
+    """Periodic orbits of (7.8) itself near the 2:1 resonance (period 2 pi/Omega: mode 1
+    at Omega, mode 2 at 2 Omega), continued in sigma_1 with Floquet stability, against
+    the equilibria of (9.13)."""
+    fs = R.frequency_response(P, vdc, 0.1, 250.0, sigma_range=(-1e-3, 4e-4),
+                              method="shooting", case="internal-first", num_steps=64,
+                              ds=0.1, steps=600)
+    rows = []
+    for k, b in enumerate(fs.branches):
+        for j in range(2):
+            _plot_branch(axs[j], b.parameter, b.amplitudes[:, j], b.stable, "tab:red",
+                         "shooting (7.8)" if k == 0 else None, lw=0.9)
+            d = _amp_diff(fr.branches, b.parameter, b.amplitudes[:, j], j)
+            small = b.amplitudes[:, 0] < 0.1
+            ds_ = _amp_diff(fr.branches, b.parameter[small], b.amplitudes[small, j], j)
+            rows.append(compare(
+                f"fig-9.4/V_dc={vdc:g}/shooting-{k}/a{j + 1}_reldiff_median",
+                f"median relative difference of a_{j + 1} along the shooting curve vs the "
+                "closest multiple-scales solution at the same sigma_1",
+                float(np.median(d)) if len(d) else None,
+                note=f"{b.label}, {len(b.parameter)} points; max {float(np.max(d)) if len(d) else float('nan'):.3g}; "
+                f"a_1 < 0.1 part: median {float(np.median(ds_)) if len(ds_) else float('nan'):.3g}, "
+                f"max {float(np.max(ds_)) if len(ds_) else float('nan'):.3g}"))
+        for q in b.points:
+            if q.kind in ("neimark-sacker", "period-doubling"):
+                for j in range(2):
+                    axs[j].axvline(q.p, color="m" if q.kind == "neimark-sacker" else "c",
+                                   ls=":", lw=0.8)
+    for kind in ("fold", "neimark-sacker", "period-doubling"):
+        pts = sorted(q.p for b in fs.branches for q in b.points if q.kind == kind)
+        rows.append(compare(f"fig-9.4/V_dc={vdc:g}/shooting/n_{kind}",
+                            f"number of {kind} points of the periodic orbits (Floquet)",
+                            len(pts), note=f"sigma_1 = {[f'{x:.3g}' for x in pts]}"))
+    ctx.progress(f"V_dc = {vdc}: shooting {[len(b.parameter) for b in fs.branches]} points")
+    return rows
+
+
 @experiment("fig-9.4", title="Two-to-one internal resonance, Omega ~ omega_1: a1, a2 vs sigma_1")
 def fig_9_4(ctx):
     plt = figure_style()
@@ -298,12 +375,19 @@ def fig_9_4(ctx):
             pts = sorted(q.p for b in fr.branches for q in b.points if q.kind == kind)
             rows.append(compare(f"fig-9.4/V_dc={vdc:g}/n_{kind}", f"number of {kind} points",
                                 len(pts), note=f"sigma_1 = {[f'{x:.3g}' for x in pts]}"))
+        rows += _fig_9_4_isolas(ctx, axs[i], vdc, fr)
+        if not ctx.quick and vdc == 13.2:  # the 2:1 case; one voltage keeps the run short
+            rows += _fig_9_4_shooting(ctx, axs[i], vdc, fr)
         for j in range(2):
             axs[i, j].set_xlabel(r"$\sigma_1$ [1/T]")
             axs[i, j].set_ylabel(f"$a_{j + 1}$ [1]")
-            axs[i, j].set_title(f"V_dc = {vdc} V (H: Hopf, x: fold)", fontsize=9)
+            axs[i, j].set_title(f"V_dc = {vdc} V", fontsize=9)
+            if vdc == 13.2 and not ctx.quick:
+                axs[i, j].legend(fontsize=7)
         ctx.progress(f"V_dc = {vdc}")
-    fig.suptitle("Fig 9.4: V_ac = 0.1 V, Q = 250, modulation equations (9.13)")
+    fig.suptitle("Fig 9.4: V_ac = 0.1 V, Q = 250. Blue: modulation equations (9.13) (H: Hopf, "
+                 "x: fold); red: shooting of (7.8)\n(magenta dotted: Neimark-Sacker); dashed: "
+                 "unstable; gray dotted: text's second branch at -0.00018", fontsize=9)
     fig.tight_layout()
     ctx.savefig(fig, "fig-9.4.png")
     return rows
@@ -416,26 +500,33 @@ def fig_9_3(ctx):
         axs[i, 0].set_ylabel(r"$\theta$ [1]")
         axs[i, 0].set_title(f"{fid}: V_dc = {vdc} V, sigma_1 = {s1}, {case}", fontsize=8)
         axs[i, 1].plot(ys[:, 0], ys[:, 2], lw=0.5, label="simulation (7.8)")
-        # modulation-equation equilibrium (if any) reconstructed to second order
-        try:
-            import jax.numpy as jnp
-
-            from jaxshape.numerics import RESULTS, newton_solve
-
-            # seed with a large mode-1 amplitude first: the two-mode solution if it exists
-            for seed in (0.1, 0.01, 0.0):
-                x0 = jnp.zeros(eqs.n_state).at[0].set(seed)
-                x, res = newton_solve(lambda x, a: eqs.rate(x, s1, 0.1), x0)
-                if bool(res == RESULTS.successful) and np.all(np.isfinite(np.asarray(x))):
-                    break
+        # modulation-equation equilibrium reconstructed to second order. Seeded from the
+        # modal amplitudes the simulation reached (near 2:1 several solutions coexist and
+        # a fixed guess may land on an unstable one, e.g. the single-mode solution of
+        # Fig 9.8), then from fixed guesses if that Newton fails.
+        x_sim = R.modulation_state_from_response(eqs, ts[:-1], ys[:-1], s1)
+        found = None
+        for x0 in [x_sim] + [np.zeros(eqs.n_state) + np.eye(eqs.n_state)[0] * a
+                             for a in (0.1, 0.01, 0.0)]:
+            x, ok, stable = R.modulation_equilibrium(eqs, x0, s1, 0.1)
+            if ok and (found is None or (stable and not found[2])):
+                found = (x, x0 is x_sim, stable)
+            if ok and stable:
+                break
+        if found is not None:
+            x, seeded, stable = found
             tt = np.linspace(0, 2 * period * (2 if case == "internal-second" else 1), 400)
             yy = np.asarray(eqs.response(x, s1, 0.1, tt))
             dt = tt[1] - tt[0]
             axs[i, 1].plot(yy[0], np.gradient(yy[0], dt), "r--", lw=0.8,
-                           label="multiple scales (2nd order)")
+                           label="multiple scales (2nd order, "
+                           f"{'stable' if stable else 'UNSTABLE'})")
             a_mms = np.asarray(eqs.amplitudes(x))
-        except Exception:  # pragma: no cover - no equilibrium found
+            seed_note = (f"multiple-scales equilibrium {'stable' if stable else 'unstable'}, "
+                         f"Newton seeded {'from the simulated modal amplitudes' if seeded else 'by a fixed guess'}")
+        else:
             a_mms = np.full(2, np.nan)
+            seed_note = "no multiple-scales equilibrium found"
         axs[i, 1].set_xlabel(r"$\theta$ [1]")
         axs[i, 1].set_ylabel(r"$d\theta/dt$ [1/T]")
         axs[i, 1].legend(fontsize=6)
@@ -446,12 +537,13 @@ def fig_9_3(ctx):
             rows.append(compare(f"{fid}/V_dc={vdc:g}/sigma_1={s1:g}/{case}/a1_reldiff",
                                 "relative difference of a_1: simulation (harmonic at "
                                 "k_1 Omega) vs multiple scales", abs(a_num - a_mms[0]) / a_num,
-                                note=f"simulation {a_num:.4g}, multiple scales {a_mms[0]:.4g}"))
+                                note=f"simulation {a_num:.4g}, multiple scales {a_mms[0]:.4g}; "
+                                + seed_note))
         rows.append(compare(f"{fid}/V_dc={vdc:g}/sigma_1={s1:g}/{case}/envelope_modulation",
                             "relative envelope modulation of theta (0: periodic)", mod,
                             note=f"theta harmonics at Omega: {Y1:.4g}, Omega/2: {Yh:.4g}; "
                             "multiple-scales "
-                            f"a = {np.round(a_mms, 4).tolist()}"))
+                            f"a = {np.round(a_mms, 4).tolist()} ({seed_note})"))
         ctx.progress(f"{fid} {vdc} V done (modulation {mod:.3g})")
     fig.tight_layout()
     ctx.savefig(fig, "fig-9.3.png")

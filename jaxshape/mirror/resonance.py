@@ -481,6 +481,41 @@ def effective_nonlinearity(params: MirrorParams, v_dc, *, case: Case = "primary"
     return modulation_equations(params, v_dc, 50.0, case=case).effective_nonlinearity()
 
 
+def modulation_state_from_response(eqs: ModulationEquations, ts, ys, sigma):
+    """Modulation state x = (Re Z_1, Im Z_1[, Re Z_2, Im Z_2]) of a sampled steady
+    response of (7.8) at detuning ``sigma`` [1/T].
+
+    ``ts`` [T]: equally spaced times covering whole response periods (forcing started at
+    t = 0 with phase cos(Omega t), as in `simulate`); ``ys`` (len(ts), >= 2): (theta, u,
+    ...). To first order y - x_s = 2 Re sum_j phi_j Z_j exp(i k_j Omega t), so with Y_j
+    the Fourier coefficient of y - x_s at k_j Omega, Z_j is the phi_j component of Y_j in
+    the basis (phi_1, phi_2). Used to seed a Newton solve of the modulation equations on
+    the solution a simulation actually reached, instead of whichever one a fixed guess
+    happens to converge to (several coexist near the 2:1 resonance)."""
+    ts = jnp.asarray(ts, dtype=float)
+    x = jnp.asarray(ys)[:, :2] - eqs.x_s[None, :]
+    omega_exc = eqs.omega[eqs.resonant] + sigma
+    out = []
+    for j, n in enumerate(eqs.active):
+        Y = jnp.mean(x * jnp.exp(-1j * float(eqs.harmonic[j]) * omega_exc * ts)[:, None],
+                     axis=0)
+        z = jnp.linalg.solve(eqs.phi.astype(complex), Y)[n]
+        out += [jnp.real(z), jnp.imag(z)]
+    return jnp.stack(out)
+
+
+def modulation_equilibrium(eqs: ModulationEquations, x0, sigma, v_ac):
+    """Equilibrium of the modulation equations by Newton from ``x0``; returns (x,
+    converged, stable) with stability from the eigenvalues of the Jacobian."""
+    from ..numerics import RESULTS, newton_solve
+
+    sig, vac = jnp.asarray(float(sigma)), jnp.asarray(float(v_ac))
+    x, res = newton_solve(lambda x, a: eqs.rate(x, sig, vac), jnp.asarray(x0, dtype=float))
+    ok = bool(res == RESULTS.successful) and bool(jnp.all(jnp.isfinite(x)))
+    lam = np.linalg.eigvals(np.asarray(jax.jacfwd(lambda y: eqs.rate(y, sig, vac))(x)))
+    return x, ok, bool(ok and np.all(lam.real < 0))
+
+
 # ------------------------------------------------------------------ closed form (8.26)
 def primary_closed_form(eqs: ModulationEquations, v_ac):
     """Coefficients of the single-mode frequency response (8.26):
@@ -592,6 +627,116 @@ def _mms_branches(eqs, res_fn, p0, p1, args, x_scale, p_scale, ds, steps, a_max,
                                   label="main" if k == 0 else ("from far end" if k < n_plain
                                                                else f"switched-{k}")))
     return res
+
+
+@eqx.filter_jit
+def _newton_grid(eqs, sig, x0, v_ac):
+    from ..numerics import RESULTS, newton_solve
+
+    def one(s, x):
+        y, r = newton_solve(lambda x, a: eqs.rate(x, s, v_ac), x, None, rtol=1e-10,
+                            atol=1e-10, max_steps=60)
+        return y, (r == RESULTS.successful) & jnp.all(jnp.isfinite(y))
+
+    return jax.vmap(one)(sig, x0)
+
+
+def _state_on_branches(branches, p, x, tol):
+    """Whether the state x at parameter p lies (within tol) on one of the branches:
+    linear interpolation of the branch state between the two points bracketing p."""
+    for b in branches:
+        bp, bx = np.asarray(b.branch.p), np.asarray(b.branch.x)
+        for k in range(len(bp) - 1):
+            lo, hi = min(bp[k], bp[k + 1]), max(bp[k], bp[k + 1])
+            if lo <= p <= hi:
+                w = 0.0 if hi == lo else (p - bp[k]) / (bp[k + 1] - bp[k])
+                if np.linalg.norm(bx[k] + w * (bx[k + 1] - bx[k]) - x) < tol:
+                    return True
+    return False
+
+
+def find_isolated_branches(fr: FrequencyResponse, v_ac, sigmas, *,
+                           a1_seeds=(0.005, 0.01, 0.02, 0.04, 0.08, 0.16, 0.32),
+                           a2_seeds=(0.0005, 0.002, 0.008, 0.03), n_phase: int = 4,
+                           ds: float = 0.05, steps: int = 800, a_max: float = 0.6):
+    """Solution branches of a multiple-scales frequency response that continuation from
+    the ends cannot reach (isolas). A vmapped Newton solve of the modulation equations
+    at every ``sigmas`` [1/T] from a polar grid of seeds (amplitudes ``a1_seeds``,
+    ``a2_seeds`` x ``n_phase`` phases each) collects all equilibria it finds; those
+    not on a branch of ``fr`` are continued in both directions (a closed curve stops
+    where it returns). Returns (list of `ResponseBranch` labelled "isola-k", number of
+    converged Newton solves, number of off-branch solutions)."""
+    require_x64("mirror.find_isolated_branches")
+    eqs = fr.modulation
+    n = eqs.n_state
+    phases = np.arange(n_phase) * 2 * np.pi / n_phase + 0.3
+    seeds = []
+    for a1 in a1_seeds:
+        for p1 in phases:
+            z1 = [0.5 * a1 * np.cos(p1), 0.5 * a1 * np.sin(p1)]
+            if n == 2:
+                seeds.append(z1)
+                continue
+            for a2 in a2_seeds:
+                for p2 in phases:
+                    seeds.append(z1 + [0.5 * a2 * np.cos(p2), 0.5 * a2 * np.sin(p2)])
+    seeds = np.array(seeds)
+    sigmas = np.asarray(sigmas, dtype=float)
+    S = np.repeat(sigmas, len(seeds))
+    X = np.tile(seeds, (len(sigmas), 1))
+    vac = jnp.asarray(float(v_ac))
+    y, ok = _newton_grid(eqs, jnp.asarray(S), jnp.asarray(X), vac)
+    y, ok = np.asarray(y), np.asarray(ok)
+    x_scale = 0.05
+    off = []
+    known = list(fr.branches)
+    for s_ in sigmas:
+        sel = ok & (S == s_)
+        for x_ in np.unique(np.round(y[sel], 8), axis=0):  # distinct solutions at s_
+            if np.max(2.0 * np.hypot(x_[0::2], x_[1::2])) > a_max:
+                continue
+            if _state_on_branches(known, s_, x_, 0.01 * x_scale):
+                continue
+            off.append((s_, x_))
+    n_off = len(off)
+    omega = np.asarray(eqs.omega)
+    w_r = float(omega[eqs.resonant])
+    p_scale = w_r / (2.0 * 250.0)
+    scale = np.concatenate([np.full(n, x_scale), [p_scale]])
+    p_lo, p_hi = float(sigmas.min()), float(sigmas.max())
+    found = []
+    for s_, x_ in off:
+        if _state_on_branches(known + found, s_, x_, 1e-3 * x_scale):
+            continue  # on an isola already continued
+        def cont(direction, n_steps):
+            return continuation(_mod_res_sigma, jnp.asarray(x_), s_, (eqs, vac), ds=ds,
+                                steps=n_steps, p_min=p_lo - 0.5 * (p_hi - p_lo),
+                                p_max=p_hi + 0.5 * (p_hi - p_lo), direction=direction,
+                                scale=scale, ds_max=8 * ds, throw=False, detect=False)
+
+        # A candidate off a coarse known branch only by interpolation error continues
+        # along that branch: a genuine isola never does. A short run decides.
+        probe = cont(1, 12)
+        if len(probe.p) < 2 or np.mean([_state_on_branches(known, pp, xx, 0.05 * x_scale)
+                                        for pp, xx in zip(probe.p, probe.x)]) > 0.2:
+            continue
+        parts = []
+        for direction in (1, -1):
+            br = continuation(_mod_res_sigma, jnp.asarray(x_), s_, (eqs, vac), ds=ds,
+                              steps=steps, p_min=p_lo - 0.5 * (p_hi - p_lo),
+                              p_max=p_hi + 0.5 * (p_hi - p_lo), direction=direction,
+                              scale=scale, ds_max=8 * ds, throw=False)
+            parts.append(br)
+            if br.message.startswith("closed curve"):
+                break
+        for br in parts:
+            if len(br.p) < 2:
+                continue
+            amps = np.array([np.asarray(eqs.amplitudes(jnp.asarray(x))) for x in br.x])
+            found.append(ResponseBranch(parameter=br.p, amplitudes=amps, stable=br.stable,
+                                        points=br.points, branch=br,
+                                        label=f"isola-{len(found)}"))
+    return found, int(ok.sum()), n_off
 
 
 # ------------------------------------------------------------------ shooting
@@ -810,28 +955,75 @@ def simulate(params: MirrorParams, v_dc, v_ac, omega, quality_factor=50.0, *, t_
     return np.asarray(ts), np.asarray(ys)
 
 
+_H_SERIES_RADIUS = 0.05
+_H_TERMS = 12  # 0.05**12 < 3e-16: the truncated series is exact to rounding
+
+
+def _h_and_slope(x):
+    """h(x) = -log(1 - x)/x and h'(x) = [x/(1 - x) + log(1 - x)]/x^2, both written out.
+
+    Hand-written (no library provides it) because it is the inner loop of the vmapped
+    long-time integration: one log and a few divisions instead of autodiff through the
+    10-node quadrature of `electrostatics._h` (3.5x fewer operations per right-hand side,
+    measured). Near 0 the quotients cancel (relative error ~ eps/x^2), so for
+    |x| < 0.05 the Taylor series h = sum x^k/(k+1), h' = sum k x^(k-1)/(k+1) is summed by
+    Horner's rule (unrolled: no loop primitive). Tested against autodiff of
+    `electrostatics.capacitance_function`."""
+    small = jnp.abs(x) < _H_SERIES_RADIUS
+    xs = jnp.where(small, x, 0.0)
+    h_ser, d_ser = 0.0, 0.0
+    for k in range(_H_TERMS, 0, -1):
+        h_ser = h_ser * xs + 1.0 / (k + 1)
+        d_ser = d_ser * xs + k / (k + 1.0)
+    h_ser = h_ser * xs + 1.0
+    xl = jnp.where(small, 0.5, x)
+    lg = jnp.log1p(-xl)
+    h = -lg / xl
+    d = (xl / (1.0 - xl) + lg) / (xl * xl)
+    return jnp.where(small, h_ser, h), jnp.where(small, d_ser, d)
+
+
+def _grad_c_small_angle(theta, u, alpha, beta):
+    """(dc/dtheta, dc/du) of the small-angle capacitance (5.11),
+    c = (1/s) G(z), s = 1 - u, z = theta/s, G(z) = beta h(beta z) - alpha h(alpha z):
+    dc/dtheta = G'(z)/s^2, dc/du = [G(z) + z G'(z)]/s^2, G' = beta^2 h'(beta z) -
+    alpha^2 h'(alpha z)."""
+    s = 1.0 - u
+    z = theta / s
+    hb, db = _h_and_slope(beta * z)
+    ha, da = _h_and_slope(alpha * z)
+    g = beta * hb - alpha * ha
+    gp = beta**2 * db - alpha**2 * da
+    return jnp.stack([gp, g + z * gp]) / s**2
+
+
 def _vf_forced_fast(t, y, args):
-    """(7.8) written directly on the capacitance function, Gamma_i V^2 grad c + gravity
-    (the same function as `LumpedMirror.forcing`, tested), without the dimensional
-    moment/force round trip: fewer operations per right-hand-side evaluation, which
-    matters in vmapped long-time integration."""
+    """(7.8) written directly on the capacitance gradient, Gamma_i V^2 grad c + gravity
+    (the same function as `LumpedMirror.forcing`, tested), with the gradient in closed
+    form (`_grad_c_small_angle`) and without the dimensional moment/force round trip:
+    fewer operations per right-hand-side evaluation, which is what vmapped long-time
+    integration spends its time on."""
     mirror, v_dc, v_ac, omega = args
     p = mirror.params
     v = v_dc + v_ac * jnp.cos(omega * t)
     g = gammas(p)
-    dc = jax.grad(lambda x: _c_small_angle(x, p.alpha, p.beta))(y[:2])
+    dc = _grad_c_small_angle(y[0], y[1], p.alpha, p.beta)
     f = g * v**2 * dc + jnp.stack([0.0, p.mirror_mass * p.gravity / p.gap])
     acc = (f - mirror.damping * y[2:] - mirror.stiffness * y[:2]) / mirror.mass
     return jnp.concatenate([y[2:], acc])
 
 
+_SOLVERS = {"tsit5": diffrax.Tsit5, "dopri8": diffrax.Dopri8}
+
+
 def _steady_amplitude_one(mirror, v_dc, v_ac, omega, y0, n_periods, steps_per_period,
-                          n_sample):
+                          n_sample, solver="tsit5"):
     period = 2.0 * jnp.pi / omega
     t_end = n_periods * period
     ts = t_end - period + period * jnp.arange(n_sample) / n_sample
     ys = flow(_vf_forced_fast, y0, 0.0, t_end, (mirror, v_dc, v_ac, omega),
-              num_steps=n_periods * steps_per_period, saveat=diffrax.SaveAt(ts=ts))
+              num_steps=n_periods * steps_per_period, saveat=diffrax.SaveAt(ts=ts),
+              solver=_SOLVERS[solver]())
     th = ys[:, 0]
     Y = jnp.mean(th * jnp.exp(-1j * omega * ts))
     return 2.0 * jnp.abs(Y), 0.5 * (jnp.max(th) - jnp.min(th))
@@ -839,25 +1031,31 @@ def _steady_amplitude_one(mirror, v_dc, v_ac, omega, y0, n_periods, steps_per_pe
 
 @eqx.filter_jit
 def _steady_sweep(mirror, v_dc, v_ac, omegas, y0, n_periods, steps_per_period, n_sample,
-                  chunk=None, mesh=None):
+                  chunk=None, mesh=None, solver="tsit5"):
     from ..numerics import sweep
 
     return sweep(lambda w: _steady_amplitude_one(mirror, v_dc, v_ac, w, y0, n_periods,
-                                                 steps_per_period, n_sample), omegas,
+                                                 steps_per_period, n_sample, solver),
+                 omegas,
                  chunk=chunk, mesh=mesh)
 
 
 def steady_state_amplitudes(params: MirrorParams, v_dc, v_ac, omegas, quality_factor=50.0,
                             *, n_periods: int = 400, steps_per_period: int = 64,
-                            n_sample: int = 64, chunk: int | None = None, mesh=None):
+                            n_sample: int = 64, chunk: int | None = None, mesh=None,
+                            solver: Literal["tsit5", "dopri8"] = "tsit5"):
     """Steady amplitude of theta after ``n_periods`` forcing periods, for every excitation
     frequency in ``omegas`` [1/T] at once (vmapped diffrax through `numerics.sweep`),
-    each from the static equilibrium at rest. Returns (first-harmonic amplitude,
+    each from the static equilibrium at rest, with ``steps_per_period`` equal steps of
+    ``solver`` (diffrax Tsit5, 5th order, or Dopri8, 8th order: for the same accuracy
+    Dopri8 needs about a third of the steps). Returns (first-harmonic amplitude,
     half peak-to-peak) of theta over the last period, arrays like ``omegas``.
     ``chunk`` bounds memory; ``mesh`` (a `jax.sharding.Mesh`, e.g.
     `jaxshape.numerics.batch_mesh()`) shards the batch over devices and hosts
     (`numerics.sweep`); the numbers do not depend on it."""
     require_x64("mirror.steady_state_amplitudes")
+    if solver not in _SOLVERS:
+        raise ValueError(f"solver = {solver!r}: valid values are {tuple(_SOLVERS)}")
     _check_q(quality_factor)
     x_s = _check_voltages(params, v_dc, v_ac)
     params = _arrays(params)
@@ -865,7 +1063,7 @@ def steady_state_amplitudes(params: MirrorParams, v_dc, v_ac, omegas, quality_fa
     y0 = jnp.concatenate([x_s, jnp.zeros(2)])
     a1, pp = _steady_sweep(mirror, jnp.asarray(float(v_dc)), jnp.asarray(float(v_ac)),
                            jnp.asarray(omegas, dtype=float), y0, n_periods,
-                           steps_per_period, n_sample, chunk, mesh)
+                           steps_per_period, n_sample, chunk, mesh, solver)
     return np.asarray(a1), np.asarray(pp)
 
 

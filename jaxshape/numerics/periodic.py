@@ -32,14 +32,16 @@ from .roots import RESULTS, newton_solve
 
 
 def flow(vector_field: Callable, y0, t0, t1, args=None, *, num_steps: int = 128,
-         saveat: diffrax.SaveAt | None = None):
-    """phi_{t0 -> t1}(y0): diffrax Tsit5 with ``num_steps`` equal steps (forward-mode
-    differentiable). Returns y(t1), or the diffrax ``ys`` when ``saveat`` is given."""
+         saveat: diffrax.SaveAt | None = None, solver: diffrax.AbstractSolver | None = None):
+    """phi_{t0 -> t1}(y0): ``num_steps`` equal steps of ``solver`` (default diffrax Tsit5;
+    forward-mode differentiable). Returns y(t1), or the diffrax ``ys`` when ``saveat`` is
+    given."""
     t0 = jnp.asarray(t0, dtype=float)
     t1 = jnp.asarray(t1, dtype=float)
     dt = (t1 - t0) / num_steps
     sol = diffrax.diffeqsolve(
-        diffrax.ODETerm(vector_field), diffrax.Tsit5(), t0, t1, dt, y0, args,
+        diffrax.ODETerm(vector_field), diffrax.Tsit5() if solver is None else solver,
+        t0, t1, dt, y0, args,
         stepsize_controller=diffrax.ConstantStepSize(),
         saveat=saveat if saveat is not None else diffrax.SaveAt(t1=True),
         adjoint=diffrax.ForwardMode(), max_steps=num_steps + 1,
