@@ -269,3 +269,17 @@ def test_tune_feedback_gradient_matches_finite_differences(crane):
         fd = (float(_tuning_value_and_grad(x + e, *a)[0])
               - float(_tuning_value_and_grad(x - e, *a)[0])) / 2e-5
         assert abs(float(g[i]) - fd) < 1e-5 * max(1.0, abs(fd)), (i, g, fd)
+
+
+def test_tune_feedback_bad_arguments(crane):
+    """Bad tuning windows and delay bounds are refused before any solve, naming the value."""
+    p, L, w, c4 = crane
+    T = 2 * np.pi / w
+    fb = DelayedFeedback(gain=0.3 / c4, delay=0.3 * T, switch_on=2 * T)
+    model = DoublePendulum()
+    with pytest.raises(ValueError, match="delay_bounds"):
+        tune_feedback(model, p, 0.0, L, fb, 3 * T, 4 * T, delay_bounds=(0.5, 0.2))
+    with pytest.raises(ValueError, match="switch_on < t_measure < t_end"):
+        tune_feedback(model, p, 0.0, L, fb, 4 * T, 3 * T)
+    with pytest.raises(ValueError, match="must exceed the largest delay"):
+        tune_feedback(model, p, 0.0, L, fb, 3 * T, 4 * T, delay_bounds=(0.1, 2.5 * T))
