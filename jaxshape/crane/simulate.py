@@ -295,9 +295,13 @@ def simulate(
       build others with ``model.initial_state(params, L, Ldot, sway, sway_rate)``).
     - ``saveat``: output times [s] (array), an int n (n equispaced times), or None (t1 only).
     - ``rtol``, ``atol``: diffrax PID controller tolerances; ``solver`` default
-      `diffrax.Dopri8`; gradients by ``adjoint`` (default `diffrax.RecursiveCheckpointAdjoint` with one
-      checkpoint per step, for `jax.grad`). For derivatives with respect to a few switching times, forward mode
-      is cheaper to compile and run: ``adjoint=diffrax.ForwardMode()`` with `jax.jacfwd`.
+      `diffrax.Dopri8`. ``adjoint=None`` (default) supports `jax.grad`/`jax.vjp`: when at
+      most `FORWARD_SENSITIVITY_MAX_INPUTS` (16) scalar inputs are perturbed, the VJP is
+      built from forward sensitivities (`diffrax.ForwardMode`, all directions vmapped in
+      one solve); otherwise diffrax's `RecursiveCheckpointAdjoint` with one checkpoint per
+      step. Both give the derivative of the discrete solution (agree to ~1e-12, tested).
+      Any explicit ``adjoint`` is passed to diffrax as is; for `jax.jacfwd`/`jax.jvp` pass
+      ``adjoint=diffrax.ForwardMode()`` (the default path is reverse-mode only).
     - ``steps_per_segment``: fixed steps instead of adaptive ones, this many per segment
       between breakpoints (for convergence studies; rtol/atol are then unused).
     - ``check_limits``: refuse concrete profiles beyond the drive limits of ``params`` or
