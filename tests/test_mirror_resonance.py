@@ -1,5 +1,6 @@
 """Mirror nonlinear resonance: Taylor coefficients, multiple scales, responses (issue 4)."""
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
@@ -152,3 +153,33 @@ def test_shooting_matches_long_time_integration():
     ts, ys = R.simulate(P, V_DC, 0.2, w, q, t_end=60 * period, ts=[60 * period])
     assert np.allclose(ys[-1], orbit.y0, rtol=1e-6, atol=1e-9 * float(np.abs(orbit.y0).max()))
     assert np.all(np.abs(np.asarray(orbit.multipliers)) < 1.0)
+
+
+def test_closed_form_capacitance_gradient_matches_autodiff():
+    """The hand-written grad c of the vmapped integration vs autodiff of
+    electrostatics.capacitance_function, through theta = 0 and both series/closed-form
+    sides of |x| = 0.05."""
+    from jaxshape.mirror import electrostatics as es
+
+    th = jnp.array([-0.3, -1e-3, 0.0, 1e-9, 0.0588, 0.0589, 0.2, 0.42, 0.6])
+    u = jnp.linspace(0.0, 0.1, th.size)
+    mine = np.array([np.asarray(R._grad_c_small_angle(a, b, P.alpha, P.beta))
+                     for a, b in zip(th, u)])
+    ref = np.array([np.asarray(jnp.stack(jax.grad(
+        lambda x: es.capacitance_function(x[0], x[1], P.alpha, P.beta))(jnp.stack([a, b]))))
+        for a, b in zip(th, u)])
+    assert np.allclose(mine, ref, rtol=1e-12, atol=0)
+
+
+def test_modulation_state_from_response_inverts_reconstitution(eqs):
+    """Z recovered from a reconstituted response equals the state it was built from (the
+    second-order terms at Omega have no phi_1 component: bordered solve)."""
+    x = jnp.array([0.03, -0.01])
+    sigma = -2e-4
+    period = 2 * np.pi / (float(eqs.omega[0]) + sigma)
+    ts = np.arange(400) * 4 * period / 400
+    ys = np.asarray(eqs.response(x, sigma, 0.2, ts)).T
+    got = np.asarray(R.modulation_state_from_response(eqs, ts, ys, sigma))
+    assert np.allclose(got, np.asarray(x), rtol=0, atol=1e-9)
+    xe, ok, stable = R.modulation_equilibrium(eqs, got, sigma, 0.2)
+    assert ok and np.max(np.abs(np.asarray(eqs.rate(xe, sigma, 0.2)))) < 1e-12
