@@ -60,10 +60,16 @@ def _plot_case(ctx, p, name, title, curves, cmds, Q):
     ctx.savefig(fig, f"{name}.png")
 
 
-def _simulate(p, c, t_end, Q, n_save=300):
+# One n_save for every lumped simulation (and the shaper's own evaluation, 400): each
+# distinct value would be another compilation.
+N_SAVE = 400
+N_SAVE_ROM = 300
+
+
+def _simulate(p, c, t_end, Q, n_save=N_SAVE):
     shaped = sh.shaped_response(p, c, t_end=t_end, quality_factor=Q, n_save=n_save)
     unshaped = sh.simulate_command(p, c.voltages[-1:], [], t_end=t_end, quality_factor=Q,
-                                   x0=jnp.array([c.theta_0, c.u_0]), n_save=2 * n_save)
+                                   x0=jnp.array([c.theta_0, c.u_0]), n_save=n_save)
     return shaped, unshaped
 
 
@@ -71,9 +77,9 @@ def _rom_rows(fid, case, p, c, t_end, Q, curves):
     """Simulate the lumped-model shaper on the Galerkin ROM (9 odd torsion + 3 bending
     modes) side by side; metrics about the ROM's own equilibrium at V_2."""
     r = sh.simulate_command_rom(p, c.voltages, c.times[1:], t_end=t_end, quality_factor=Q,
-                                n_save=150)
+                                n_save=N_SAVE_ROM)
     ru = sh.simulate_command_rom(p, c.voltages[-1:], [], t_end=t_end, quality_factor=Q,
-                                 n_save=300)
+                                 n_save=N_SAVE_ROM)
     th_rom, _ = sh.rom_target(p, c.voltages[-1])
     T = float(p.time_scale)
     m = sh.response_metrics(r, c.theta_0, th_rom, c.times[1], T, band=BAND)
@@ -153,7 +159,7 @@ def fig_10_4(ctx):
     cn = sh.shape_voltage(p, 0.35, method="no-bending", band=BAND)
     t_end = max(c.times[1], cn.times[1]) + 6 * _period(p, 0.35)
     shaped, unshaped = _simulate(p, c, t_end, None)
-    shaped_nb = sh.shaped_response(p, cn, t_end=t_end, n_save=300)
+    shaped_nb = sh.shaped_response(p, cn, t_end=t_end, n_save=N_SAVE)
     curves = [("shaped (bending energy included)", shaped),
               ("shaped, bending energy neglected", shaped_nb), ("unshaped", unshaped)]
     ctx.progress("ROM side by side")
@@ -194,11 +200,13 @@ def fig_10_5(ctx):
     rows = _metric_rows("fig-10.5", "theta-0.30-Q5", c)
     rows[4] = compare("fig-10.5/theta-0.30-Q5/overshoot_shaped",
                       "overshoot, shaped (lumped model)", c.metrics.overshoot, 0.9, unit="%",
-                      reason="above the text's bound (< 0.9 %): the residual comes from the "
-                      "first-order solution's errors in t_p, u(t_p) and EL (our simulation "
-                      "of the same command is exact); the text's own implementation of "
-                      "(8.20)-(8.21) and its damping model (Q per mode) are not given, so "
-                      "the gap is not traced further",
+                      reason="above the text's bound (< 0.9 %) with the iteration on the "
+                      "first-order solution (10.1); the diagnosis rows show the cause: "
+                      "(10.8) with the printed 1/2 (7 %) and Q on torsion only (1.8 %) are "
+                      "worse, while the same balance fed by the simulated t_p, u, udot, EL "
+                      "gives 0.21 %, below the bound: the gap is the accuracy of the "
+                      "first-order solution at theta_d = 0.3, Q = 5, which the text does "
+                      "not show (not a documented reading, so not adopted)",
                       note="text: less than 0.9 %")
     rows += [
         compare("fig-10.5/theta-0.30-Q5/EL", "damping loss EL (10.8, no 1/2) at convergence",
@@ -213,6 +221,34 @@ def fig_10_5(ctx):
                 float(c.unshaped.collapsed), 1.0, tolerance=0.0,
                 reason="the unshaped step did not pull in", note="text: unshaped unstable"),
     ]
+    # Where the overshoot happens: before t_p (the step V_1 overshoots theta_d when the
+    # first-order t_p is late) or after (residual vibration about V_2).
+    t = np.asarray(shaped.t)
+    thr = np.asarray(shaped.theta)
+    exc = (thr - 0.30) / 0.30 * 100
+    k = int(np.argmax(exc))
+    rows.append(compare("fig-10.5/theta-0.30-Q5/overshoot_time", "time of the maximum "
+                        "excursion beyond theta_d / t_p (1 = at the switch)",
+                        float(t[k] / c.times[1]),
+                        note=f"max before t_p {max(0.0, exc[t < c.times[1]].max()):.3f} %, "
+                        f"after t_p {max(0.0, exc[t >= c.times[1]].max()):.3f} %"))
+    ctx.progress("diagnosis: (10.8) with the printed 1/2; Q on torsion only")
+    for tag, kw, q in [("EL-half", dict(damping_loss_factor=0.5), 5.0),
+                       ("Q-torsion-only", {}, (5.0, math.inf)),
+                       ("EL-half-Q-torsion-only", dict(damping_loss_factor=0.5),
+                        (5.0, math.inf)),
+                       ("simulated", dict(method="simulated"), 5.0)]:
+        cd = sh.shape_voltage(p, 0.30, quality_factor=q, band=BAND, **kw)
+        rows.append(compare(
+            f"fig-10.5/diagnosis-{tag}/overshoot_shaped", "overshoot, shaped (lumped), "
+            + {"EL-half": "(10.8) as printed (with 1/2)",
+               "Q-torsion-only": "Q = 5 on torsion only (bending undamped)",
+               "EL-half-Q-torsion-only": "(10.8) with 1/2 and Q on torsion only",
+               "simulated": "t_p, u, udot, EL from the lumped simulation instead of the "
+               "first-order solution (10.1)"}[tag],
+            cd.metrics.overshoot, unit="%",
+            note=f"text: < 0.9 %; V1 {cd.voltages[0]:.4f} V, t_p {cd.times[1]:.2f} T, "
+            f"{cd.iterations} iterations; unshaped pulls in: {cd.unshaped.collapsed}"))
     return rows + rom
 
 
@@ -221,25 +257,31 @@ def fig_10_6(ctx):
     p = _params()
     Q = 5.0
     seq = [0.2, 0.1, 0.25]
-    x0 = None
-    cmds = []
-    for th in seq:
-        ctx.progress(f"shaper to theta_d = {th}")
-        c = sh.shape_voltage(p, th, quality_factor=Q, x0=x0, band=BAND)
-        cmds.append(c)
-        x0 = jnp.array([c.theta_d, c.u_d])
-    # Hold each target for a dwell of 3 linear periods after its switch, then switch on.
-    dwell = [c.times[1] + 3 * _period(p, c.theta_d) for c in cmds]
-    starts = np.concatenate([[0.0], np.cumsum(dwell)[:-1]])
-    levels, switches = [], []
-    for s, c in zip(starts, cmds):
-        levels += [c.voltages[0], c.voltages[1]]
-        switches += [s, s + c.times[1]]
-    t_end = starts[-1] + dwell[-1]
-    shaped = sh.simulate_command(p, levels, switches[1:], t_end=t_end, quality_factor=Q,
-                                 n_save=200)
+
+    def successive(q, **kw):
+        x0 = None
+        cmds = []
+        for th in seq:
+            ctx.progress(f"shaper to theta_d = {th}")
+            c = sh.shape_voltage(p, th, quality_factor=q, x0=x0, band=BAND, simulate=False,
+                                 **kw)
+            cmds.append(c)
+            x0 = jnp.array([c.theta_d, c.u_d])
+        # Hold each target for a dwell of 3 linear periods after its switch, then go on.
+        dwell = [c.times[1] + 3 * _period(p, c.theta_d) for c in cmds]
+        starts = np.concatenate([[0.0], np.cumsum(dwell)[:-1]])
+        levels, switches = [], []
+        for s, c in zip(starts, cmds):
+            levels += [c.voltages[0], c.voltages[1]]
+            switches += [s, s + c.times[1]]
+        t_end = starts[-1] + dwell[-1]
+        shaped = sh.simulate_command(p, levels, switches[1:], t_end=t_end, quality_factor=q,
+                                     n_save=N_SAVE)
+        return cmds, starts, t_end, shaped
+
+    cmds, starts, t_end, shaped = successive(Q)
     unshaped = sh.simulate_command(p, [c.voltages[1] for c in cmds], starts[1:], t_end=t_end,
-                                   quality_factor=Q, n_save=400)
+                                   quality_factor=Q, n_save=N_SAVE)
     _plot_case(ctx, p, "fig-10.6", "0.2 -> 0.1 -> 0.25, Q = 5",
                [("shaped", shaped), ("unshaped", unshaped)],
                [(f"to {c.theta_d}", c) for c in cmds], Q)
@@ -264,13 +306,29 @@ def fig_10_6(ctx):
     rows = [
         compare("fig-10.6/shaped/max_overshoot", "max overshoot over the three switches, "
                 "shaped", max(ov_s), 0.75, unit="%", tolerance=0.1,
-                reason="first-order-solution error, as in fig-10.5 (not traced further)",
+                reason="first-order-solution error, as in fig-10.5: see the diagnosis "
+                "rows (simulated t_p, u, udot, EL)",
                 note="per switch: " + ", ".join(f"{o:.3f}" for o in ov_s)),
         compare("fig-10.6/unshaped/first_step_overshoot", "overshoot of the first unshaped step "
                 "(0 -> 0.2)", ov_u[0], 75.0, unit="%", tolerance=0.05,
                 reason="model difference (damping model: Q on both modes)",
                 note="per switch: " + ", ".join(f"{o:.2f}" for o in ov_u)),
     ]
+    ctx.progress("diagnosis: (10.8) with the printed 1/2; Q on torsion only")
+    labels = {"EL-half": "(10.8) with 1/2", "Q-torsion-only": "Q on torsion only",
+              "simulated": "t_p, u, udot, EL from the lumped simulation"}
+    for tag, kw, q in [("EL-half", dict(damping_loss_factor=0.5), Q),
+                       ("Q-torsion-only", {}, (Q, math.inf)),
+                       ("simulated", dict(method="simulated"), Q)]:
+        cmds_d, starts_d, _, shaped_d = successive(q, **kw)
+        cmds_keep, cmds[:] = list(cmds), cmds_d
+        ov_d = max_overshoot(shaped_d, starts_d)
+        cmds[:] = cmds_keep
+        rows.append(compare(f"fig-10.6/diagnosis-{tag}/max_overshoot",
+                            "max overshoot over the three switches, shaped, " +
+                            labels[tag],
+                            max(ov_d), unit="%", note="text: 0.75 %; per switch: " +
+                            ", ".join(f"{o:.3f}" for o in ov_d)))
     for c in cmds:
         rows.append(compare(f"fig-10.6/to-{c.theta_d:g}/V1", f"V_1 to {c.theta_d} from "
                             f"{c.theta_0:.3g}", c.voltages[0], unit="V"))
@@ -279,59 +337,84 @@ def fig_10_6(ctx):
     return rows
 
 
-@experiment("sec-10-opt", title="N-step commands optimized through the simulation "
-            "(theta_d = 0.15, undamped), robustness to +-5 % in h and d")
+@experiment("sec-10-opt", title="N-step commands (N = 2, 3, 4) optimized through the "
+            "Galerkin ROM (theta_d = 0.15, undamped), robustness to +-5 % in h and d")
 def optimized_commands(ctx):
     p = _params()
     th = 0.15
-    c = sh.shape_voltage(p, th, band=BAND)
-    steps = 30 if ctx.quick else 120
-    Ns = (2,) if ctx.quick else (2, 3)
-    results = [("energy balance (N = 2)", c.voltages, c.times_s)]
-    rows = []
-    for N in Ns:
-        ctx.progress(f"optimize N = {N}")
-        o = sh.optimize_command(p, th, n_steps=N, start=c, steps=steps, progress=ctx.progress)
-        results.append((f"optimized N = {N}", o.voltages, o.times_s))
-    ctx.progress("robust N = 3" if not ctx.quick else "robust N = 2")
-    o = sh.optimize_command(p, th, n_steps=Ns[-1], start=c, steps=steps, robust=True,
-                            progress=ctx.progress)
-    results.append((f"robust N = {Ns[-1]}", o.voltages, o.times_s))
-    plt = figure_style()
-    fig, ax = plt.subplots(1, 2, figsize=(11, 4))
+    nt, nb = sh.ROM_MODES
     T = float(p.time_scale)
+    c = sh.shape_voltage(p, th, band=BAND, simulate=False)
+    tg = sh.rom_target_voltage(p, th)
+    v2r = float(tg.voltage)
+    e_scale = float(tg.energy_scale)
+    steps = 25 if ctx.quick else 100
+    Ns = (2, 4) if ctx.quick else (2, 3, 4)
+    rows = []
+    results = [("energy balance (N = 2)", c.voltages, c.times_s),
+               ("energy balance, ROM V2 (N = 2)", np.array([c.voltages[0], v2r]), c.times_s)]
+    for N in Ns:
+        ctx.progress(f"optimize N = {N} through the ROM ({nt} odd torsion + {nb} bending)")
+        o = sh.optimize_command(p, th, n_steps=N, start=c, steps=steps, progress=ctx.progress,
+                                check_gradient=True)
+        results.append((f"optimized N = {N}", o.voltages, o.times_s))
+        # Gradient through the ROM simulation (reverse mode through Kvaerno5) vs central
+        # finite differences of the same objective, every variable, at the start point.
+        worst = max(o.gradient_check, key=lambda r: r[4])
+        rows.append(compare(f"sec-10-opt/gradient-check-N{N}/max_relerr",
+                            f"max over the {len(o.gradient_check)} variables of abs(AD/FD - "
+                            "1), objective gradient through the ROM simulation (central FD, "
+                            "step 1e-3 in the unconstrained variables)", worst[4], 0.0,
+                            tolerance=1e-3, reason="AD and FD disagree beyond the FD noise "
+                            "of the adaptive solves (rtol 1e-7)",
+                            note="; ".join(f"{k}[{i}] AD {ad:.6e} FD {fd:.6e}"
+                                           for k, i, ad, fd, _ in o.gradient_check)))
+    Nr = 3 if not ctx.quick else 2
+    ctx.progress(f"robust N = {Nr} through the ROM")
+    # 9 perturbed sets per step: fewer steps (the objective is flat after ~50, see the
+    # nominal histories).
+    o = sh.optimize_command(p, th, n_steps=Nr, start=c, steps=max(steps * 3 // 5, 10),
+                            robust=True, progress=ctx.progress)
+    results.append((f"robust N = {Nr}", o.voltages, o.times_s))
+    plt = figure_style()
+    fig, ax = plt.subplots(1, 2, figsize=(12, 4.2))
     t_end = c.times[1] + 6 * _period(p, th)
-    e_scale = 0.5 * float(p.torsional_stiffness * p.theta_cr**2) * th**2
     for lab, lv, ts in results:
-        r = sh.simulate_command(p, lv, np.asarray(ts[1:]) / T, t_end=t_end, n_save=300)
-        m = sh.response_metrics(r, 0.0, th, float(ts[-1] / T), T, band=BAND)
-        e_nom = float(sh.command_residual_energy(p, lv, ts))
-        _, _, e_rob = sh.robustness(p, lv, ts)
+        r = sh.simulate_command_rom(p, lv, np.asarray(ts[1:]) / T, t_end=t_end,
+                                    n_torsion=nt, n_bending=nb, n_save=400)
+        th_eq, _ = sh.rom_target(p, lv[-1], nt, nb)
+        m = sh.response_metrics(r, 0.0, th_eq, float(ts[-1] / T), T, band=BAND)
+        e_nom = float(sh.command_residual_energy(p, lv, ts, model="rom"))
+        _, _, e_rob = sh.robustness(p, lv, ts, model="rom")
         ax[0].plot(np.asarray(r.t) * T * 1e6, np.asarray(r.theta), label=lab)
         ax[1].plot(np.arange(len(e_rob)), e_rob / e_scale, "o-", label=lab)
-        key = lab.replace(" ", "").replace("=", "").replace("(", "-").replace(")", "")
+        key = (lab.replace(" ", "").replace("=", "").replace("(", "-").replace(")", "")
+               .replace(",", "-"))
         rows += [
-            compare(f"sec-10-opt/{key}/overshoot", f"overshoot, {lab}", m.overshoot, unit="%",
+            compare(f"sec-10-opt/{key}/overshoot", f"overshoot on the ROM, {lab}",
+                    m.overshoot, unit="%",
                     note="levels " + ", ".join(f"{v:.4f}" for v in lv) + " V; switch times "
-                    + ", ".join(f"{t * 1e6:.4f}" for t in ts) + " us"),
-            compare(f"sec-10-opt/{key}/settling_time", f"settling time (+-{BAND:.0%}), {lab}",
-                    m.settling_time_s * 1e6, unit="us"),
-            compare(f"sec-10-opt/{key}/residual_energy", f"residual energy / (k11 theta_cr^2 "
-                    f"theta_d^2 / 2), {lab}", e_nom / e_scale),
-            compare(f"sec-10-opt/{key}/worst_residual_pm5", "worst residual energy (relative) "
-                    f"over h, d in +-5 % (3 x 3 grid), {lab}", float(np.max(e_rob)) / e_scale),
-            compare(f"sec-10-opt/{key}/mean_residual_pm5", "mean residual energy (relative) "
+                    + ", ".join(f"{t * 1e6:.4f}" for t in ts) + f" us; settles at theta "
+                    f"{th_eq:.5f}"),
+            compare(f"sec-10-opt/{key}/settling_time", f"settling time (+-{BAND:.0%}) on the "
+                    f"ROM, {lab}", m.settling_time_s * 1e6, unit="us"),
+            compare(f"sec-10-opt/{key}/residual_energy", "ROM residual energy at the last "
+                    f"switch / (sum Lambda_i p_i^2 at theta_d), {lab}", e_nom / e_scale),
+            compare(f"sec-10-opt/{key}/worst_residual_pm5", "worst relative ROM residual "
+                    f"energy over h, d in +-5 % (3 x 3 grid, vmap), {lab}",
+                    float(np.max(e_rob)) / e_scale),
+            compare(f"sec-10-opt/{key}/mean_residual_pm5", "mean relative ROM residual energy "
                     f"over h, d in +-5 %, {lab}", float(np.mean(e_rob)) / e_scale),
         ]
     ax[0].set_xlabel("time [us]")
-    ax[0].set_ylabel("tilt theta [1]")
+    ax[0].set_ylabel("mirror tilt theta_m [1]")
     ax[0].axhline(th, color="k", lw=0.5)
     ax[0].legend(fontsize=8)
-    ax[0].set_title("nominal response (lumped model)")
+    ax[0].set_title(f"nominal response, Galerkin ROM ({nt} odd torsion + {nb} bending)")
     ax[1].set_yscale("log")
     ax[1].set_xlabel("perturbed set (h, d) in {-5, 0, +5} % x {-5, 0, +5} %, index 3 i + j")
-    ax[1].set_ylabel("residual energy / (k11 theta_cr^2 theta_d^2 / 2) [1]")
+    ax[1].set_ylabel("residual energy / (sum Lambda p^2 at theta_d) [1]")
     ax[1].legend(fontsize=8)
-    ax[1].set_title("robustness")
+    ax[1].set_title("robustness (ROM)")
     ctx.savefig(fig, "sec-10-opt.png")
     return rows
