@@ -3,7 +3,10 @@ commands optimized by gradient through the simulation (beyond the dissertation).
 
 Mirror of Chapter 10: l = 45 um, alpha = 0.3, beta = 1, other parameters Table 6.1.
 Simulations: lumped model (7.8), small-angle electrostatics (as the statics (6.8));
-Q applies to both modes (our stated choice; the text does not say).
+Q applies to both modes (our stated choice; the text does not say; the Fig 10.5/10.6
+diagnosis rows also run Q on torsion only). The side-by-side ROM is 9 odd torsion + 3
+bending modes; the optimized commands of sec-10-opt run through the ROM of
+`shaping.ROM_MODES` (3 odd torsion + 1 bending).
 """
 
 import math

@@ -50,9 +50,14 @@ smoothly and `jax.grad` with respect to them is exact (a single solve with a ste
 function V(t) would give zero derivative with respect to the jump times).
 
 **Optimized commands** (`optimize_command`): levels and switching times of an N-step
-command minimise the residual vibration energy at the last switch (plus a weight on
-the command duration), peak voltage bounded, by optax through the diffrax simulation;
-``robust=True`` averages over perturbed parameter sets (vmap).
+command (N = 2, 3, 4) minimise the residual vibration energy at the last switch (plus a
+weight on the command duration), peak voltage bounded, by optax through a diffrax
+simulation of the Galerkin ROM (default `ROM_MODES` = 3 odd torsion + 1 bending mode,
+Kvaerno5: the higher torsion modes are ~2600 x faster than the first and only
+quasi-statically excited, so the L-stable solver takes ~100 accuracy-bound steps where
+Tsit5 takes ~11,000 stability-bound ones; final states agree to ~1e-7) or of the lumped
+model; ``robust=True`` averages over perturbed parameter sets. Robustness of any
+command over +-5 % thickness and gap is evaluated by vmap (`robustness`).
 
 Time is nondimensional, t = tau / T (Section 5.3) unless a name ends in ``_s`` (seconds).
 """
