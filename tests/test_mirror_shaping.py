@@ -100,7 +100,7 @@ def test_energy_balance_shaper_undamped_and_peak_time(params):
 @pytest.mark.slow
 def test_optimized_command_beats_energy_balance(params):
     c = sh.shape_voltage(params, 0.15, simulate=False)
-    o = sh.optimize_command(params, 0.15, n_steps=2, start=c, steps=40)
+    o = sh.optimize_command(params, 0.15, n_steps=2, start=c, steps=40, model="lumped")
     e0 = float(sh.command_residual_energy(params, c.voltages, c.times_s))
     assert o.residual_energy < e0
     assert np.all(o.voltages[:-1] <= o.v_max + 1e-9)
