@@ -105,9 +105,11 @@ def main(quick: bool = False) -> dict:
     print(f"speed-up per point: {speedup:.0f}x (target >= {TARGET:.0f}x)")
     print(f"largest relative difference (theta_p, u_p, V_p): "
           f"{maxdiff[0]:.1e}, {maxdiff[1]:.1e}, {maxdiff[2]:.1e}")
+    load = os.getloadavg()[0]
+    print(f"load average (1 min) at the end: {load:.2f} (shared machine: timings are noisy)")
     return {"benchmark": "pullin_map", "jaxshape_s": jax_s, "baseline_s": scipy_s,
             "speedup": speedup, "compile_s": compile_s, "target": TARGET,
-            "points": npts, "max_rel_diff": float(np.max(maxdiff))}
+            "points": npts, "max_rel_diff": float(np.max(maxdiff)), "load_avg": load}
 
 
 if __name__ == "__main__":

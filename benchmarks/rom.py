@@ -13,6 +13,7 @@ compilation (best of several repeats); compile time reported separately.
 """
 
 import json
+import os
 import sys
 import time
 
@@ -144,8 +145,15 @@ def main(quick: bool = False) -> dict:
           f"compile {compile_s:.1f} s")
     print(f"numpy/scipy: {t_base * 1e3:.2f} ms; speedup {speed:.1f}x (target >= 50x)")
     print(f"agreement: V_p {err_vp:.1e}, omega_1..3 {err_om:.1e} (relative)")
+    t_pi, _ = _best(lambda: float(rom_pull_in(p, 9, 3).voltage), repeats)
+    t_sw, _ = _best(lambda: np.asarray(natural_frequencies(p, jnp.asarray(volts), 9, 3)),
+                    repeats)
+    load = os.getloadavg()[0]
+    print(f"jaxshape parts: rom_pull_in {t_pi * 1e3:.2f} ms, {nv}-voltage sweep "
+          f"{t_sw * 1e3:.2f} ms; load average (1 min) {load:.2f}")
     return {"benchmark": "rom", "jaxshape_s": t_jax, "baseline_s": t_base, "speedup": speed,
-            "compile_s": compile_s, "target": 50.0}
+            "compile_s": compile_s, "target": 50.0, "pull_in_s": t_pi, "sweep_s": t_sw,
+            "load_avg": load}
 
 
 if __name__ == "__main__":

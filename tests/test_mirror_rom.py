@@ -106,6 +106,18 @@ def test_autodiff_residual_matches_printed_equations(model9):
                                atol=1e-13)
 
 
+def test_residual_and_stiffness_are_derivatives_of_the_potential(model9):
+    """The written-out grad Pi and its Jacobian equal autodiff of Pi (5.26)."""
+    rng = np.random.default_rng(1)
+    x = jnp.asarray(np.concatenate([[0.3], rng.normal(0, 0.01, 8), rng.normal(0, 0.02, 3)]))
+    g6 = 3.7
+    f = eqx.filter_jit(lambda m, y: (m.residual(y, g6), jax.grad(m.potential)(y, g6),
+                                     m.stiffness(y, g6), jax.hessian(m.potential)(y, g6)))
+    r, r0, K, K0 = (np.asarray(a) for a in f(model9, x))
+    np.testing.assert_allclose(r, r0, rtol=1e-12, atol=1e-13 * np.max(np.abs(r0)))
+    np.testing.assert_allclose(K, K0, rtol=1e-12, atol=1e-13 * np.max(np.abs(K0)))
+
+
 def test_mass_matrix_blocks(model9):
     M = np.asarray(model9.mass) / 2
     psi, phi = np.asarray(model9.torsion.mid), np.asarray(model9.bending.mid)

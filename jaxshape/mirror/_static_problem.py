@@ -254,9 +254,17 @@ class PullIn(eqx.Module):
     result: RESULTS
 
 
+def _to_array(x):
+    # Python/NumPy scalars become NumPy float arrays: filter_jit traces them like jax
+    # arrays, without the ~30 us device transfer per leaf of jnp.asarray.
+    if isinstance(x, (bool, int, float, np.ndarray, np.generic)):
+        return np.asarray(x, dtype=float)
+    return jnp.asarray(x, dtype=float)
+
+
 def _arrays(params):
     # Python floats would be static under filter_jit (one compilation per value).
-    return jax.tree_util.tree_map(lambda x: jnp.asarray(x, dtype=float), params)
+    return jax.tree_util.tree_map(_to_array, params)
 
 
 def _is_concrete(result: RESULTS) -> bool:

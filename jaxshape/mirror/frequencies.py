@@ -31,7 +31,7 @@ from .lumped import LumpedMirror
 from .params import MirrorParams
 from .modes import torsion_basis
 from .rom import GalerkinMirror, _arrays, _check_modes, _condensed_fold, _locate, _model
-from .statics import _branch_point, _Static
+from ._static_problem import _branch_point, _Static
 
 Model = Literal["lumped", "rom"]
 

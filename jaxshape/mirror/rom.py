@@ -36,6 +36,7 @@ condensed problem only for initial guesses; every reported point solves the full
 system (Newton on grad Pi, or `fold_point` on the extended fold system).
 """
 
+import functools
 import math
 from collections.abc import Callable
 from typing import Literal
@@ -52,15 +53,14 @@ from ..numerics._x64 import concrete_values
 from . import electrostatics as es
 from .modes import BendingBasis, TorsionBasis, bending_basis, torsion_basis
 from .params import MirrorParams
-# The exact-statics helpers are reused for the condensed 2-DOF problem (same equations
-# with effective stiffnesses); they are private to statics.py, owned by the foundation.
-from .statics import PullIn, _branch_point, _finish, _Static
+# The two-DOF static problem is shared with the exact statics: the condensed ROM is the
+# same equations with effective stiffnesses.
+from ._static_problem import PullIn, _branch_point, _finish, _fold, _Static
 
 Electrostatics = Literal["small-angle", "exact"]
 
 
-def _arrays(params):
-    return jax.tree_util.tree_map(lambda x: jnp.asarray(x, dtype=float), params)
+from ._static_problem import _arrays  # noqa: E402
 
 
 def _check_electrostatics(electrostatics):
@@ -123,12 +123,32 @@ class GalerkinMirror(eqx.Module):
                 - pr.gamma_5 * u - gamma_6 * c)
 
     def residual(self, x, gamma_6):
-        """grad Pi = 2 x [(6.11)-(6.12) residual] = 2 P of (6.13) (scaled per row)."""
-        return jax.grad(self.potential)(x, gamma_6)
+        """grad Pi = 2 x [(6.11)-(6.12) residual] = 2 P of (6.13) (scaled per row).
+
+        Pi is quadratic in (p, q) except through the two mirror coordinates, which are
+        linear in x, so grad Pi = (2 Lambda p - gamma_6 c_theta psi,
+        2 gamma_2 Upsilon q - (gamma_5 + gamma_6 c_u) phi) exactly, with (c_theta, c_u)
+        from `electrostatics.capacitance_gradient` (closed form for the small-angle c,
+        autodiff of c for the tan form). Equal to ``jax.grad(potential)`` to rounding
+        (tested); written out because the Newton, fold and eigen solves differentiate it
+        once or twice more, and autodiff through the quadrature of c costs several times
+        as much to run and to compile.
+        """
+        pr = self.params
+        p, q = self.split(x)
+        th, u = self.mirror_state(x)
+        tc = pr.theta_cr if self.exact_electrostatics else None
+        c_th, c_u = es.capacitance_gradient(th, u, pr.alpha, pr.beta, tc)
+        return jnp.concatenate([
+            2.0 * self.torsion.Lambda * p - gamma_6 * c_th * self.torsion.mid,
+            2.0 * pr.gamma_2 * self.bending.Upsilon * q
+            - (pr.gamma_5 + gamma_6 * c_u) * self.bending.mid])
 
     def stiffness(self, x, gamma_6):
-        """Hessian of Pi at x: the linearised stiffness K - F of (7.2), symmetric."""
-        return jax.hessian(self.potential)(x, gamma_6)
+        """Hessian of Pi at x, the autodiff Jacobian of `residual`: the linearised
+        stiffness K - F of (7.2), symmetric."""
+        K = jax.jacfwd(self.residual)(x, gamma_6)
+        return 0.5 * (K + K.T)
 
     # ---------------------------------------------------------------- dynamics
     def acceleration(self, x, v, gamma_6):
@@ -145,20 +165,24 @@ class GalerkinMirror(eqx.Module):
         return jnp.concatenate([v, a])
 
     # ---------------------------------------------------------------- eigen
-    def modes_at(self, x, gamma_6):
+    def inverse_cholesky(self):
+        """L^-1 for M = L L^T (voltage-independent: compute once per sweep)."""
+        return jsl.solve_triangular(self.mass_cholesky, jnp.eye(self.size), lower=True)
+
+    def modes_at(self, x, gamma_6, inverse_cholesky=None):
         """Generalised symmetric eigenproblem (K - omega^2 M) A = 0 (7.4) at x.
 
-        Solved as eigh(L^-1 K L^-T) with M = L L^T (Cholesky whitening). Returns
+        Solved as eigh(L^-1 K L^-T) with M = L L^T (Cholesky whitening); pass
+        ``inverse_cholesky`` (`GalerkinMirror.inverse_cholesky`) when sweeping, so that
+        whitening is two small matmuls per point instead of triangular solves. Returns
         (omega ascending, A with columns M-orthonormal). omega^2 < 0 (unstable point)
         gives omega = NaN.
         """
         K = self.stiffness(x, gamma_6)
-        L = self.mass_cholesky
-        W = jsl.solve_triangular(L, K, lower=True)
-        W = jsl.solve_triangular(L, W.T, lower=True)
+        Li = self.inverse_cholesky() if inverse_cholesky is None else inverse_cholesky
+        W = Li @ K @ Li.T
         lam, Y = jnp.linalg.eigh(0.5 * (W + W.T))
-        A = jsl.solve_triangular(L.T, Y, lower=False)
-        return jnp.sqrt(lam), A
+        return jnp.sqrt(lam), Li.T @ Y
 
     # ---------------------------------------------------------- condensation
     @property
@@ -191,6 +215,13 @@ class GalerkinMirror(eqx.Module):
         vector(s) x (shape (N,) or (N, k)) at points xi."""
         p, q = self.split(x)
         return self.torsion(xi) @ p, self.bending(xi) @ q
+
+
+@functools.lru_cache(maxsize=64)
+def _torsion(n_torsion, symmetric_only: bool = True) -> TorsionBasis:
+    # The torsion basis depends only on the (hashable) index choice: build its arrays
+    # once instead of three host-to-device copies per solver call.
+    return torsion_basis(n_torsion, symmetric_only=symmetric_only)
 
 
 def _check_modes(n_torsion, n_bending):
@@ -253,7 +284,7 @@ def galerkin_model(
         z = concrete_values(damping_ratio)
         if z is not None and (not np.all(np.isfinite(z)) or np.any(z < 0)):
             raise ValueError(f"damping_ratio = {z!r} is invalid: must be finite and >= 0")
-    return _model_jit(_arrays(params), torsion_basis(n_torsion, symmetric_only=symmetric_only),
+    return _model_jit(_arrays(params), _torsion(n_torsion, symmetric_only),
                       n_bending, symmetric_only,
                       electrostatics == "exact",
                       None if damping_ratio is None else jnp.asarray(damping_ratio, float))
@@ -271,7 +302,11 @@ def _rom_pull_in_core(params, torsion, n_bending, exact):
     _, th0, u0, nu0 = _condensed_fold(problem)  # condensed fold: the initial guess
     g0 = jax.lax.stop_gradient(nu0 / s_t)
     x0 = jax.lax.stop_gradient(model.expand(th0, u0, g0))
-    fold = fold_point(lambda x, g, mdl: mdl.residual(x, g), x0, g0, model)
+    # The condensed fold is the ROM's fold to rounding (|grad Pi| ~ 1e-15, |K ell| ~ 1e-12
+    # against ||K|| ~ 1e4): the residual-first Newton confirms it without a step unless
+    # it is off. atol 1e-10 on rows of size up to ||K|| (the J phi rows) is 1e-14 relative.
+    fold = fold_point(lambda x, g, mdl: mdl.residual(x, g), x0, g0, model,
+                      atol=1e-10, residual_first=True)
     theta, u = model.mirror_state(fold.x)
     g6 = fold.parameter
     ok = (g6 > 0) & (theta > 0) & (params.beta * theta < 1.0 - u)
@@ -296,7 +331,7 @@ def rom_pull_in(
     require_x64("mirror.rom_pull_in")
     _check_modes(n_torsion, n_bending)
     _check_electrostatics(electrostatics)
-    out, _ = _rom_pull_in_core(_arrays(params), torsion_basis(n_torsion), n_bending,
+    out, _ = _rom_pull_in_core(_arrays(params), _torsion(n_torsion), n_bending,
                                electrostatics == "exact")
     return _finish(out, out.result, "mirror.rom_pull_in", throw)
 
@@ -333,35 +368,41 @@ def _bp(r, problem):
 
 
 def _condensed_fold(problem: _Static, levels: int = 6):
-    """Fold of the condensed branch: the maximum of nu(r) along r = beta theta/(1 - u).
+    """Fold of the condensed branch (r_p, theta_p, u_p, nu_p), gradients stopped.
 
-    nu(r) is unimodal on (0, 1) (Fig. 6.1: one fold). Nested vectorised grids (65 points,
-    then 17 points in the bracket around the best one, ``levels`` times) locate r_p to
-    ~1e-7, so nu_p to ~1e-13 (the maximum is quadratic). Used for initial guesses and the
-    bound V_p of the valid voltage range; it is a few dozen sequential steps, where a
-    golden-section or Newton fold would be hundreds (XLA on CPU runs them one by one).
+    It is the exact statics' extended fold system of the condensed problem
+    (`_static_problem._fold`: maximum of the explicit nu(r), Newton on R = 0,
+    det dR/dx = 0); because the condensation is exact it is also the ROM's fold to
+    rounding, so it serves as the initial guess of `rom_pull_in` and as the bound V_p of
+    the valid voltage range. ``levels`` is unused (kept for callers).
     """
-    nu_of = jax.vmap(lambda r: _bp(r, problem)[2])
-    rs = jnp.linspace(0.01, 0.995, 65)
-    for _ in range(levels):
-        nu = nu_of(rs)
-        k = jnp.clip(jnp.argmax(jnp.where(jnp.isfinite(nu), nu, -jnp.inf)), 1, rs.size - 2)
-        rs = jnp.linspace(rs[k - 1], rs[k + 1], 17)
-    r_p = jax.lax.stop_gradient(rs[8])
-    th, u, nu = _bp(r_p, problem)
+    del levels
+    fold = _fold(problem)
+    th, u, nu = fold.x[0], fold.x[1], fold.parameter
+    r_p = problem.beta * th / (1.0 - u)
     return jax.lax.stop_gradient((r_p, th, u, nu))
 
 
-def _locate(problem: _Static, target, lo, hi, stable=True, levels: int = 4):
-    """Branch coordinate r in [lo, hi] with nu(r) = target, on the monotone segment
-    (nested 17-point grids, ~2e-6 relative in r; Newton polishes afterwards)."""
+_LOCATE_NEWTON = 3  # Newton steps in r on nu(r) = target after the grid bracket
+
+
+def _locate(problem: _Static, target, lo, hi, stable=True, levels: int = 2):
+    """Branch coordinate r in [lo, hi] with nu(r) = target, on the monotone segment:
+    nested 17-point grids, then Newton in r (nu(r) is explicit for the small-angle c),
+    kept inside the bracket; converged to rounding, so the full-ROM Newton that follows
+    only has to confirm it."""
     nu_of = jax.vmap(lambda r: _bp(r, problem)[2])
     for _ in range(levels):
         rs = jnp.linspace(lo, hi, 17)
         below = nu_of(rs) < target if stable else nu_of(rs) > target
         i = jnp.clip(jnp.sum(below) - 1, 0, 15)
         lo, hi = rs[i], rs[i + 1]
-    return 0.5 * (lo + hi)
+
+    def newton(_, r):
+        nu, dnu = jax.jvp(lambda rr: _bp(rr, problem)[2], (r,), (jnp.ones_like(r),))
+        return jnp.clip(r - (nu - target) / jnp.where(dnu != 0, dnu, 1.0), lo, hi)
+
+    return jax.lax.fori_loop(0, _LOCATE_NEWTON, newton, 0.5 * (lo + hi))
 
 
 def _prepare(model: GalerkinMirror) -> _Prepared:
@@ -382,7 +423,10 @@ def _equilibrium(prep: _Prepared, voltage, stable: bool = True) -> RomEquilibriu
     r0 = _locate(problem, target, lo, hi, stable)
     th0, u0, nu0 = _bp(r0, problem)
     x0 = jax.lax.stop_gradient(model.expand(th0, u0, nu0 / prep.s_t))
-    x, res = newton_solve(lambda x, a: a[0].residual(x, a[1]), x0, (model, g6))
+    # x0 is the exact ROM equilibrium up to rounding (exact condensation, r solved to
+    # rounding): the residual-first Newton then only confirms it (no Jacobian).
+    x, res = newton_solve(lambda x, a: a[0].residual(x, a[1]), x0, (model, g6),
+                          residual_first=True)
     result = RESULTS.where(beyond, RESULTS.beyond_pull_in, res)
     x = jnp.where(beyond, jnp.nan, x)
     th, u = model.mirror_state(x)
@@ -451,9 +495,9 @@ class RomModes(eqx.Module):
     result: RESULTS
 
 
-def _modes(prep: _Prepared, voltage) -> RomModes:
+def _modes(prep: _Prepared, voltage, inverse_cholesky) -> RomModes:
     eq = _equilibrium(prep, voltage, True)
-    om, A = prep.model.modes_at(eq.x, prep.model.gamma_6(voltage))
+    om, A = prep.model.modes_at(eq.x, prep.model.gamma_6(voltage), inverse_cholesky)
     return RomModes(voltage=eq.voltage, frequencies=om, vectors=A, x=eq.x,
                     pull_in_voltage=eq.pull_in_voltage, result=eq.result)
 
@@ -464,7 +508,16 @@ def _modes_core(model, voltages):
     # psi(1/2) = phi(1/2) = 0: condensation gives them zero static coefficients, so the
     # same branch machinery serves both bases.
     prep = _prepare(model)
-    return jax.vmap(lambda v: _modes(prep, v))(voltages)
+    li = model.inverse_cholesky()
+    return jax.vmap(lambda v: _modes(prep, v, li))(voltages)
+
+
+@eqx.filter_jit
+def _modes_from_params(params, torsion, n_bending, symmetric_only, exact, voltages):
+    # One compiled call from the parameters (the model is built inside): each separate
+    # dispatch of a jitted function with the model's many leaves costs ~0.5 ms.
+    model = _model(params, torsion, n_bending, symmetric_only, exact, None)
+    return _modes_core(model, voltages)
 
 
 def modal_analysis(
@@ -483,10 +536,12 @@ def modal_analysis(
     """
     require_x64("mirror.natural_frequencies")
     v = _check_voltage(voltage)
-    model = galerkin_model(params, n_torsion, n_bending, symmetric_only=symmetric_only,
-                           electrostatics=electrostatics)
+    _check_modes(n_torsion, n_bending)
+    _check_electrostatics(electrostatics)
     volts = jnp.atleast_1d(jnp.asarray(voltage, float))
-    out = _modes_core(model, volts)
+    out = _modes_from_params(_arrays(params),
+                             _torsion(n_torsion, symmetric_only),
+                             n_bending, symmetric_only, electrostatics == "exact", volts)
     if jnp.ndim(voltage) == 0:
         out = jax.tree_util.tree_map(lambda a: a[0], out)
     if v is not None:

@@ -44,15 +44,59 @@ def newton_solve(
     atol: float = 1e-12,
     max_steps: int = 64,
     throw: bool = False,
+    residual_first: bool = False,
 ) -> tuple[Array, RESULTS]:
     """Solve ``fn(y, args) = 0`` by Newton's method (optimistix), implicit gradients.
 
     Returns ``(y, result)``; ``result`` is a `RESULTS` code. With ``throw=True`` a failed
     solve raises (also under jit, through `equinox.error_if`).
+
+    ``residual_first=True`` (for cheap, small dense systems started from an excellent
+    guess, e.g. a root known in closed form up to rounding): plain Newton steps
+    y <- y - J(y)^-1 fn(y) (dense `jax.jacfwd` Jacobian) while max|fn(y)| > atol, at most
+    ``max_steps``; the test comes BEFORE each step, so a y0 that already solves the
+    system costs one evaluation of fn and no Jacobian (optimistix's Newton always takes
+    two steps). ``rtol`` is unused then. Gradients are implicit as well
+    (`optimistix.internal.implicit_jvp`). Failure: ``RESULTS.nonlinear_max_steps_reached``.
     """
+    if residual_first:
+        closed = eqx.filter_closure_convert(fn, y0, args)
+        y, ok = optx.internal.implicit_jvp(
+            _residual_first_primal, _residual_first_rewrite,
+            (closed, jax.lax.stop_gradient(y0), args, float(atol), int(max_steps)),
+            frozenset(), lx.LU())
+        result = RESULTS.where(ok, RESULTS.successful, RESULTS.nonlinear_max_steps_reached)
+        if throw:
+            y = result.error_if(y, result != RESULTS.successful)
+        return y, result
     solver = optx.Newton(rtol=rtol, atol=atol, linear_solver=lx.LU())
     sol = optx.root_find(fn, solver, y0, args, max_steps=max_steps, throw=throw)
     return sol.value, RESULTS.promote(sol.result)
+
+
+def _residual_first_primal(inputs):
+    fn, y0, args, atol, max_steps = inputs
+    jac = jax.jacfwd(fn)
+
+    def small(f):
+        return jnp.max(jnp.abs(f)) <= atol
+
+    def body(carry):
+        y, f, k = carry
+        y = y - jnp.linalg.solve(jac(y, args), f)
+        return y, fn(y, args), k + 1
+
+    def cond(carry):
+        _, f, k = carry
+        return ~small(f) & (k < max_steps)
+
+    y, f, _ = jax.lax.while_loop(cond, body, (y0, fn(y0, args), jnp.asarray(0)))
+    return y, small(f) & jnp.all(jnp.isfinite(y))
+
+
+def _residual_first_rewrite(y, _, inputs):
+    fn, _, args, _, _ = inputs
+    return fn(y, args)
 
 
 class FoldSolution(eqx.Module):
@@ -73,6 +117,7 @@ def fold_point(
     rtol: float = 1e-12,
     atol: float = 1e-12,
     max_steps: int = 64,
+    residual_first: bool = False,
 ) -> FoldSolution:
     """Locate a fold of ``residual(x, p, args) = 0`` as ONE extended system.
 
@@ -89,6 +134,8 @@ def fold_point(
     R_x at the initial guess (held constant: it only fixes the scale of phi).
 
     The initial guess must be close (a coarse scan along the branch is the usual source).
+    ``residual_first=True``: see `newton_solve` (for a guess that is already a fold up to
+    rounding, e.g. from an exact reduction of the problem: then no Newton step is taken).
     """
     x0 = jnp.asarray(x0)
     n = x0.shape[0]
@@ -105,7 +152,8 @@ def fold_point(
 
     z0 = jnp.concatenate([x0, phi0, jnp.asarray(p0)[None]])
     z, result = newton_solve(
-        extended, z0, args, rtol=rtol, atol=atol, max_steps=max_steps, throw=False
+        extended, z0, args, rtol=rtol, atol=atol, max_steps=max_steps, throw=False,
+        residual_first=residual_first,
     )
     x, phi, p = z[:n], z[n : 2 * n], z[2 * n]
     ok = jnp.all(jnp.isfinite(z)) & (jnp.linalg.norm(phi) > 1e-8)
