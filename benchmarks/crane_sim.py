@@ -72,16 +72,6 @@ def _jax_final(L, t1=SWITCH[1], adjoint=None, model=MODEL):
     return _jax_solve(L, t1, adjoint, model).ys[-1]
 
 
-def _best_time(fn, repeat):
-    # Minimum over repeats: the machine is shared, the minimum is the least disturbed run.
-    out = []
-    for _ in range(repeat):
-        t0 = time.perf_counter()
-        jax.block_until_ready(fn())
-        out.append(time.perf_counter() - t0)
-    return float(np.min(out))
-
-
 _rhs = jax.jit(lambda y, a, L: MODEL.rhs(y, a, L, 0.0, 0.0, P))
 
 
@@ -100,16 +90,24 @@ def _scipy_final(L):
     return y, nfev
 
 
-def _interleaved(fns, repeat):
-    """Minimum time of each fn, timed round-robin (load changes hit all alike)."""
+CPU = {}  # minimum process CPU time per timed label (less sensitive to a loaded machine)
+
+
+def _interleaved(fns, repeat, labels=None):
+    """Minimum wall time of each fn, timed round-robin (load changes hit all alike); the
+    minimum process CPU time is kept in CPU[label]."""
     for f in fns:
         jax.block_until_ready(f())
     out = [[] for _ in fns]
+    cpu = [[] for _ in fns]
     for _ in range(repeat):
         for i, f in enumerate(fns):
-            t0 = time.perf_counter()
+            c0, t0 = time.process_time(), time.perf_counter()
             jax.block_until_ready(f())
             out[i].append(time.perf_counter() - t0)
+            cpu[i].append(time.process_time() - c0)
+    for lab, c in zip(labels or [], cpu):
+        CPU[lab] = float(np.min(c))
     return [float(np.min(o)) for o in out]
 
 
@@ -120,6 +118,7 @@ def main(quick: bool = False) -> dict:
     n_batch = 64 if quick else 256
     n_loop = 4 if quick else 16
     repeat = 3 if quick else 7
+    fast_repeat = 5 if quick else 40  # millisecond-scale solves: many repeats (shared machine)
     L0 = 17.5
 
     # ---- single
@@ -133,9 +132,10 @@ def main(quick: bool = False) -> dict:
     jax.block_until_ready(_jax_final(L0))
     single_lu = jax.jit(lambda L: _jax_final(L, model=LU))
     y_sp, nfev = _scipy_final(L0)  # also warms the jitted rhs
-    jax_single, jax_single_python, jax_single_lu = _interleaved(
-        [lambda: single(L0), lambda: _jax_final(L0), lambda: single_lu(L0)], repeat)
-    scipy_single = _best_time(lambda: _scipy_final(L0)[0], repeat)
+    jax_single, jax_single_python, jax_single_lu, scipy_single = _interleaved(
+        [lambda: single(L0), lambda: _jax_final(L0), lambda: single_lu(L0),
+         lambda: _scipy_final(L0)[0]], fast_repeat // 2,
+        ["single", "single_python", "single_lu", "scipy_single"])
     err = float(np.max(np.abs(np.asarray(y_jax) - y_sp)))
 
     # ---- batch
@@ -147,7 +147,7 @@ def main(quick: bool = False) -> dict:
     lane_steps = np.asarray(jax.jit(jax.vmap(lambda L: _jax_solve(L).num_steps))(Ls))
     batched_lu = jax.jit(jax.vmap(lambda L: _jax_final(L, model=LU)))
     jax_batch, jax_batch_lu = _interleaved([lambda: batched(Ls), lambda: batched_lu(Ls)],
-                                           max(2, repeat // 2))
+                                           max(2, repeat // 2), ["batch", "batch_lu"])
     idx = np.linspace(0, n_batch - 1, n_loop).astype(int)
     t0 = time.perf_counter()
     for i in idx:
@@ -165,7 +165,8 @@ def main(quick: bool = False) -> dict:
     compile_grad = time.perf_counter() - t0
     jax.block_until_ready((vg_rev(6.0), jf(6.0)))
     t_fwd, t_vg, t_rev, t_jf = _interleaved(
-        [lambda: fwd(6.0), lambda: vg(6.0), lambda: vg_rev(6.0), lambda: jf(6.0)], repeat)
+        [lambda: fwd(6.0), lambda: vg(6.0), lambda: vg_rev(6.0), lambda: jf(6.0)], fast_repeat,
+        ["fwd", "vg", "vg_rev", "jf"])
     g_default, g_rev, g_jf = float(vg(6.0)[1]), float(vg_rev(6.0)[1]), float(jf(6.0))
     h = 1e-4
     g_fd = float((fwd(6.0 + h) - fwd(6.0 - h)) / (2 * h))
@@ -205,6 +206,7 @@ def main(quick: bool = False) -> dict:
                       grad_default=g_default, grad_reverse=g_rev, grad_jacfwd=g_jf,
                       grad_central_fd=g_fd),
         compile_s=dict(single=compile_single, batch=compile_batch, gradient=compile_grad),
+        cpu_s=dict(CPU),
     )
     print(f"single 50 m transfer (FourBar DAE, rtol=atol={TOL:g}): jaxshape "
           f"{jax_single * 1e3:.2f} ms ({steps_single} steps), scipy DOP853 "
@@ -223,6 +225,11 @@ def main(quick: bool = False) -> dict:
           f"checkpointed reverse mode {t_rev * 1e3:.2f} ms ({t_rev / t_fwd:.2f}x); jacfwd "
           f"ForwardMode {t_jf * 1e3:.2f} ms ({t_jf / t_fwd:.2f}x); dsway/dt1 default "
           f"{g_default:.10f}, reverse {g_rev:.10f}, jacfwd {g_jf:.10f}, central FD {g_fd:.10f}")
+    print(f"process CPU time minima (less load-sensitive): single {CPU['single'] * 1e3:.2f} ms, "
+          f"scipy {CPU['scipy_single'] * 1e3:.1f} ms ({CPU['scipy_single'] / CPU['single']:.1f}x); "
+          f"gradient: forward {CPU['fwd'] * 1e3:.2f} ms, value_and_grad {CPU['vg'] * 1e3:.2f} ms "
+          f"({CPU['vg'] / CPU['fwd']:.2f}x), reverse {CPU['vg_rev'] / CPU['fwd']:.2f}x, "
+          f"jacfwd {CPU['jf'] / CPU['fwd']:.2f}x")
     print(f"compile: single {compile_single:.1f} s, batch {compile_batch:.1f} s, "
           f"gradient (fwd+value_and_grad) {compile_grad:.1f} s")
     res["summary"] = {
