@@ -3,12 +3,12 @@
 Three ways, in one process (Table 6.1, V_dc = 15 V, V_ac = 0.2 V, Q = 50,
 sigma in [-1.5e-3, 5e-4] / T, 300 forcing periods from rest per frequency):
 
-1. jaxshape, vmapped long-time integration (`steady_state_amplitudes`: diffrax Dopri8, 15
+1. jaxshape, vmapped long-time integration (`steady_state_amplitudes`: diffrax Dopri8, 12
    fixed steps per period, all frequencies in one XLA program): compile and run timed
-   separately. The step is matched to accuracy, not tuned for speed: both sides are
-   checked against a tight DOP853 reference (rtol 1e-13) and jaxshape's amplitude error
-   must not exceed scipy's (measured: ~2e-8 vs ~9e-8; Tsit5 at 40 steps/period gave
-   1.2e-7);
+   separately. The step is matched to accuracy: both sides are checked against a tight
+   DOP853 reference (rtol 1e-13) on the baseline frequencies and jaxshape's amplitude
+   error must not exceed scipy's (measured, max over 3 frequencies: 7.0e-8 vs scipy RK45
+   1.03e-7; Dopri8 at 15 steps/period 1.9e-8; Tsit5 at 40 steps/period 1.2e-7);
 2. jaxshape, shooting + pseudo-arclength continuation of the periodic orbits (the whole
    curve, folds and unstable branch included, which integration cannot give);
 3. baseline: a Python loop of scipy `solve_ivp` (RK45, rtol 1e-8, atol 1e-10) with a
@@ -58,7 +58,7 @@ def _numpy_rhs(params, q):
     return rhs
 
 
-SOLVER, SPP = "dopri8", 15  # Dopri8 (8th order), 15 fixed steps per forcing period
+SOLVER, SPP = "dopri8", 12  # Dopri8 (8th order), 12 fixed steps per forcing period
 N_SAMPLE = 64  # samples of the last period for the first harmonic (both sides)
 
 
