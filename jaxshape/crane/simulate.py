@@ -356,10 +356,16 @@ def simulate(
             None if steps_per_segment is None
             else jnp.asarray(1.0 / steps_per_segment) if dt0 is None else dt0)
     fixed, final_only = steps_per_segment is not None, saveat is None
-    if adjoint is None:
+    traced = any(isinstance(x, jax.core.Tracer) for x in jax.tree_util.tree_leaves(diff))
+    if adjoint is None and traced:
         # not wrapped in a jit of its own: jit would instantiate every input's tangent and
-        # hide which inputs are perturbed (the choice of gradient path below)
+        # hide which inputs are perturbed (the choice of gradient path)
         sol = _simulate_grad(diff, model, solver, max_steps, fixed, final_only)
+    elif adjoint is None:
+        # concrete inputs: nothing to differentiate, skip the custom_vjp wrapper's eager
+        # overhead (same compiled solve as its primal)
+        sol = _core(model, diff, diffrax.RecursiveCheckpointAdjoint(checkpoints=max_steps),
+                    solver=solver, max_steps=max_steps, fixed=fixed, final_only=final_only)
     else:
         sol = _core(model, diff, adjoint, solver=solver, max_steps=max_steps, fixed=fixed,
                     final_only=final_only)
