@@ -354,6 +354,7 @@ def optimized_commands(ctx):
     steps = 25 if ctx.quick else 100
     Ns = (2, 4) if ctx.quick else (2, 3, 4)
     rows = []
+    nominal = {}
     results = [("energy balance (N = 2)", c.voltages, c.times_s),
                ("energy balance, ROM V2 (N = 2)", np.array([c.voltages[0], v2r]), c.times_s)]
     for N in Ns:
@@ -361,6 +362,7 @@ def optimized_commands(ctx):
         o = sh.optimize_command(p, th, n_steps=N, start=c, steps=steps, progress=ctx.progress,
                                 check_gradient=True)
         results.append((f"optimized N = {N}", o.voltages, o.times_s))
+        nominal[N] = o
         # Gradient through the ROM simulation (reverse mode through Kvaerno5) vs central
         # finite differences of the same objective, every variable, at the start point.
         worst = max(o.gradient_check, key=lambda r: r[4])
@@ -374,10 +376,9 @@ def optimized_commands(ctx):
                                            for k, i, ad, fd, _ in o.gradient_check)))
     Nr = 3 if not ctx.quick else 2
     ctx.progress(f"robust N = {Nr} through the ROM")
-    # 9 perturbed sets per step: fewer steps (the objective is flat after ~50, see the
-    # nominal histories).
+    # 9 perturbed sets per step: fewer steps, warm-started from the nominal optimum.
     o = sh.optimize_command(p, th, n_steps=Nr, start=c, steps=max(steps * 3 // 5, 10),
-                            robust=True, progress=ctx.progress)
+                            robust=True, progress=ctx.progress, init=nominal.get(Nr))
     results.append((f"robust N = {Nr}", o.voltages, o.times_s))
     plt = figure_style()
     fig, ax = plt.subplots(1, 2, figsize=(12, 4.2))

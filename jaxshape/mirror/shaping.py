@@ -1078,7 +1078,8 @@ def optimize_command(params: MirrorParams, theta_d, *, n_steps: int = 2, quality
                      perturbation: float = 0.05, duration_weight: float = 1e-4,
                      steps: int = 150, learning_rate: float = 0.02, progress=None,
                      model: Model = "rom", rom_modes=ROM_MODES,
-                     check_gradient: bool = False) -> OptimizedCommand:
+                     check_gradient: bool = False,
+                     init: OptimizedCommand | None = None) -> OptimizedCommand:
     """Optimize the levels and switching times of an N-step command (N = 2, 3, 4) by
     gradient (optax Adam) through a diffrax simulation of the Galerkin ROM
     (``model="rom"``, default: ``rom_modes`` = (odd torsion modes, bending modes),
@@ -1094,7 +1095,8 @@ def optimize_command(params: MirrorParams, theta_d, *, n_steps: int = 2, quality
     (softplus). With ``robust=True`` the residual is averaged over the 3 x 3 grid of beam
     thickness and gap scaled by 1 +- ``perturbation`` (vmap). Start: the energy-balance
     shaper (lumped model), with its first interval split into N - 1 equal steps at V_1.
-    ``check_gradient=True`` compares the first step's gradient (through the simulation)
+    ``init``: start from this N-step command instead (e.g. the nominal optimum as the
+    start of the robust variant). ``check_gradient=True`` compares the first step's gradient (through the simulation)
     with central finite differences of the objective in the optimization variables
     (step 1e-3) and returns the per-variable relative errors in `gradient_check`.
     """
@@ -1126,6 +1128,13 @@ def optimize_command(params: MirrorParams, theta_d, *, n_steps: int = 2, quality
     slots = _MAX_LEVELS - 1
     lev0 = np.full(slots, min(float(start.voltages[0]), vmax * 0.999))
     dur0 = np.full(slots, tp_s / nlev)
+    if init is not None:
+        if len(init.voltages) != n_steps:
+            raise ValueError(f"init has {len(init.voltages)} levels: n_steps = {n_steps} "
+                             "needs the same number")
+        lev0[:nlev] = np.clip(np.asarray(init.voltages[:-1], float), 1e-3 * vmax,
+                              0.999 * vmax)
+        dur0[:nlev] = np.maximum(np.diff(np.asarray(init.times_s, float)), 1e-3 * tp_s)
     mask = (np.arange(slots) < nlev).astype(float)
     z = (jnp.asarray(np.log(lev0 / (vmax - lev0))), jnp.asarray(np.log(np.expm1(dur0 / tp_s))))
     pr = _Problem(params, None, q,
