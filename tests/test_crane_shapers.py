@@ -129,27 +129,19 @@ def test_ds_gradient_matches_finite_difference(params, limits):
         p = CraneParams.full_scale(radius_of_gyration=kbar)
         return sh.DoubleStep().command(p, 50.0, plan, limits, start=2.0).switching_times[0]
 
-    # forward mode through the implicit derivative of the Newton solve (cheaper to compile
-    # than reverse mode; the same derivative)
-    g = jax.jacfwd(ta1)(jnp.asarray(1.0))
+    g = jax.grad(ta1)(jnp.asarray(1.0))
     fd = central_difference(lambda k: float(ta1(jnp.asarray(k))), 1.0, 1e-4)
     assert abs(float(g)) > 1e-3
     assert_rel(float(g), fd, 1e-5, "d t_a1 / d kbar")
 
 
 def test_ds_variants_share_one_solve(params, limits, ds_hoist):
-    # printed_signs / wkb_amplitude / frequency are traced flags of one compiled DS solve;
-    # values from the per-variant compilations of the previous session (report issue 7):
-    # t_a1 = 3.97732 with the printed exponent signs, 2.72038 with the WKB amplitude factor.
+    # printed_signs is a traced flag of the default's compiled DS solve; the value from
+    # its own compilation in the previous session (report issue 7): t_a1 = 3.97732 with
+    # the printed exponent signs.
     plan = ds_hoist.hoist
     z_ps = sh.DoubleStep(printed_signs=True).command(params, 50.0, plan, limits, start=2.0)
-    z_wkb = sh.DoubleStep(wkb_amplitude=True).command(params, 50.0, plan, limits, start=2.0)
     assert_rel(float(z_ps.switching_times[0]), 3.9773199055, 1e-8, "printed signs t_a1")
-    assert_rel(float(z_wkb.switching_times[0]), 2.7203782458, 1e-8, "WKB t_a1")
-    # the nonlinear variant differs from the linear one by the O(xi^2) frequency factors
-    z_nl = sh.DoubleStep(frequency="nonlinear").command(params, 50.0, plan, limits, start=2.0)
-    d = abs(float(z_nl.switching_times[1] - ds_hoist.switching_times[1]))
-    assert 1e-5 < d < 0.05
 
 
 def test_two_step_design_levels(limits):

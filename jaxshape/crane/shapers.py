@@ -760,10 +760,12 @@ class DoubleStep(AbstractShaper):
         return _nonlinear_freq(params, L, acc, vel, 1.0)
 
     def _flags(self):
-        """(printed_signs, wkb, nonlinear) as a float array: traced by `_ds_core`, so that
-        every DS variant shares one compilation (static fields compiled one each, ~35 s)."""
-        return jnp.asarray([float(self.printed_signs), float(self.wkb_amplitude),
-                            float(self.frequency == "nonlinear")])
+        """printed_signs as a float array: traced by `_ds_core` (a sign, free), so that the
+        printed-sign variant shares the default's compilation (as a static field it
+        compiled its own, ~35 s). The frequency and the WKB factor stay static: tracing
+        them put their extra terms into every default solve and made its compile (and the
+        implicit-gradient compile) up to 2x slower."""
+        return jnp.asarray([float(self.printed_signs)])
 
     def command(self, params, distance, hoist, limits, *, start=0.0, throw=True):
         require_x64("crane.DoubleStep.command")
@@ -773,8 +775,8 @@ class DoubleStep(AbstractShaper):
         a, v = limits.max_acceleration, limits.max_velocity
         # the plan's cable range is a static field (validation only): strip it, or every
         # crane (full scale / scale model) would compile its own solve
-        z, result = _ds_core(self._flags(), _arrays(params), S, HoistPlan(hoist.profile),
-                             t0, a, v)
+        z, result = _ds_core(self._flags(), self.frequency == "nonlinear", self.wkb_amplitude,
+                             _arrays(params), S, HoistPlan(hoist.profile), t0, a, v)
         z1, T, z2 = z[:4], z[4], z[5:]
         order_ok = _ordered(z1) & _ordered(z2)
         coast_ok = T >= t0 + z1[3] - 1e-9
@@ -816,13 +818,15 @@ def _ordered(z):
 
 
 @eqx.filter_jit
-def _ds_core(flags, params, S, hoist, t0, a, v):
-    ps, wkb, nl = flags[0], flags[1], flags[2]
+def _ds_core(flags, nonlinear, wkb, params, S, hoist, t0, a, v):
+    ps = flags[0]
     g1 = _stage_guess(params, hoist, t0, a, v)
     T0 = t0 + g1[3] + (S - v * g1[3]) / v  # symmetric stages cover v t_a2 / 2 each
     g2 = _stage_guess(params, hoist, T0, a, v)
-    f1 = _nonlinear_freq(params, hoist.kinematics(t0)[0], a, v, nl)
-    f2 = _nonlinear_freq(params, hoist.kinematics(T0)[0], a, v, nl)
+    f1 = f2 = None  # linear: omega_a = omega_c = omega_o(t) of (3.22)
+    if nonlinear:  # static (a Python bool under filter_jit)
+        f1 = _nonlinear_freq(params, hoist.kinematics(t0)[0], a, v, 1.0)
+        f2 = _nonlinear_freq(params, hoist.kinematics(T0)[0], a, v, 1.0)
 
     def residual(z, args):
         params, S, hoist, t0, a, v = args
