@@ -127,6 +127,7 @@ _FOLD_STEPS = 8     # at most, on the extended system (0-1 needed from that gues
 # Residual tolerance of the extended system (R_1 ~ theta, R_2 ~ u, det ~ 1 in size):
 # the fold point is then accurate to ~1e-12 (|J^-1| is O(1)-O(10) on the maps).
 _FOLD_ATOL = 1e-12
+_STEP_RTOL = 1e-12  # or a Newton step below this (relative): converged to rounding
 
 
 def _log_nu(rho, problem):
@@ -159,14 +160,15 @@ def _fold_guess(problem: _Static):
 
 
 def _fold_residual(z, problem: _Static):
-    """The fold system (6.8)-(6.9) in z = (theta, u, nu): R_1, R_2 and det dR/dx
-    (times kappa). For two unknowns the determinant form is the cheapest extended
+    """The fold system (6.8)-(6.9) in z = (theta, u, nu): R_1, R_2 and det dR/dx. For two unknowns the determinant form is the cheapest extended
     system; at a quadratic fold its Jacobian is non-singular."""
     th, u, nu = z[0], z[1], z[2]
     c_t, c_u = problem.grad_c(th, u)
     c_tt, c_tu, c_uu = problem.hess_c(th, u)
     k = problem.kappa
-    det = (nu * c_tt - 1.0) * (nu * c_uu - k) - (nu * c_tu) ** 2
+    # det dR/dx itself (rows as in R): O(1) whatever kappa, so that an absolute residual
+    # tolerance means the same for stiff (kappa ~ 1e3) and soft (~0.1) bending.
+    det = (nu * c_tt - 1.0) * (nu * c_uu / k - 1.0) - (nu * c_tu) ** 2 / k
     return jnp.stack([nu * c_t - th, nu * c_u / k + problem.gravity_load - u, det])
 
 
@@ -198,20 +200,26 @@ def _fold_newton(inputs):
     res = lambda z: _fold_residual(z, problem)
     jac = jax.jacfwd(res)
 
-    def converged(F):
+    def small(F):
         return jnp.all(jnp.abs(F) <= _FOLD_ATOL)
 
     def body(carry):
-        z, F, k = carry
-        z = z - _solve3(jac(z), F)
-        return z, res(z), k + 1
+        z, F, _, k = carry
+        dz = -_solve3(jac(z), F)
+        z = z + dz
+        # A Newton correction at rounding level also ends it (the residual may have a
+        # rounding floor above the tolerance).
+        tiny = jnp.all(jnp.abs(dz) <= _FOLD_ATOL + _STEP_RTOL * jnp.abs(z))
+        F = res(z)
+        return z, F, small(F) | tiny, k + 1
 
     def cond(carry):
-        _, F, k = carry
-        return ~converged(F) & (k < _FOLD_STEPS)
+        _, _, done, k = carry
+        return ~done & (k < _FOLD_STEPS)
 
-    z, F, _ = jax.lax.while_loop(cond, body, (z0, res(z0), jnp.asarray(0)))
-    return z, converged(F) & jnp.all(jnp.isfinite(z))
+    F0 = res(z0)
+    z, _, done, _ = jax.lax.while_loop(cond, body, (z0, F0, small(F0), jnp.asarray(0)))
+    return z, done & jnp.all(jnp.isfinite(z))
 
 
 def _fold_rewrite(z, _, inputs):

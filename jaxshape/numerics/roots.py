@@ -54,9 +54,9 @@ def newton_solve(
     ``residual_first=True`` (for cheap, small dense systems started from an excellent
     guess, e.g. a root known in closed form up to rounding): plain Newton steps
     y <- y - J(y)^-1 fn(y) (dense `jax.jacfwd` Jacobian) while max|fn(y)| > atol, at most
-    ``max_steps``; the test comes BEFORE each step, so a y0 that already solves the
-    system costs one evaluation of fn and no Jacobian (optimistix's Newton always takes
-    two steps). ``rtol`` is unused then. Gradients are implicit as well
+    ``max_steps``, or until a step is below rounding (1e-12 relative); the test comes
+    BEFORE each step, so a y0 that already solves the system costs one evaluation of fn
+    and no Jacobian (optimistix's Newton always takes two steps). ``rtol`` is unused then. Gradients are implicit as well
     (`optimistix.internal.implicit_jvp`). Failure: ``RESULTS.nonlinear_max_steps_reached``.
     """
     if residual_first:
@@ -82,16 +82,21 @@ def _residual_first_primal(inputs):
         return jnp.max(jnp.abs(f)) <= atol
 
     def body(carry):
-        y, f, k = carry
-        y = y - jnp.linalg.solve(jac(y, args), f)
-        return y, fn(y, args), k + 1
+        y, f, _, k = carry
+        dy = -jnp.linalg.solve(jac(y, args), f)
+        y = y + dy
+        # a step at rounding level also ends it (residuals can have a rounding floor)
+        tiny = jnp.all(jnp.abs(dy) <= 1e-14 + 1e-12 * jnp.abs(y))
+        f = fn(y, args)
+        return y, f, small(f) | tiny, k + 1
 
     def cond(carry):
-        _, f, k = carry
-        return ~small(f) & (k < max_steps)
+        _, _, done, k = carry
+        return ~done & (k < max_steps)
 
-    y, f, _ = jax.lax.while_loop(cond, body, (y0, fn(y0, args), jnp.asarray(0)))
-    return y, small(f) & jnp.all(jnp.isfinite(y))
+    f0 = fn(y0, args)
+    y, _, done, _ = jax.lax.while_loop(cond, body, (y0, f0, small(f0), jnp.asarray(0)))
+    return y, done & jnp.all(jnp.isfinite(y))
 
 
 def _residual_first_rewrite(y, _, inputs):
