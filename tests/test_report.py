@@ -47,3 +47,15 @@ def test_reproduce_is_deterministic(tmp_path):
     vp = next(r for r in data if r["id"] == "table-6.4/exact/V_p")
     assert vp["reference"] == "held out" and vp["verdict"] == "computed (held out)"
     assert 10.0 < vp["value"] < 100.0
+
+
+def test_only_selects_names_modules_and_dash_suffixes_not_number_prefixes():
+    from jaxshape.report.registry import Experiment, _selected
+
+    exps = {n: Experiment(name=n, title=n, fn=None, module=f"experiments.{m}")
+            for n, m in [("fig-9.1", "mirror_frequencies"), ("fig-9.10", "mirror_resonance"),
+                         ("table-6.2", "mirror_statics"), ("table-6.2-rom", "mirror_rom")]}
+    names = lambda only: sorted(e.name for e in _selected(exps, only))
+    assert names(["fig-9.1"]) == ["fig-9.1"]
+    assert names(["table-6.2"]) == ["table-6.2", "table-6.2-rom"]
+    assert names(["mirror_resonance"]) == ["fig-9.10"]

@@ -119,7 +119,9 @@ def _selected(exps: dict[str, Experiment], only: list[str] | None) -> list[Exper
     out = []
     for e in exps.values():
         short_mod = e.module.rsplit(".", 1)[-1]
-        if any(e.name == o or e.name.startswith(o) or short_mod == o for o in only):
+        # exact name, module name, or a name followed by a dash-suffix (table-6.2 also
+        # selects table-6.2-rom) -- but fig-9.1 does not select fig-9.10
+        if any(e.name == o or e.name.startswith(o + "-") or short_mod == o for o in only):
             out.append(e)
     if not out:
         raise SystemExit(
