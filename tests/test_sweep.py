@@ -79,12 +79,25 @@ _SCRIPT = textwrap.dedent("""
     a0, a1 = (steady_state_amplitudes(p, 10.0, 0.05, om, 20.0, n_periods=20,
                                       steps_per_period=32, mesh=m)[0] for m in (None, mesh))
     diffs.append(float(np.max(np.abs(a0 - a1))))
+    # robust-shaper samples (four-bar DAE per sample), a short transfer
+    from jaxshape.crane import CraneParams, DoubleStep, HoistPlan, TrolleyLimits
+    from jaxshape.crane.design import TwoStepDesign, robust_residuals, robust_samples
+    cp = CraneParams.full_scale()
+    plan = HoistPlan.constant(cp, 20.0)
+    lim = TrolleyLimits.of(cp)
+    design = TwoStepDesign.from_command(DoubleStep().command(cp, 30.0, plan, lim))
+    smp = robust_samples(cp, [-0.5, 0.5], [0.9, 1.1])
+    r0, r1 = (np.asarray(robust_residuals(design, 30.0, plan, lim, smp, window=3.0, n=8,
+                                          mesh=m)[0]) for m in (None, mesh))
+    # adaptive DAE steps: lanes grouped differently round differently (relative 1e-10)
+    robust_rel = float(np.max(np.abs(r0 - r1)) / np.max(np.abs(r0)))
     # the traced sweep splits its work: a batch of 8 stays sharded 2 per device
     from jaxshape.numerics import sweep as sw
     g = jax.jit(lambda b: sw(lambda x: jnp.cos(x) * 2.0, b, mesh=mesh))(jnp.arange(8.0))
     traced_shards = sorted((s.device.id, s.data.shape[0]) for s in g.addressable_shards)
     print(json.dumps({"diffs": diffs, "same_codes": same_codes, "shards": shards,
-                      "traced_shards": traced_shards, "chart_devices": chart_devices}))
+                      "traced_shards": traced_shards, "chart_devices": chart_devices,
+                      "robust_rel": robust_rel}))
 """)
 
 
@@ -97,8 +110,10 @@ def test_sharded_sweeps_match_single_device():
     import json
 
     res = json.loads(r.stdout.strip().splitlines()[-1])
-    assert max(res["diffs"]) < 1e-12, res["diffs"]
+    assert max(res["diffs"]) < 1e-12, {i: f"{d:.1e}" for i, d in enumerate(res["diffs"])
+                                       if d >= 1e-12}
     assert res["same_codes"]
     assert res["shards"] == [[0, 2], [1, 2], [2, 2], [3, 2]]
     assert res["traced_shards"] == [[0, 2], [1, 2], [2, 2], [3, 2]]
     assert res["chart_devices"] == 4
+    assert res["robust_rel"] < 1e-9, res["robust_rel"]

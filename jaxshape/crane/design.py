@@ -30,7 +30,7 @@ import numpy as np
 import optax
 import optimistix as optx
 
-from ..numerics import require_x64
+from ..numerics import require_x64, sweep
 from .models import FourBar
 from .params import CraneParams
 from .profiles import PiecewiseConstantAcceleration
@@ -97,23 +97,17 @@ def _sim(params, trolley, hoist_profile, t_end, n, rtol):
                     rtol=rtol, atol=rtol, check_limits=False, throw=False)
 
 
-def _reverse_adjoint():
-    # Pinned to simulate's committed reverse-mode default (one checkpoint per step): a
-    # work-in-progress default in simulate.py (custom-VJP forward sensitivities) raised a
-    # custom_vjp structure error for these losses on 2026-12-13; see the issue-7 report.
-    return diffrax.RecursiveCheckpointAdjoint(checkpoints=16384)
-
-
 def residual_rms(params, trolley, hoist_profile, stop, window, *, n=64, rtol=1e-8,
                  adjoint=None):
     """RMS of the payload's horizontal offset from the trolley [m] over
     [stop, stop + window] (n samples): a smooth residual-sway measure (sqrt 2 times it is
     the amplitude of a sinusoidal residual). ``adjoint``: passed to `simulate` (default:
-    reverse mode with one checkpoint per step)."""
+    simulate's own, whose reverse mode is assembled from forward sensitivities for the few
+    switching times and levels of a design)."""
     ts = stop + jnp.linspace(0.0, window, n)
     sol = simulate(FourBar(), params, trolley, hoist_profile, (0.0, stop + window),
                    saveat=ts, rtol=rtol, atol=rtol, check_limits=False, throw=False,
-                   adjoint=_reverse_adjoint() if adjoint is None else adjoint)
+                   adjoint=adjoint)
     x = sol.payload_offset[:, 0]
     return jnp.sqrt(jnp.mean(x**2))
 
@@ -144,6 +138,20 @@ def robust_samples(params: CraneParams, cable_offsets, kbars):
     return ps, jnp.asarray(dl)
 
 
+def robust_residuals(design: "TwoStepDesign", distance, hoist: HoistPlan,
+                     limits: TrolleyLimits, samples, *, start=0.0, window=14.0, n=48,
+                     rtol=1e-8, mesh=None):
+    """RMS residual sway [m] of ``design`` for every sample of ``samples`` (stacked params,
+    cable offsets, from `robust_samples`) over ``window`` [s] after the stop, and the stop
+    time [s]: the vmapped robust-shaper sweep that `optimize_shaper` minimises. ``mesh``
+    shards it over devices and hosts (`numerics.sweep`)."""
+    require_x64("crane.design.robust_residuals")
+    ps, dls = samples
+    data = (ps, dls, hoist, jnp.asarray(distance, float), limits, jnp.asarray(start, float),
+            jnp.asarray(window, float))
+    return _residuals(design, data, n, rtol, mesh)
+
+
 def _shift_hoist(hoist: HoistPlan, dl):
     prof = hoist.profile
     return eqx.tree_at(lambda p: p.initial_position, prof, prof.initial_position + dl)
@@ -153,7 +161,7 @@ def _shift_hoist(hoist: HoistPlan, dl):
 def optimize_shaper(params: CraneParams, distance, hoist: HoistPlan, limits: TrolleyLimits, *,
                     start=0.0, init: TwoStepDesign | None = None, samples=None,
                     time_weight=0.02, steps=30, learning_rate=0.02, window=None, n=48,
-                    rtol=1e-8, progress=None, method=None, levels=False):
+                    rtol=1e-8, progress=None, method=None, levels=False, mesh=None):
     """Optimise a two-step command by gradient through the four-bar simulation.
 
     ``samples`` = (stacked params, cable offsets) from `robust_samples` (vmapped expected
@@ -176,6 +184,9 @@ def optimize_shaper(params: CraneParams, distance, hoist: HoistPlan, limits: Tro
       the optimum). With ``levels=True`` the four step levels are free too, projected after
       every step onto [`LEVEL_MIN`, 1] x a_max (the trolley acceleration limit). The best
       design seen is returned.
+
+    ``mesh`` (a `jax.sharding.Mesh`, e.g. `jaxshape.numerics.batch_mesh()`) shards the
+    robust-sample sweep over devices and hosts; the numbers do not depend on it.
 
     Returns dict: design (TwoStepDesign), profile, initial, initial_residual_rms,
     residual_rms (per sample, [m]), total_time [s], history, method, num_steps.
@@ -205,7 +216,7 @@ def optimize_shaper(params: CraneParams, distance, hoist: HoistPlan, limits: Tro
 
     data = (ps, dls, hoist, jnp.asarray(distance, float), limits, jnp.asarray(start, float),
             jnp.asarray(window, float))
-    r0, t_ref = _residuals(init, data, n, rtol)
+    r0, t_ref = _residuals(init, data, n, rtol, mesh)
     r_ref = jnp.maximum(jnp.sqrt(jnp.mean(r0**2)), 0.01)
     weights = (r_ref, t_ref, jnp.asarray(time_weight, float))
 
@@ -215,9 +226,9 @@ def optimize_shaper(params: CraneParams, distance, hoist: HoistPlan, limits: Tro
 
     if method == "levenberg-marquardt":
         val0 = float(jnp.mean(r0**2) / r_ref**2 + weights[2])
-        u, result, nsteps = _lm_solve(init, data, weights, n, rtol, steps)
+        u, result, nsteps = _lm_solve(init, data, weights, n, rtol, steps, mesh)
         design = eqx.tree_at(lambda d: d.u, init, u)
-        r, stop = _residuals(design, data, n, rtol)
+        r, stop = _residuals(design, data, n, rtol, mesh)
         val = float(jnp.mean(r**2) / r_ref**2 + weights[2] * stop / t_ref)
         history = [record(0, val0, r0, t_ref), record(int(nsteps), val, r, stop)]
         if progress is not None:
@@ -240,7 +251,8 @@ def optimize_shaper(params: CraneParams, distance, hoist: HoistPlan, limits: Tro
     for k in range(steps):
         # cosine decay from lr0 to 0.05 lr0 over the run
         lr = jnp.asarray(lr0 * (0.05 + 0.95 * 0.5 * (1 + math.cos(math.pi * k / steps))))
-        new, state, val, r, stop = _step(design, state, lr, free, data, weights, n, rtol)
+        new, state, val, r, stop = _step(design, state, lr, free, data, weights, n, rtol,
+                                         mesh)
         val = float(val)
         history.append(record(k, val, r, stop))
         if val < best[0]:
@@ -262,9 +274,8 @@ def _result_name(result):
 
 
 # Module-level (not closures) so that repeated optimisations share one compilation.
-def _offsets(design, data, n, rtol, adjoint=None):
+def _offsets(design, data, n, rtol, adjoint=None, mesh=None):
     """Payload offsets x_s(t_k) [m] at n times over the window after the stop, per sample."""
-    adjoint = _reverse_adjoint() if adjoint is None else adjoint
     ps, dls, hoist, distance, limits, start, window = data
     prof = design.profile(distance, limits, start)
     stop = prof.switch_times[-1]
@@ -276,11 +287,12 @@ def _offsets(design, data, n, rtol, adjoint=None):
                        adjoint=adjoint)
         return sol.payload_offset[:, 0]
 
-    return jax.vmap(one)(ps, dls), stop
+    # the robust-sample sweep: vmap, or sharded over `mesh` (GSPMD, `numerics.sweep`)
+    return sweep(lambda s: one(*s), (ps, dls), mesh=mesh), stop
 
 
-def _residuals_impl(design, data, n, rtol):
-    x, stop = _offsets(design, data, n, rtol)
+def _residuals_impl(design, data, n, rtol, mesh=None):
+    x, stop = _offsets(design, data, n, rtol, mesh=mesh)
     return jnp.sqrt(jnp.mean(x**2, axis=1)), stop
 
 
@@ -288,12 +300,12 @@ _residuals = eqx.filter_jit(_residuals_impl)
 
 
 @eqx.filter_jit
-def _lm_solve(init, data, weights, n, rtol, steps):
+def _lm_solve(init, data, weights, n, rtol, steps, mesh=None):
     r_ref, t_ref, w = weights
 
     def fn(u, args):
         x, stop = _offsets(eqx.tree_at(lambda d: d.u, init, u), data, n, rtol,
-                           diffrax.ForwardMode())
+                           diffrax.ForwardMode(), mesh)
         return jnp.concatenate([x.ravel() / (r_ref * jnp.sqrt(x.size)),
                                 jnp.sqrt(w * stop / t_ref)[None]])
 
@@ -303,16 +315,16 @@ def _lm_solve(init, data, weights, n, rtol, steps):
     return sol.value, sol.result, sol.stats["num_steps"]
 
 
-def _loss(design, data, weights, n, rtol):
+def _loss(design, data, weights, n, rtol, mesh=None):
     r_ref, t_ref, w = weights
-    r, stop = _residuals_impl(design, data, n, rtol)
+    r, stop = _residuals_impl(design, data, n, rtol, mesh)
     return jnp.mean(r**2) / r_ref**2 + w * stop / t_ref, (r, stop)
 
 
 @eqx.filter_jit
-def _step(design, state, lr, free, data, weights, n, rtol):
+def _step(design, state, lr, free, data, weights, n, rtol, mesh=None):
     (val, (r, stop)), g = jax.value_and_grad(_loss, has_aux=True)(design, data, weights, n,
-                                                                  rtol)
+                                                                  rtol, mesh)
     upd, state = optax.scale_by_adam().update(g, state, design)
     new_u = design.u - lr * upd.u
     # projected step on the levels: the drive limit |a| <= a_max holds for every iterate
