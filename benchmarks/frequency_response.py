@@ -6,7 +6,7 @@ sigma in [-1.5e-3, 5e-4] / T, 300 forcing periods from rest per frequency):
 1. jaxshape, vmapped long-time integration (`steady_state_amplitudes`: diffrax Dopri8, 12
    fixed steps per period, all frequencies in one XLA program): compile and run timed
    separately. The step is matched to accuracy: both sides are checked against a tight
-   DOP853 reference (rtol 1e-13) on the baseline frequencies and jaxshape's amplitude
+   DOP853 reference (rtol 1e-12) on the baseline frequencies and jaxshape's amplitude
    error must not exceed scipy's (measured, max over 3 frequencies: 7.0e-8 vs scipy RK45
    1.03e-7; Dopri8 at 15 steps/period 1.9e-8; Tsit5 at 40 steps/period 1.2e-7);
 2. jaxshape, shooting + pseudo-arclength continuation of the periodic orbits (the whole
@@ -68,6 +68,8 @@ def _scipy_amplitude(rhs, x_s, vdc, vac, w, n_periods, rtol, atol, method="RK45"
     ts = t_end - period + period * np.arange(N_SAMPLE) / N_SAMPLE
     sol = solve_ivp(rhs, (0.0, t_end), [x_s[0], x_s[1], 0.0, 0.0], args=(vdc, vac, w),
                     rtol=rtol, atol=atol, t_eval=ts, method=method)
+    if not sol.success:  # e.g. "required step size is less than spacing between numbers"
+        return np.nan
     return 2 * abs(np.mean(sol.y[0] * np.exp(-1j * w * ts)))
 
 
@@ -113,12 +115,16 @@ def main(quick: bool = False) -> dict:
                     for k in idx]
         base_runs.append((time.perf_counter() - t0) * n_freq / n_base)
     base_s = min(base_runs)
-    # accuracy of both against a tight reference (DOP853, rtol 1e-13): the fixed step is
+    # accuracy of both against a tight reference (DOP853, rtol 1e-12): the fixed step is
     # chosen so that jaxshape is at least as accurate as the scipy baseline
-    ref = np.array([_scipy_amplitude(rhs, x_s, vdc, vac, omegas[k], n_periods, 1e-13,
-                                     1e-15, "DOP853") for k in idx])
-    err_jax = float(np.max(np.abs(a1[idx] - ref) / ref))
-    err_scipy = float(np.max(np.abs(np.array(base_amp) - ref) / ref))
+    ref = np.array([_scipy_amplitude(rhs, x_s, vdc, vac, omegas[k], n_periods, 1e-12,
+                                     1e-14, "DOP853") for k in idx])
+    ok = np.isfinite(ref)  # a reference solve that failed is left out (and counted)
+    err_jax = float(np.max(np.abs(a1[idx][ok] - ref[ok]) / ref[ok]))
+    err_scipy = float(np.max(np.abs(np.array(base_amp)[ok] - ref[ok]) / ref[ok]))
+    if not ok.all():
+        print(f"tight DOP853 reference failed at {int((~ok).sum())} of {ok.size} frequencies "
+              "(left out of the accuracy check)")
     err = float(np.max(np.abs(np.array(base_amp) - a1[idx]) / np.array(base_amp)))
     cases = [{"case": "vmapped-integration", "jaxshape_s": jax_s, "baseline_s": base_s,
               "speedup": base_s / jax_s, "compile_s": compile_s, "target": 50.0}]
@@ -137,7 +143,7 @@ def main(quick: bool = False) -> dict:
     print(f"scipy solve_ivp loop: {base_s:.2f} s (measured on {n_base} frequencies, scaled; "
           f"runs {[round(r, 2) for r in base_runs]})")
     print(f"speedup (vmapped, after compile): {base_s / jax_s:.1f}x")
-    print(f"max relative amplitude error vs DOP853 rtol 1e-13: jaxshape {err_jax:.2e}, scipy "
+    print(f"max relative amplitude error vs DOP853 rtol 1e-12: jaxshape {err_jax:.2e}, scipy "
           f"RK45 rtol 1e-8 {err_scipy:.2e}; jaxshape vs scipy {err:.2e}")
     return out
 

@@ -19,8 +19,9 @@ TABLE_6_2_EXACT = dict(V_p=17.74, theta_p=0.418593, u_p=0.0797966)
 _REASON_62 = (
     "no single kappa reproduces the published (theta_p, u_p) (see table-6.2/diagnosis rows: "
     "matching theta_p needs kappa -2.3 %, then u_p is 0.6 % high); likely a different "
-    "evaluation of J_b (its formula (5.16) is printed garbled) plus limited accuracy of the "
-    "published fold solve; our fold residual is < 1e-12"
+    "evaluation of J_b (its formula (5.16) is printed garbled): with the aspect ratio of its "
+    "tanh series inverted all three published values are within 1 % (rows "
+    "table-6.2/diagnosis-inverted-Jb); our fold residual is < 1e-12"
 )
 
 
@@ -88,6 +89,25 @@ def table_6_2(ctx):
                                  f"kappa; at this kappa theta_p = {float(pk.theta):.6f}, "
                                  f"u_p = {float(pk.u):.7f} (published "
                                  f"{TABLE_6_2_EXACT['theta_p']}, {TABLE_6_2_EXACT['u_p']})"))
+    # A candidate for the dissertation's own J_b: the series of (5.16) with the aspect ratio
+    # of the tanh argument inverted (tanh((2n+1) pi h/(2w)) instead of pi w/(2h)), one way
+    # to read the garbled print. Only G J_b enters the statics (k_11 = 2 G J_b / l and
+    # kappa ~ 1/(G J_b)), so scaling G by J_alt/J_b evaluates (6.8)-(6.9) with J_alt.
+    w, h = float(p.beam_width), float(p.beam_thickness)
+    k = 2.0 * np.arange(200) + 1.0
+    j_alt = w * h**3 / 3.0 * (1.0 - 192.0 / np.pi**5 * (h / w)
+                              * np.sum(np.tanh(k * np.pi * h / (2.0 * w)) / k**5))
+    ratio = j_alt / float(p.torsion_constant)
+    pa = exact_pull_in(eqx.tree_at(lambda q: q.shear_modulus, p, p.shear_modulus * ratio))
+    for q, v in (("V_p", pa.voltage), ("theta_p", pa.theta), ("u_p", pa.u)):
+        rows.append(compare(
+            f"table-6.2/diagnosis-inverted-Jb/{q}",
+            f"pull-in {q} with J_b's tanh aspect ratio inverted", v,
+            reference=TABLE_6_2_EXACT[q], unit="V" if q == "V_p" else "1", tolerance=0.01,
+            reason="candidate reading of the garbled (5.16), not the corrected J_b",
+            note=f"J_alt/J_b = {ratio:.5f}, kappa = {float(p.kappa) / ratio:.4f}: with this "
+                 "J_b all three published values are within 1 %; the main rows keep the "
+                 "seed's corrected Saint-Venant J_b"))
     _figure_6_1(ctx, p, pi)
     return rows
 
