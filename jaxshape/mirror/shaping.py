@@ -256,8 +256,13 @@ def _peak_time(x_of_t, omega1, direction, n_scan: int = 400):
     """First zero of d theta/dt after the quarter period (10.5): the nonzero minimal
     peak time. Scan for the sign change, then bisection."""
     dth = lambda t: direction * jax.jvp(lambda s: x_of_t(s)[0], (t,), (jnp.ones_like(t),))[1]
-    t_lo = 0.5 * math.pi / omega1
-    ts = t_lo + jnp.linspace(0.0, 1.0, n_scan) * (2.5 * math.pi / omega1)
+    return _first_sign_change(dth, 0.5 * math.pi / omega1, 2.5 * math.pi / omega1, n_scan)
+
+
+def _first_sign_change(dth, t_lo, span, n_scan: int = 400):
+    """First t in [t_lo, t_lo + span] where dth turns <= 0: scan, then 60 bisections.
+    Returns (t, found); vmappable and loop-free in Python."""
+    ts = t_lo + jnp.linspace(0.0, 1.0, n_scan) * span
     d = jax.vmap(dth)(ts)
     neg = d <= 0
     k = jnp.argmax(neg)
@@ -369,21 +374,7 @@ def _eb_step_sim(model: LumpedMirror, target: Target, x0, v0, state, weights):
         stepsize_controller=diffrax.PIDController(rtol=1e-10, atol=1e-13), max_steps=16384)
     direction = jnp.sign(th_d - x0[0])
     dth = lambda t: direction * sol.evaluate(t)[2]
-    ts = 0.5 * math.pi / w1 + jnp.linspace(0.0, 1.0, 400) * (2.4 * math.pi / w1)
-    d = jax.vmap(dth)(ts)
-    neg = d <= 0
-    k = jnp.argmax(neg)
-    found = jnp.any(neg) & (k > 0)
-    lo, hi = ts[jnp.maximum(k - 1, 0)], ts[k]
-
-    def bis(_, lh):
-        a, b = lh
-        m = 0.5 * (a + b)
-        pos = dth(m) > 0
-        return jnp.where(pos, m, a), jnp.where(pos, b, m)
-
-    lo, hi = jax.lax.fori_loop(0, 60, bis, (lo, hi))
-    tp = 0.5 * (lo + hi)
+    tp, found = _first_sign_change(dth, 0.5 * math.pi / w1, 2.4 * math.pi / w1, 400)
     yp = sol.evaluate(tp)
     return (yp[1], yp[3], el_w * yp[4]), v1, v1_sq, tp, found
 
