@@ -397,17 +397,25 @@ class Response(NamedTuple):
     collapsed: Array
 
 
-def _segments_solve(model: LumpedMirror, levels, durations, y0, n_save: int,
-                    rtol: float, atol: float, touch_event: bool = True):
+def _segments_solve(model, levels, durations, y0, n_save: int, rtol: float, atol: float,
+                    touch_event: bool = True, *, solver=None, dt0: float = 0.02,
+                    max_steps: int = 16384, mirror_state=None):
+    """Piecewise-constant voltage command, one diffrax solve per level in rescaled time
+    s in [0, 1] (so the switching times enter smoothly), scanned over the levels. Shared by
+    the lumped model and the ROM (``mirror_state(y) -> (theta, u)``, default y[0], y[1];
+    ``solver`` default Tsit5). A run is dead after a touchdown event or a failed solve."""
     p = model.params
     s_grid = jnp.linspace(0.0, 1.0, n_save)
+    solver = diffrax.Tsit5() if solver is None else solver
+    mirror_state = (lambda y: (y[0], y[1])) if mirror_state is None else mirror_state
 
     def field(s, y, args):
         v, dur = args
         return dur * model.vector_field(s, y, lambda _: v)
 
     def touch(t, y, args, **kw):  # edge of the mirror at 97 % of the electrode's reach
-        return p.beta * y[0] / (1.0 - y[1]) > 0.97
+        th, u = mirror_state(y)
+        return p.beta * th / (1.0 - u) > 0.97
 
     term = diffrax.ODETerm(field)
 
@@ -416,12 +424,12 @@ def _segments_solve(model: LumpedMirror, levels, durations, y0, n_save: int,
         v, dur = vd
         dur = jnp.where(dead, 0.0, dur)
         sol = diffrax.diffeqsolve(
-            term, diffrax.Tsit5(), 0.0, 1.0, 0.02, y, args=(v, dur),
+            term, solver, 0.0, 1.0, dt0, y, args=(v, dur),
             saveat=diffrax.SaveAt(ts=s_grid, t1=True),
             stepsize_controller=diffrax.PIDController(rtol=rtol, atol=atol),
             # Without the event (optimization: cheaper to compile) a pull-in shows up as
             # a failed or non-finite solve, which marks the run dead just the same.
-            event=diffrax.Event(touch) if touch_event else None, max_steps=16384,
+            event=diffrax.Event(touch) if touch_event else None, max_steps=max_steps,
             throw=False)
         ys = sol.ys
         y_end = ys[-1]
@@ -1214,39 +1222,13 @@ def _rom_simulate_core(model, levels, t_switch, t_end, y0, n_save, max_steps, so
     starts = jnp.concatenate([jnp.zeros(1), t_switch])
     stops = jnp.concatenate([t_switch, t_end[None]])
     durations = jnp.maximum(stops - starts, 0.0)
-    s_grid = jnp.linspace(0.0, 1.0, n_save)
-    p = model.params
     n = model.size
-
-    def field(s, y, args):
-        v, dur = args
-        return dur * model.vector_field(s, y, lambda _: v)
-
-    def touch(t, y, args, **kw):
-        th, u = model.mirror_state(y[:n])
-        return p.beta * th / (1.0 - u) > 0.97
-
-    term = diffrax.ODETerm(field)
-
-    def seg(carry, vd):
-        y, dead = carry
-        v, dur = vd
-        dur = jnp.where(dead, 0.0, dur)
-        # The higher torsion modes are 10^3-10^4 x faster than the first and only
-        # quasi-statically excited: Kvaerno5 (L-stable) takes accuracy-bound steps
-        # where Tsit5 is stability-bound (~17 steps per T for 9 odd torsion modes).
-        sol = diffrax.diffeqsolve(
-            term, solver, 0.0, 1.0, 1e-3, y, args=(v, dur),
-            saveat=diffrax.SaveAt(ts=s_grid, t1=True),
-            stepsize_controller=diffrax.PIDController(rtol=1e-7, atol=1e-9),
-            event=diffrax.Event(touch), max_steps=max_steps, throw=False)
-        y_end = sol.ys[-1]
-        ok = jnp.all(jnp.isfinite(y_end)) & (sol.result == diffrax.RESULTS.successful)
-        dead_new = dead | ~ok
-        ys_ok = jnp.where(jnp.isfinite(sol.ys[:-1]) & ~dead, sol.ys[:-1], jnp.nan)
-        return (jnp.where(dead_new, y, y_end), dead_new), ys_ok
-
-    (_, dead), ys = jax.lax.scan(seg, (y0, jnp.asarray(False)), (levels, durations))
+    # The higher torsion modes are 10^3-10^4 x faster than the first and only
+    # quasi-statically excited: Kvaerno5 (L-stable) takes accuracy-bound steps where
+    # Tsit5 is stability-bound (~17 steps per T for 9 odd torsion modes).
+    ys, _, dead, s_grid = _segments_solve(
+        model, levels, durations, y0, n_save, 1e-7, 1e-9, solver=solver, dt0=1e-3,
+        max_steps=max_steps, mirror_state=lambda y: model.mirror_state(y[:n]))
     ys = ys.reshape(-1, 2 * n)
     th, u = jax.vmap(lambda y: model.mirror_state(y[:n]))(ys)
     t = (starts[:, None] + s_grid[None, :] * durations[:, None]).ravel()
