@@ -24,7 +24,9 @@ from jaxshape.crane.frequency import (
     from_rest_amplitude, k_constants, measured_frequency, nonlinear_frequency,
     printed_coefficients, simple_pendulum_frequency,
 )
-from jaxshape.crane.models import pendulum_cg, spreader_angle
+from jaxshape.crane.models import (
+    four_bar_constraint, four_bar_constraint_terms, pendulum_cg, spreader_angle,
+)
 
 from helpers import assert_rel
 
@@ -248,10 +250,33 @@ def test_reverse_mode_gradient_four_bar():
     assert float(g) == pytest.approx(float(fd), rel=2e-6)
 
 
+def test_four_bar_constraint_terms_match_autodiff():
+    """Closed-form Phi, Phi_q, Phi_q qdot, (Phi_q qdot)_q qdot vs autodiff of (2.1)."""
+    rng = np.random.default_rng(0)
+    # d = 2w (the preset) and d != 2w
+    for params in (P, CraneParams.full_scale(spreader_spacing=2.0, cg_offset=1.8)):
+        for L in (float(params.trolley_spacing) * 3.0, 30.0):
+            y = FourBar().initial_state(params, L, sway=0.3, sway_rate=0.2)
+            for _ in range(3):
+                q = y[:3] + 0.05 * rng.standard_normal(3)  # off the manifold as well
+                qd = y[3:] + 0.3 * rng.standard_normal(3)
+                Phi, Jq, Jqd, quad = four_bar_constraint_terms(q, qd, L, params)
+                phi = lambda q_: four_bar_constraint(q_, L, params)  # noqa: E731
+                (Phi_ad, Jqd_ad), (_, quad_ad) = jax.jvp(
+                    lambda q_: jax.jvp(phi, (q_,), (qd,)), (q,), (qd,))
+                scale = L**2
+                np.testing.assert_allclose(Phi, Phi_ad, rtol=0, atol=1e-13 * scale)
+                np.testing.assert_allclose(Jq, jax.jacfwd(phi)(q), rtol=0, atol=1e-13 * L)
+                np.testing.assert_allclose(Jqd, Jqd_ad, rtol=0, atol=1e-13 * L)
+                np.testing.assert_allclose(quad, quad_ad, rtol=0, atol=1e-13 * scale)
+                assert np.max(np.abs(np.asarray(quad))) > 1e-3  # a real check
+
+
 def test_four_bar_saddle_point_solvers_agree():
     y = FourBar().initial_state(P, 17.5, Ldot=0.4, sway=0.2, sway_rate=-0.05)
     f = jax.jit(lambda m, y: m.rhs(y, 0.3, 17.5, 0.4, -0.2, P), static_argnums=0)
-    a, b = f(FourBar(saddle_point="lu"), y), f(FourBar(), y)  # 5x5 LU vs default Schur
+    # 5x5 LU with autodiff constraint terms vs default Schur with the closed forms
+    a, b = f(FourBar(saddle_point="lu"), y), f(FourBar(), y)
     np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-14)
     assert FourBar().saddle_point == "schur" and FourBar(saddle_point="lineax").saddle_point
     with pytest.raises(ValueError, match="saddle_point"):

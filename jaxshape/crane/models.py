@@ -61,6 +61,50 @@ def four_bar_constraint(q: Array, L: ArrayLike, params: CraneParams) -> Array:
     ])
 
 
+def four_bar_constraint_terms(q: Array, qdot: Array, L: ArrayLike, params: CraneParams):
+    """Phi, Phi_q, Phi_q qdot and (Phi_q qdot)_q qdot of (2.1)-(2.3), in closed form.
+
+    Row k of (2.1) is Phi_k = |r_k|^2 - L^2 with r_k the cable vector from the trolley
+    attachment to the spreader attachment (row 0 A->B, row 1 D->C, sigma_k = -1, +1):
+
+        r_k = (x + R s + sigma_k (w c / 2 - d / 2),  y - R c + sigma_k w s / 2),
+        s, c = sin theta, cos theta.
+
+    With t_k = dr_k/dtheta, u_k = d^2 r_k/dtheta^2 and v_k = dr_k/dt = (xdot, ydot)
+    + t_k thetadot: Phi_q row = 2 (r_kx, r_ky, r_k . t_k), Phi_q qdot = 2 r_k . v_k,
+    (Phi_q qdot)_q qdot = 2 (|v_k|^2 + (r_k . u_k) thetadot^2).
+
+    Written out rather than by nested `jax.jvp`/`jax.jacfwd` of `four_bar_constraint` for
+    speed: this is the inner loop of every four-bar solve, and under `vmap` XLA fuses the
+    autodiff graph into kernels that each re-evaluate sin/cos (measured 45 vs 19 us per
+    vector-field evaluation of 256 lanes). The tests check every term against autodiff of
+    `four_bar_constraint`. Returns ``(Phi, Jq, Jqd, quad)`` with shapes (2,) [m^2], (2, 3),
+    (2,), (2,).
+    """
+    Phi, J, Jqd, quad = _constraint_rows(q, qdot, L, params)
+    return jnp.stack(Phi), jnp.asarray(J), jnp.stack(Jqd), jnp.stack(quad)
+
+
+def _constraint_rows(q, qdot, L, params):
+    # `four_bar_constraint_terms` as tuples of scalars, row by row (no stacked
+    # intermediates: each would be one more materialised array under vmap)
+    d, w, R = params.trolley_spacing, params.spreader_spacing, params.cg_offset
+    x, y, th = q[0], q[1], q[2]
+    xd, yd, thd = qdot[0], qdot[1], qdot[2]
+    s, c = jnp.sin(th), jnp.cos(th)
+    Phi, J, Jqd, quad = [], [], [], []
+    for sg in (-1.0, 1.0):
+        rx, ry = x + R * s + sg * (0.5 * w * c - 0.5 * d), y - R * c + sg * 0.5 * w * s
+        tx, ty = R * c - sg * 0.5 * w * s, R * s + sg * 0.5 * w * c
+        ux, uy = -R * s - sg * 0.5 * w * c, R * c - sg * 0.5 * w * s
+        vx, vy = xd + tx * thd, yd + ty * thd
+        Phi.append(rx * rx + ry * ry - L**2)
+        J.append((2.0 * rx, 2.0 * ry, 2.0 * (rx * tx + ry * ty)))
+        Jqd.append(2.0 * (rx * vx + ry * vy))
+        quad.append(2.0 * (vx * vx + vy * vy + (rx * ux + ry * uy) * thd * thd))
+    return tuple(Phi), tuple(J), tuple(Jqd), tuple(quad)
+
+
 def cable_length_errors(q: Array, L: ArrayLike, params: CraneParams) -> Array:
     """|AB| - L and |DC| - L [m]: the constraint residual in length units."""
     return jnp.sqrt(four_bar_constraint(q, L, params) + L**2) - L
@@ -185,10 +229,12 @@ class FourBar(AbstractCraneModel):
     Q^A = (0, +mg, 0) (y down, seed erratum); -M (fddot, 0, 0) is the inertial force of the
     trolley frame; Gamma = -(Phi_q qdot)_q qdot - 2 Phi_qt qdot - Phi_tt of (2.3), where the
     time dependence is through L(t) only (Phi_t = -2 L Ldot, Phi_qt = 0,
-    Phi_tt = -2 (Ldot^2 + L Lddot)); (Phi_q qdot)_q qdot is computed by nested `jax.jvp`.
-    The saddle-point system is solved at every evaluation by block elimination with the
-    diagonal M and a `lineax` solve of the 2x2 Schur complement (default, ``saddle_point=
-    "schur"``) or by `lineax.LU` of the whole 5x5 matrix (``"lu"``). The Baumgarte
+    Phi_tt = -2 (Ldot^2 + L Lddot)). The saddle-point system is solved at every evaluation
+    by block elimination with the diagonal M and a `lineax` solve of the 2x2 Schur
+    complement (default, ``saddle_point="schur"``; Phi, Phi_q, Phi_q qdot and
+    (Phi_q qdot)_q qdot from `four_bar_constraint_terms`, closed forms checked against
+    autodiff) or by `lineax.LU` of the whole 5x5 matrix (``"lu"``; the constraint terms by
+    nested `jax.jvp`/`jax.jacfwd` of `four_bar_constraint`). The Baumgarte
     terms (alpha, beta [1/s]) make the position- and velocity-level constraints attractive,
     so the drift stays at the integrator's tolerance instead of growing with time.
     """
@@ -206,10 +252,12 @@ class FourBar(AbstractCraneModel):
     # How the saddle-point system is solved (same equations, same solution to rounding):
     # "schur" (default): M is diagonal, so block elimination leaves the 2x2 SPD Schur
     #   complement S = Phi_q M^-1 Phi_q^T; S lambda = Phi_q M^-1 F - gamma is solved by
-    #   `lineax.linear_solve` with `SPD2x2`, a closed-form lineax solver.
+    #   `lineax.linear_solve` with `SPD2x2`, a closed-form lineax solver; the constraint
+    #   terms in closed form (`four_bar_constraint_terms`).
     # "lu": the full 5x5 saddle-point matrix by `lineax.LU` ("lineax" is an alias, the name
-    #   of this option before the Schur form became the default). Its LAPACK call per
-    #   evaluation costs ~2.5x the whole Schur vector field (measured 4.2 vs 1.6 us/eval).
+    #   of this option before the Schur form became the default), constraint terms by
+    #   autodiff. Its LAPACK call per evaluation costs ~2.5x the whole Schur vector field
+    #   (measured 4.2 vs 1.6 us/eval, single lane).
     saddle_point: Literal["schur", "lu", "lineax"] = eqx.field(static=True, default="schur")
 
     def __check_init__(self):
@@ -221,28 +269,46 @@ class FourBar(AbstractCraneModel):
         """(qddot, Lambda / m): the solution of the saddle-point system (2.2)."""
         q, qd = y[:3], y[3:]
         kb2 = params.radius_of_gyration**2
+        c = params.damping
+        if self.saddle_point == "schur":
+            # closed-form constraint terms, everything as scalars: under vmap XLA fuses this
+            # into a few elementwise kernels (no batched 2x3 matmuls)
+            Phi, (J0, J1), Jqd, quad = _constraint_rows(q, qd, L, params)
+            g0, g1 = (self._gamma(*terms, L, Ldot, Lddot) for terms in zip(Phi, Jqd, quad))
+            minv = (1.0, 1.0, 1.0 / kb2)  # m M^-1
+            force = (-trolley_acc - c * qd[0], params.gravity - c * qd[1], -c * kb2 * qd[2])
+            s00 = sum(mi * a * a for mi, a in zip(minv, J0))
+            s01 = sum(mi * a * b for mi, a, b in zip(minv, J0, J1))
+            s11 = sum(mi * b * b for mi, b in zip(minv, J1))
+            rhs = jnp.stack([sum(mi * f * a for mi, f, a in zip(minv, force, J0)) - g0,
+                             sum(mi * f * b for mi, f, b in zip(minv, force, J1)) - g1])
+            S = lx.MatrixLinearOperator(jnp.stack([jnp.stack([s00, s01]), jnp.stack([s01, s11])]),
+                                        lx.positive_semidefinite_tag)
+            lam = lx.linear_solve(S, rhs, SPD2x2(), throw=False).value
+            qdd = jnp.stack([mi * (f - a * lam[0] - b * lam[1])
+                             for mi, f, a, b in zip(minv, force, J0, J1)])
+            return qdd, lam
+        # "lu": the whole 5x5 system, with the constraint terms by autodiff of
+        # `four_bar_constraint` (one nested jvp gives Phi, Phi_q qdot and the quadratic
+        # term; jacfwd gives Phi_q) -- an independent check of the closed forms above.
         phi = lambda q_: four_bar_constraint(q_, L, params)  # noqa: E731
-        # One nested jvp gives Phi, Phi_q qdot and the quadratic term (Phi_q qdot)_q qdot
-        # together (separate calls would trace Phi and Phi_q qdot again: a larger graph,
-        # and reverse mode differentiates every traced term).
         (Phi, Jqd), (_, quad) = jax.jvp(lambda q_: jax.jvp(phi, (q_,), (qd,)), (q,), (qd,))
         Jq = jax.jacfwd(phi)(q)
-        Phidot = Jqd - 2.0 * L * Ldot
-        gamma = (-quad + 2.0 * (Ldot**2 + L * Lddot)
-                 - 2.0 * self.baumgarte_alpha * Phidot - self.baumgarte_beta**2 * Phi)
+        gamma = self._gamma(Phi, Jqd, quad, L, Ldot, Lddot)
         mdiag = jnp.stack([1.0, 1.0, kb2])  # M / m
-        c = params.damping
         force = jnp.stack([-trolley_acc, params.gravity, 0.0 * trolley_acc]) - c * mdiag * qd
-        if self.saddle_point == "schur":
-            JM = Jq / mdiag  # Phi_q M^-1
-            S = lx.MatrixLinearOperator(JM @ Jq.T, lx.positive_semidefinite_tag)
-            lam = lx.linear_solve(S, JM @ force - gamma, SPD2x2(), throw=False).value
-            return (force - Jq.T @ lam) / mdiag, lam
         K = jnp.zeros((5, 5), dtype=qd.dtype)
         K = K.at[:3, :3].set(jnp.diag(mdiag)).at[:3, 3:].set(Jq.T).at[3:, :3].set(Jq)
         sol = lx.linear_solve(lx.MatrixLinearOperator(K), jnp.concatenate([force, gamma]),
                               lx.LU(), throw=False)
         return sol.value[:3], sol.value[3:]
+
+    def _gamma(self, Phi, Jqd, quad, L, Ldot, Lddot):
+        # Gamma of (2.3) (Phi_t = -2 L Ldot, Phi_tt = -2 (Ldot^2 + L Lddot)) with the
+        # Baumgarte terms
+        Phidot = Jqd - 2.0 * L * Ldot
+        return (-quad + 2.0 * (Ldot**2 + L * Lddot)
+                - 2.0 * self.baumgarte_alpha * Phidot - self.baumgarte_beta**2 * Phi)
 
     def rhs(self, y, trolley_acc, L, Ldot, Lddot, params):
         qdd, _ = self.accelerations(y, trolley_acc, L, Ldot, Lddot, params)
@@ -469,5 +535,5 @@ class SimplePendulum(AbstractCraneModel):
 
 
 __all__ = ["AbstractCraneModel", "FourBar", "SPD2x2", "DoublePendulum", "SimplePendulum",
-           "four_bar_constraint", "cable_length_errors", "spreader_angle", "link_length",
-           "pendulum_cg"]
+           "four_bar_constraint", "four_bar_constraint_terms", "cable_length_errors",
+           "spreader_angle", "link_length", "pendulum_cg"]
