@@ -3,8 +3,9 @@
 1. Single: a 50 m bang-coast-bang transfer (0.5 m/s^2, 3 m/s, L = 17.5 m, 30 s) on the full
    DAE `FourBar()` (default: acceleration-level saddle-point solve per evaluation by
    block elimination with the diagonal mass matrix and a `lineax` solve of the 2x2 Schur
-   complement; Baumgarte terms). jaxshape: `crane.simulate` (diffrax Dopri8, adaptive,
-   piecewise between switching times), under `jax.jit`, after compile (the un-jitted call,
+   complement, constraint terms in closed form; Baumgarte terms). jaxshape:
+   `crane.simulate` (diffrax Dopri8, adaptive, piecewise between switching times), under
+   `jax.jit`, after compile (the un-jitted call,
    with its Python-side argument handling, is reported beside it). Baseline: scipy
    `solve_ivp(method="DOP853")` at the same rtol = atol on the same equations (the very
    `FourBar().rhs`, jitted, called from scipy), also integrated piecewise between the
@@ -148,6 +149,15 @@ def main(quick: bool = False) -> dict:
     batched_lu = jax.jit(jax.vmap(lambda L: _jax_final(L, model=LU)))
     jax_batch, jax_batch_lu = _interleaved([lambda: batched(Ls), lambda: batched_lu(Ls)],
                                            max(2, repeat // 2), ["batch", "batch_lu"])
+    # where the batch time goes: the vmapped vector field alone (1000 evaluations of all
+    # lanes in a fori_loop) times the evaluations the solve makes (Dopri8: 13 per step,
+    # 14 after a jump; all lanes step until the slowest is done)
+    Y = jax.vmap(lambda L: MODEL.initial_state(P, L))(Ls)
+    rhs_loop = jax.jit(lambda Y: jax.lax.fori_loop(0, 1000, lambda i, Y: Y + 1e-9 * jax.vmap(
+        lambda y, L: MODEL.rhs(y, 0.3, L, 0.0, 0.0, P))(Y, Ls), Y))
+    (rhs_1000,) = _interleaved([lambda: rhs_loop(Y)], repeat)
+    rhs_eval = rhs_1000 / 1000
+    rhs_share = rhs_eval * 13 * int(lane_steps.max()) / jax_batch
     idx = np.linspace(0, n_batch - 1, n_loop).astype(int)
     t0 = time.perf_counter()
     for i in idx:
@@ -197,7 +207,8 @@ def main(quick: bool = False) -> dict:
                    scipy_timed_solves=n_loop, speedup=sp_batch,
                    lane_steps_min=int(lane_steps.min()), lane_steps_max=int(lane_steps.max()),
                    lane_steps_mean=float(lane_steps.mean()),
-                   lu_s=jax_batch_lu, speedup_lu=scipy_batch / jax_batch_lu),
+                   lu_s=jax_batch_lu, speedup_lu=scipy_batch / jax_batch_lu,
+                   vmapped_rhs_eval_s=rhs_eval, rhs_fraction_estimate=rhs_share),
         gradient=dict(forward_s=t_fwd, value_and_grad_default_s=t_vg, ratio=ratio,
                       default_path=(f"forward sensitivities (<= {FORWARD_SENSITIVITY_MAX_INPUTS}"
                                     " perturbed inputs; here 4)"),
@@ -216,7 +227,9 @@ def main(quick: bool = False) -> dict:
     print(f"batch of {n_batch} cable lengths: jaxshape {jax_batch * 1e3:.1f} ms, scipy loop "
           f"{scipy_batch:.2f} s (from {n_loop} timed solves) -> {sp_batch:.0f}x; lane steps "
           f"{lane_steps.min()}-{lane_steps.max()} (mean {lane_steps.mean():.0f}: "
-          f"{lane_steps.max() / lane_steps.mean():.2f}x the mean work)")
+          f"{lane_steps.max() / lane_steps.mean():.2f}x the mean work); vmapped vector field "
+          f"{rhs_eval * 1e6:.1f} us per evaluation of all lanes -> ~{rhs_share:.0%} of the batch "
+          "time (13 per step x max lane steps), the rest diffrax's per-stage/step work")
     print(f"FourBar(saddle_point='lu') (same equations, 5x5 lineax LU): single "
           f"{jax_single_lu * 1e3:.2f} ms ({scipy_single / jax_single_lu:.1f}x), batch "
           f"{jax_batch_lu * 1e3:.1f} ms ({scipy_batch / jax_batch_lu:.0f}x)")

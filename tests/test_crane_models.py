@@ -139,6 +139,10 @@ def test_closure_relations_and_consistent_initial_state():
 def test_four_bar_drift_below_1e9_with_hoisting(maneuver):
     res = np.asarray(maneuver["fb"].constraint_residual)
     assert np.max(np.abs(res)) < 1e-9
+    # also between those 101 output times (the drift peaks during the hoisting, ~12 s)
+    dense = simulate(FourBar(), P, trolley_ss(), hoist_30_to_20(), (0.0, T_END),
+                     y0=FourBar().initial_state(P, 30.0), saveat=np.linspace(0.0, T_END, 2001))
+    assert np.max(np.abs(np.asarray(dense.constraint_residual))) < 1e-9
     assert float(maneuver["fb"].cable_length[-1]) == pytest.approx(20.0, abs=1e-12)
     assert np.max(np.abs(maneuver["dp"].constraint_residual)) < 1e-12
 

@@ -258,14 +258,17 @@ class FourBar(AbstractCraneModel):
     """
 
     state_size: ClassVar[int] = 6
-    # Baumgarte rates [1/s]: the drift is below 1e-9 m over a 100 s maneuver with hoisting at
-    # rtol = atol = 1e-10 (tested: 5.8e-10 m). The constraint error obeys
-    # e'' + 2 alpha e' + beta^2 e = (integration error), modes -alpha +- sqrt(alpha^2 - beta^2):
-    # the fast one makes the explicit solver take smaller steps (measured on the 50 m
-    # benchmark transfer at 1e-8: 214 steps at (5, 2), 112 at (2, 1.5), 46 unstabilised;
-    # drift in the test 2.0e-10, 5.8e-10, 7.0e-9 m), so the rates are the smallest that
-    # keep the tested drift below 1e-9 with margin.
-    baumgarte_alpha: float = eqx.field(static=True, default=2.0)
+    # Baumgarte rates [1/s]: the drift must stay below 1e-9 m over a 100 s maneuver with
+    # hoisting at rtol = atol = 1e-10 (tested at 2001 output times). The constraint error
+    # obeys e'' + 2 alpha e' + beta^2 e = (integration error), modes
+    # -alpha +- sqrt(alpha^2 - beta^2): the fast one makes the explicit solver take smaller
+    # steps (50 m benchmark transfer at 1e-8: 46 steps unstabilised, 112 at (2, 1.5), 149 at
+    # (3, 1.5), 214 at (5, 2)). Max drift of the tested maneuver at 101 / 1001 / 10001 output
+    # times: (2, 1.5) 8.5e-10 / 1.3e-9 / 1.7e-9 m (the former default: over the limit between
+    # the 101 times once tested densely), (2.5, 1.5) 5.9e-10 / 6.4e-10 / 1.0e-9,
+    # (3, 1.5) 6.1e-10 / 6.1e-10 / 6.9e-10, (4, 2) -- / 3.0e-10 / 4.9e-10; unstabilised
+    # 7.0e-9. (3, 1.5) is the cheapest of these with margin at any output density.
+    baumgarte_alpha: float = eqx.field(static=True, default=3.0)
     baumgarte_beta: float = eqx.field(static=True, default=1.5)
     # How the saddle-point system is solved (same equations, same solution to rounding):
     # "schur" (default): M is diagonal, so block elimination leaves the 2x2 SPD Schur
