@@ -6,8 +6,12 @@ Upsilon, Gram) and implements the printed, corrected (6.11)-(6.14) and (7.4):
 `scipy.optimize.fsolve` on the extended fold system for the pull-in, then a
 continuation over the voltages with `fsolve` (analytic Jacobian) for each equilibrium and
 `scipy.linalg.eigh(K, M)` for the frequencies. jaxshape: `rom_pull_in` and
-`natural_frequencies` on the voltage array (one vmapped, jitted call). Timings after
-compilation (best of several repeats); compile time reported separately.
+`natural_frequencies` on the voltage array (one jitted call: the equilibria from the
+exact static condensation, then the eigenvalues of diag(d) - c S(V) c^T for all voltages
+at once by `jaxshape.numerics.rank2_eigvalsh`, the electrostatic stiffness being a
+rank-two update in whitened modal coordinates). Timings after compilation (minimum of
+many repeats for the sub-millisecond jaxshape calls, of a few for the baseline);
+compile time reported separately.
 
     python benchmarks/rom.py [--quick]
 """
@@ -117,13 +121,16 @@ def main(quick: bool = False) -> dict:
 
     def jx():
         pi = rom_pull_in(p, 9, 3)
-        om = natural_frequencies(p, jnp.asarray(volts), 9, 3)
+        om = natural_frequencies(p, volts, 9, 3)
         return float(pi.voltage), np.asarray(jax.block_until_ready(om))
 
     t0 = time.perf_counter()
     jx()
     compile_s = time.perf_counter() - t0
-    t_jax, (vp_jax, om_jax) = _best(jx, repeats)
+    # sub-millisecond calls on a shared machine: the minimum of many repeats (the
+    # 40-60 ms baseline needs few)
+    fast = 20 if quick else 100
+    t_jax, (vp_jax, om_jax) = _best(jx, fast)
 
     model = galerkin_model(p, 9, 3)
     base = NumpyROM(model)
@@ -137,7 +144,7 @@ def main(quick: bool = False) -> dict:
         x, g6 = base.pull_in(x_guess, g_guess)
         return float(np.sqrt(g6 / base.g6v)), base.sweep(volts)
 
-    t_base, (vp_base, om_base) = _best(bl, max(1, repeats // 2))
+    t_base, (vp_base, om_base) = _best(bl, max(1, repeats - 2))
     err_vp = abs(vp_base / vp_jax - 1)
     err_om = float(np.nanmax(np.abs(om_base[:, :3] / om_jax[:, :3] - 1)))
     speed = t_base / t_jax
@@ -145,9 +152,8 @@ def main(quick: bool = False) -> dict:
           f"compile {compile_s:.1f} s")
     print(f"numpy/scipy: {t_base * 1e3:.2f} ms; speedup {speed:.1f}x (target >= 50x)")
     print(f"agreement: V_p {err_vp:.1e}, omega_1..3 {err_om:.1e} (relative)")
-    t_pi, _ = _best(lambda: float(rom_pull_in(p, 9, 3).voltage), repeats)
-    t_sw, _ = _best(lambda: np.asarray(natural_frequencies(p, jnp.asarray(volts), 9, 3)),
-                    repeats)
+    t_pi, _ = _best(lambda: float(rom_pull_in(p, 9, 3).voltage), fast)
+    t_sw, _ = _best(lambda: np.asarray(natural_frequencies(p, volts, 9, 3)), fast)
     load = os.getloadavg()[0]
     print(f"jaxshape parts: rom_pull_in {t_pi * 1e3:.2f} ms, {nv}-voltage sweep "
           f"{t_sw * 1e3:.2f} ms; load average (1 min) {load:.2f}")

@@ -218,6 +218,28 @@ def test_vmap_equals_loop_and_independent_path(modes_at_0_5_10):
     np.testing.assert_allclose(np.asarray(modes_at_0_5_10.frequencies), loop, rtol=1e-8)
 
 
+def test_structured_eigenvalues_match_dense_eigh():
+    # natural_frequencies solves diag(d) - c S c^T (numerics.rank2_eigvalsh), modal_analysis
+    # the dense whitened eigh of the autodiff Hessian: independent paths
+    vp = float(rom_pull_in(P, 9, 3).voltage)
+    volts = np.concatenate([np.linspace(0.0, 0.9 * vp, 12), [0.99 * vp, 0.9999 * vp]])
+    fast = np.asarray(natural_frequencies(P, volts, 9, 3))
+    dense = np.asarray(modal_analysis(P, volts, 9, 3).frequencies)
+    rel = np.abs(fast / dense - 1)
+    assert rel[:12].max() < 1e-8
+    # next to the fold omega_1 -> 0: the dense solver's error is relative to the largest
+    # eigenvalue (~1e-16 x 3e3 / omega_1^2 ~ 1e-10 .. 1e-8 here)
+    assert rel[12:, 1:].max() < 1e-8 and rel[12:, 0].max() < 1e-6
+    # the full basis (decoupled even / antisymmetric modes: deflated, exact) and the
+    # exact electrostatics take the same path
+    full = np.asarray(natural_frequencies(P, volts[:12], 8, 4, symmetric_only=False))
+    full_d = np.asarray(modal_analysis(P, volts[:12], 8, 4, symmetric_only=False).frequencies)
+    np.testing.assert_allclose(full, full_d, rtol=1e-8)
+    ex = np.asarray(natural_frequencies(P, volts[:12], 9, 3, electrostatics="exact"))
+    ex_d = np.asarray(modal_analysis(P, volts[:12], 9, 3, electrostatics="exact").frequencies)
+    np.testing.assert_allclose(ex, ex_d, rtol=1e-8)
+
+
 @pytest.mark.slow
 def test_frequency_sweep_and_rom_equilibrium_paths_agree(modes_at_0_5_10):
     om, vp = frequency_sweep(P, [0.0, 5.0, 10.0], model="rom")

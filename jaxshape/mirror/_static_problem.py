@@ -276,7 +276,9 @@ def _arrays(params):
 
 
 def _is_concrete(result: RESULTS) -> bool:
-    return not result.is_traced()
+    # `EnumerationItem.is_traced()` costs ~20 us per call (a tree traversal); the value
+    # is one array
+    return not isinstance(result._value, jax.core.Tracer)
 
 
 def _finish(out, result: RESULTS, what: str, throw: bool):

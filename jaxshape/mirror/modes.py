@@ -65,6 +65,7 @@ _x, _w = np.polynomial.legendre.leggauss(_GL_NODES)
 _HALF_XI = 0.25 * (_x + 1.0)
 _HALF_W = 0.25 * _w
 
+_ROOT_NEWTON = 6  # Newton steps after the halvings (quadratic: 3-4 reach rounding)
 _GRID_PER_PI = 24  # bracketing grid: roots are ~pi apart in c, never closer than ~pi/2
 
 
@@ -208,23 +209,33 @@ def _roots(fn, n: int, args):
     (idx,) = jnp.nonzero(change, size=n, fill_value=0)
     lo = jax.lax.stop_gradient(grid[idx])
     hi = jax.lax.stop_gradient(grid[idx + 1])
-    # Hand-written bisection (a fixed 64 halvings of a pi/24 bracket: below rounding)
-    # instead of optimistix.Bisection: the latter's while loop with termination tests
-    # costs seconds of XLA compile per basis on CPU, and this basis is rebuilt inside
+    # Hand-written bisection + Newton (below rounding from a pi/24 bracket) instead of
+    # optimistix.Bisection: the latter's while loop with termination tests costs seconds of XLA compile per basis on CPU, and this basis is rebuilt inside
     # every jitted ROM solve. The final Newton step from the converged root leaves the
     # value unchanged to rounding and carries the implicit-function derivative
     # dc/dargs = -F_args / F_c (the same rule optimistix's ImplicitAdjoint applies).
     def one(lo_, hi_):
-        f_lo = fn(lo_, jax.lax.stop_gradient(args))
+        a_const = jax.lax.stop_gradient(args)
+        f_lo = fn(lo_, a_const)
 
         def halve(_, lh):
             a, b = lh
             mid = 0.5 * (a + b)
-            same = jnp.sign(fn(mid, jax.lax.stop_gradient(args))) == jnp.sign(f_lo)
+            same = jnp.sign(fn(mid, a_const)) == jnp.sign(f_lo)
             return jnp.where(same, mid, a), jnp.where(same, b, mid)
 
-        a, b = jax.lax.fori_loop(0, 64, halve, (lo_, hi_))
-        c0 = jax.lax.stop_gradient(0.5 * (a + b))
+        # 12 halvings (bracket / 4096, ~1e-4 wide), then Newton kept inside the bracket:
+        # quadratic from there, converged to rounding in 3-4 steps. Unrolled, so that XLA
+        # fuses the whole chain (on the CPU each loop iteration is a separate launch,
+        # and 64 of them were most of the cost of building a ROM).
+        a, b = jax.lax.fori_loop(0, 12, halve, (lo_, hi_), unroll=True)
+
+        def newton(_, c):
+            f, fc = jax.jvp(lambda cc: fn(cc, a_const), (c,), (jnp.ones_like(c),))
+            return jnp.clip(c - f / jnp.where(fc == 0, 1.0, fc), a, b)
+
+        c0 = jax.lax.fori_loop(0, _ROOT_NEWTON, newton, 0.5 * (a + b), unroll=True)
+        c0 = jax.lax.stop_gradient(c0)
         f, fc = jax.jvp(lambda c: fn(c, args), (c0,), (jnp.ones_like(c0),))
         return c0 - f / fc
 

@@ -49,6 +49,7 @@ import numpy as np
 from jaxtyping import Array, Float
 
 from ..numerics import RESULTS, fold_point, newton_solve, require_x64
+from ..numerics.secular import rank2_eigvalsh
 from ..numerics._x64 import concrete_values
 from . import electrostatics as es
 from .modes import BendingBasis, TorsionBasis, bending_basis, torsion_basis
@@ -184,6 +185,44 @@ class GalerkinMirror(eqx.Module):
         lam, Y = jnp.linalg.eigh(0.5 * (W + W.T))
         return jnp.sqrt(lam), Li.T @ Y
 
+    def modal_structure(self):
+        """(d, c): the linearised stiffness in whitened modal coordinates is
+        diag(d) - c S c^T with S = gamma_6 Hess c(theta_m, u_m) (2x2).
+
+        The Hessian of Pi is K_0 - gamma_6 B^T Hess c B, K_0 = diag(2 Lambda,
+        2 gamma_2 Upsilon) and B the 2 x N map x -> (theta_m, u_m): so with M = L L^T and
+        L^-1 K_0 L^-T = Q diag(d) Q^T (voltage-independent),
+        L^-1 K L^-T = Q (diag(d) - c S c^T) Q^T, c = Q^T L^-1 B^T. M and K_0 are
+        block-diagonal (torsion, bending), so Q is too: it is computed per block, and c
+        is block-structured exactly (the first n modes see theta_m only, the last m
+        see u_m only; `rank2_eigvalsh(..., blocks=n)`). The eigenvalues at every voltage
+        are those of a diagonal matrix minus a rank-two update
+        (`jaxshape.numerics.secular`).
+        """
+        n = self.n_torsion
+        pr = self.params
+        blocks = []
+        for sl, k0, mid in ((slice(None, n), 2.0 * self.torsion.Lambda, self.torsion.mid),
+                            (slice(n, None), 2.0 * pr.gamma_2 * self.bending.Upsilon,
+                             self.bending.mid)):
+            chol = self.mass_cholesky[sl, sl]
+            li = jsl.solve_triangular(chol, jnp.eye(chol.shape[0]), lower=True)
+            a0 = (li * k0[None, :]) @ li.T
+            d, Q = jnp.linalg.eigh(0.5 * (a0 + a0.T))
+            blocks.append((d, Q.T @ (li @ mid)))
+        (d_t, c_t), (d_b, c_b) = blocks
+        c = jnp.zeros((self.size, 2)).at[:n, 0].set(c_t).at[n:, 1].set(c_b)
+        return jnp.concatenate([d_t, d_b]), c
+
+    def electrostatic_hessian(self, x, gamma_6):
+        """S = gamma_6 Hess c(theta_m, u_m) (2x2) at coefficients x."""
+        pr = self.params
+        th, u = self.mirror_state(x)
+        tc = jnp.asarray(pr.theta_cr) if self.exact_electrostatics else None
+        c_tt, c_tu, c_uu = _Static(pr.alpha, pr.beta, pr.kappa, pr.gravity_load,
+                                   tc).hess_c(th, u)
+        return gamma_6 * jnp.stack([jnp.stack([c_tt, c_tu]), jnp.stack([c_tu, c_uu])])
+
     # ---------------------------------------------------------- condensation
     @property
     def compliances(self):
@@ -294,8 +333,8 @@ _model_jit = eqx.filter_jit(_model)
 
 
 # ------------------------------------------------------------------------- pull-in
-@eqx.filter_jit
-def _rom_pull_in_core(params, torsion, n_bending, exact):
+@functools.partial(jax.jit, static_argnums=(2, 3))  # jax.jit: ~35 us less dispatch than
+def _rom_pull_in_core(params, torsion, n_bending, exact):  # filter_jit (all leaves arrays)
     model = _model(params, torsion, n_bending, True, exact, None)
     problem = model.condensed_problem()
     s_t, _ = model.compliances
@@ -358,6 +397,8 @@ class _Prepared(eqx.Module):
     nu_p: Array
     r_p: Array
     s_t: Array
+    r_table: Array   # stable-branch r grid on [0, r_p], clustered at the fold
+    nu_table: Array  # nu(r) on it (increasing)
 
 
 _BRANCH_ITERS = 16  # Newton steps of the scalar branch equation (converged well before)
@@ -405,11 +446,39 @@ def _locate(problem: _Static, target, lo, hi, stable=True, levels: int = 2):
     return jax.lax.fori_loop(0, _LOCATE_NEWTON, newton, 0.5 * (lo + hi))
 
 
+_TABLE = 48  # points of the stable-branch table shared by all voltages of a sweep
+
+
 def _prepare(model: GalerkinMirror) -> _Prepared:
     problem = model.condensed_problem()
     s_t, _ = model.compliances
     r_p, _, _, nu_p = _condensed_fold(problem)
-    return _Prepared(model, problem, nu_p, r_p, s_t)
+    # r = r_p (1 - (1 - j/M)^2): uniform in sqrt(r_p - r), i.e. roughly in nu near the
+    # fold, where nu(r) ~ nu_p - a (r - r_p)^2
+    j = jnp.linspace(0.0, 1.0, _TABLE)
+    r_tab = r_p * (1.0 - (1.0 - j) ** 2)
+    nu_tab = jax.vmap(lambda r: _bp(r, problem)[2])(r_tab).at[0].set(0.0)
+    return _Prepared(model, problem, nu_p, r_p, s_t, r_tab, jax.lax.stop_gradient(nu_tab))
+
+
+def _locate_stable(prep: _Prepared, target):
+    """`_locate` on the stable branch from the shared table: the bracket from one
+    comparison with the tabulated nu, a linear-interpolation start, then the same
+    bracketed Newton steps (the per-voltage nested grids of `_locate` were most of a
+    sweep's equilibrium cost)."""
+    nu_t, r_t = prep.nu_table, prep.r_table
+    i = jnp.clip(jnp.sum(nu_t < target) - 1, 0, _TABLE - 2)
+    lo, hi = r_t[i], r_t[i + 1]
+    f_lo, f_hi = nu_t[i], nu_t[i + 1]
+    w = jnp.clip((target - f_lo) / jnp.where(f_hi > f_lo, f_hi - f_lo, 1.0), 0.0, 1.0)
+    problem = prep.problem
+
+    def newton(_, r):
+        nu, dnu = jax.jvp(lambda rr: _bp(rr, problem)[2], (r,), (jnp.ones_like(r),))
+        return jnp.clip(r - (nu - target) / jnp.where(dnu != 0, dnu, 1.0), lo, hi)
+
+    return jax.lax.fori_loop(0, _LOCATE_NEWTON + 1, newton, lo + w * (hi - lo),
+                             unroll=True)
 
 
 def _equilibrium(prep: _Prepared, voltage, stable: bool = True) -> RomEquilibrium:
@@ -420,7 +489,7 @@ def _equilibrium(prep: _Prepared, voltage, stable: bool = True) -> RomEquilibriu
     beyond = nu >= prep.nu_p
     target = jax.lax.stop_gradient(jnp.minimum(nu, prep.nu_p))
     lo, hi = (jnp.asarray(0.0), prep.r_p) if stable else (prep.r_p, jnp.asarray(0.999))
-    r0 = _locate(problem, target, lo, hi, stable)
+    r0 = _locate_stable(prep, target) if stable else _locate(problem, target, lo, hi, False)
     th0, u0, nu0 = _bp(r0, problem)
     x0 = jax.lax.stop_gradient(model.expand(th0, u0, nu0 / prep.s_t))
     # x0 is the exact ROM equilibrium up to rounding (exact condensation, r solved to
@@ -520,6 +589,46 @@ def _modes_from_params(params, torsion, n_bending, symmetric_only, exact, voltag
     return _modes_core(model, voltages)
 
 
+@functools.partial(jax.jit, static_argnums=(2, 3, 4))
+def _frequencies_from_params(params, torsion, n_bending, symmetric_only, exact, voltages):
+    """omega at each voltage without eigenvectors: equilibria as in `_modes_core`, then
+    the eigenvalues of diag(d) - c S(V) c^T for all voltages in one vectorised
+    secular/Laguerre iteration (`GalerkinMirror.modal_structure`). Should any voltage fail
+    that solver's convergence or invariant check, the whole batch falls back to the dense
+    eigh of the autodiff Hessian (one `lax.cond`, not per voltage)."""
+    model = _model(params, torsion, n_bending, symmetric_only, exact, None)
+    prep = _prepare(model)
+    eq = jax.vmap(lambda v: _equilibrium(prep, v, True))(voltages)
+    beyond = eq.result == RESULTS.beyond_pull_in
+    x = jnp.where(beyond[:, None], 0.0, eq.x)
+    g6 = model.gamma_6(voltages)
+    S = jax.vmap(model.electrostatic_hessian)(x, g6)
+    d, c = model.modal_structure()
+    lam, ok = rank2_eigvalsh(d, c, S, blocks=model.n_torsion)
+
+    def dense(_):
+        li = model.inverse_cholesky()
+        W = jax.vmap(lambda xx, gg: li @ model.stiffness(xx, gg) @ li.T)(x, g6)
+        return jnp.linalg.eigvalsh(W)
+
+    lam = jax.lax.cond(jnp.all(ok), lambda _: lam, dense, None)
+    om = jnp.where(beyond[:, None], jnp.nan, jnp.sqrt(lam))
+    return om, eq.pull_in_voltage, eq.result
+
+
+def _check_linearisation_range(v, pull_in_voltage, n_torsion, n_bending):
+    if v is not None:
+        vp = float(np.ravel(np.asarray(pull_in_voltage))[0])
+        bad = np.ravel(np.asarray(v))[np.ravel(np.asarray(v)) >= vp]
+        if bad.size:
+            shown = f"{bad[0]:.7g}" if bad.size == 1 else \
+                f"{bad.min():.7g} (and {bad.size - 1} more)"
+            raise ValueError(
+                f"voltage V = {shown} V is outside the valid range 0 <= V < V_p = {vp:.7g} V "
+                f"for the linearisation (ROM pull-in, n_torsion={n_torsion}, "
+                f"n_bending={n_bending}): no stable equilibrium to linearise about")
+
+
 def modal_analysis(
     params: MirrorParams, voltage, n_torsion: int = 9, n_bending: int = 3, *,
     symmetric_only: bool = True, electrostatics: Electrostatics = "small-angle",
@@ -544,13 +653,7 @@ def modal_analysis(
                              n_bending, symmetric_only, electrostatics == "exact", volts)
     if jnp.ndim(voltage) == 0:
         out = jax.tree_util.tree_map(lambda a: a[0], out)
-    if v is not None:
-        vp = float(np.ravel(np.asarray(out.pull_in_voltage))[0])
-        if np.any(np.asarray(v) >= vp):
-            raise ValueError(
-                f"voltage V = {v} V is outside the valid range 0 <= V < V_p = {vp:.7g} V "
-                f"for the linearisation (ROM pull-in, n_torsion={n_torsion}, "
-                f"n_bending={n_bending}): no stable equilibrium to linearise about")
+    _check_linearisation_range(v, out.pull_in_voltage, n_torsion, n_bending)
     return _finish(out, out.result, "mirror.natural_frequencies", throw)
 
 
@@ -560,10 +663,22 @@ def natural_frequencies(
 ) -> Float[Array, "... N"]:
     """Nondimensional natural frequencies omega_i (units 1/T, ascending) of the ROM at
     ``voltage`` [V], 0 <= V < V_p. Convert with ``omega / (2 pi params.time_scale)`` to Hz.
-    See `modal_analysis` for the eigenvectors."""
-    return modal_analysis(params, voltage, n_torsion, n_bending,
-                          symmetric_only=symmetric_only,
-                          electrostatics=electrostatics).frequencies
+    See `modal_analysis` for the eigenvectors (same frequencies: that one solves the
+    dense eigenproblem, this one the structured one of `GalerkinMirror.modal_structure`,
+    several times faster on a voltage sweep)."""
+    require_x64("mirror.natural_frequencies")
+    v = _check_voltage(voltage)
+    _check_modes(n_torsion, n_bending)
+    _check_electrostatics(electrostatics)
+    # numpy, not jnp: a concrete voltage array goes straight to the jitted call
+    volts = np.atleast_1d(np.asarray(voltage, float)) if v is not None else \
+        jnp.atleast_1d(jnp.asarray(voltage, float))
+    om, vp, result = _frequencies_from_params(
+        _arrays(params), _torsion(n_torsion, symmetric_only), n_bending, symmetric_only,
+        electrostatics == "exact", volts)
+    _check_linearisation_range(v, vp, n_torsion, n_bending)
+    om = _finish(om, result, "mirror.natural_frequencies", True)
+    return om[0] if np.ndim(voltage) == 0 else om
 
 
 def eigenfunctions(model: GalerkinMirror, vectors, xi):

@@ -8,6 +8,7 @@ from .roots import (
     FoldSolution as FoldSolution,
 )
 from .sweep import sweep as sweep, batch_mesh as batch_mesh
+from .secular import rank2_eigvalsh as rank2_eigvalsh
 from .delay import solve_delay as solve_delay, DDESolution as DDESolution
 from .taylor import (
     taylor_tensors as taylor_tensors,

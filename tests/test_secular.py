@@ -1,0 +1,85 @@
+"""`jaxshape.numerics.rank2_eigvalsh`: eigenvalues of diag(d) - c S c^T against LAPACK
+(numpy.linalg.eigvalsh on the dense matrices), over the structures it must handle."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from jaxshape.numerics import rank2_eigvalsh
+
+N, B = 12, 64
+_solve = jax.jit(rank2_eigvalsh, static_argnames=("blocks", "max_steps"))
+
+
+def _dense(d, c, S):
+    return np.linalg.eigvalsh(np.diag(d)[None] - np.einsum("ia,zab,jb->zij", c, S, c))
+
+
+def _case(kind, rng):
+    d = rng.uniform(0.0, 100.0, N)
+    c = rng.normal(size=(N, 2))
+    R = rng.normal(size=(B, 2, 2))
+    S = R @ np.swapaxes(R, 1, 2) * rng.uniform(0.0, 30.0, (B, 1, 1))  # PSD
+    blocks = None
+    if kind == "indefinite":
+        S = rng.normal(size=(B, 2, 2)) * 10
+        S = S + np.swapaxes(S, 1, 2)
+    elif kind == "rank-one":
+        r = rng.normal(size=(B, 2, 1))
+        S = r @ np.swapaxes(r, 1, 2) * 20
+    elif kind == "zero":
+        S = np.zeros((B, 2, 2))
+    elif kind == "deflated":  # modes with zero weight: d_i is an eigenvalue exactly
+        c[3] = 0.0
+        c[7] = 0.0
+    elif kind == "blocks":  # the Galerkin mirror's structure (torsion | bending)
+        c[:8, 1] = 0.0
+        c[8:, 0] = 0.0
+        blocks = 8
+    elif kind == "clustered":
+        d[5] = d[4] + 1e-9
+    elif kind == "wide":  # eigenvalues over 8 decades, like the ROM's
+        d = np.sort(10.0 ** rng.uniform(-5, 3.5, N))
+        c = c * 1e-2
+    return d, c, S, blocks
+
+
+_SEEDS = ("psd", "indefinite", "rank-one", "zero", "deflated", "blocks", "clustered", "wide")
+
+
+@pytest.mark.parametrize("kind", _SEEDS)
+def test_against_lapack(kind):
+    rng = np.random.default_rng(list(_SEEDS).index(kind))
+    d, c, S, blocks = _case(kind, rng)
+    lam, ok = _solve(jnp.asarray(d), jnp.asarray(c), jnp.asarray(S), blocks=blocks)
+    lam, ok = np.asarray(lam), np.asarray(ok)
+    ref = _dense(d, c, S)
+    assert ok.mean() > 0.95  # the rest is flagged for the caller's dense fallback
+    scale = np.abs(ref).max(-1, keepdims=True)
+    err = np.abs(lam - ref) / scale
+    assert err[ok].max() < 1e-13, err[ok].max()
+
+
+def test_small_eigenvalues_relative_accuracy():
+    # d spans 8 decades: every eigenvalue, also the smallest, to ~1e-12 RELATIVE
+    # (LAPACK's dense solver is only accurate relative to the largest one, so the
+    # reference is the exact eigenvalue of a case with a known answer: a rank-two
+    # update that only touches the two largest modes leaves the others unchanged)
+    d = np.array([1e-5, 3e-4, 2e-2, 1.0, 40.0, 900.0])
+    c = np.zeros((6, 2))
+    c[4, 0], c[5, 1] = 1.0, 2.0
+    S = np.array([[[3.0, 1.0], [1.0, 2.0]]])
+    lam, ok = _solve(jnp.asarray(d), jnp.asarray(c), jnp.asarray(S), blocks=None)
+    lam = np.asarray(lam)[0]
+    assert bool(np.asarray(ok)[0])
+    np.testing.assert_allclose(lam[:4], d[:4], rtol=1e-13)
+    A = np.array([[40.0 - 3.0, -2.0], [-2.0, 900.0 - 8.0]])
+    np.testing.assert_allclose(lam[4:], np.linalg.eigvalsh(A), rtol=1e-13)
+
+
+def test_nonconvergence_is_flagged():
+    rng = np.random.default_rng(3)
+    d, c, S, _ = _case("psd", rng)
+    _, ok = _solve(jnp.asarray(d), jnp.asarray(c), jnp.asarray(S), max_steps=1)
+    assert not np.asarray(ok).all()
