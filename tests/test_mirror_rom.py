@@ -230,8 +230,14 @@ def test_structured_eigenvalues_match_dense_eigh():
     # next to the fold omega_1 -> 0: the dense solver's error is relative to the largest
     # eigenvalue (~1e-16 x 3e3 / omega_1^2 ~ 1e-10 .. 1e-8 here)
     assert rel[12:, 1:].max() < 1e-8 and rel[12:, 0].max() < 1e-6
+
+
+@pytest.mark.slow
+def test_structured_eigenvalues_full_basis_and_exact_electrostatics():
     # the full basis (decoupled even / antisymmetric modes: deflated, exact) and the
-    # exact electrostatics take the same path
+    # exact electrostatics take the same structured path
+    vp = float(rom_pull_in(P, 9, 3).voltage)
+    volts = np.linspace(0.0, 0.9 * vp, 12)
     full = np.asarray(natural_frequencies(P, volts[:12], 8, 4, symmetric_only=False))
     full_d = np.asarray(modal_analysis(P, volts[:12], 8, 4, symmetric_only=False).frequencies)
     np.testing.assert_allclose(full, full_d, rtol=1e-8)
