@@ -9,7 +9,7 @@ import pytest
 from jaxshape.numerics import rank2_eigvalsh
 
 N, B = 12, 64
-_solve = jax.jit(rank2_eigvalsh, static_argnames=("blocks", "max_steps"))
+_solve = jax.jit(rank2_eigvalsh, static_argnames=("blocks", "psd", "max_steps"))
 
 
 def _dense(d, c, S):
@@ -83,3 +83,22 @@ def test_nonconvergence_is_flagged():
     d, c, S, _ = _case("psd", rng)
     _, ok = _solve(jnp.asarray(d), jnp.asarray(c), jnp.asarray(S), max_steps=1)
     assert not np.asarray(ok).all()
+
+
+def test_declared_psd_is_checked():
+    # psd=True skips the general-S slicing; an indefinite S is then caught by the final
+    # trace / Frobenius check (flagged), never returned as converged with wrong values
+    rng = np.random.default_rng(11)
+    d, c, S, _ = _case("psd", rng)
+    lam, ok = _solve(jnp.asarray(d), jnp.asarray(c), jnp.asarray(S), psd=True)
+    assert np.asarray(ok).all()
+    ref = _dense(d, c, S)
+    assert (np.abs(np.asarray(lam) - ref) / np.abs(ref).max(-1, keepdims=True)).max() < 1e-13
+    d, c, S, _ = _case("indefinite", rng)
+    lam, ok = _solve(jnp.asarray(d), jnp.asarray(c), jnp.asarray(S), psd=True)
+    lam, ok = np.asarray(lam), np.asarray(ok)
+    indefinite = np.linalg.det(S) < 0
+    assert not ok[indefinite].all()
+    ref = _dense(d, c, S)
+    err = np.abs(lam - ref).max(-1) / np.abs(ref).max(-1)
+    assert err[ok].max() < 1e-13

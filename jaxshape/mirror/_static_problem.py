@@ -20,6 +20,8 @@ The whole branch (Fig. 6.1) is explicit in r; the fold (pull-in) is the maximum 
 For the exact (tan) form the s-scaling does not hold and u(r) is found by Newton.
 """
 
+import weakref
+
 import equinox as eqx
 import jax
 import jax.numpy as jnp
@@ -270,9 +272,28 @@ def _to_array(x):
     return jnp.asarray(x, dtype=float)
 
 
+_ARRAYS: dict = {}  # id(params) -> (weak reference, converted params)
+
+
 def _arrays(params):
-    # Python floats would be static under filter_jit (one compilation per value).
-    return jax.tree_util.tree_map(_to_array, params)
+    # Python floats would be static under filter_jit (one compilation per value). The
+    # conversion (~20 us, a tree_map over the fields) is kept per parameter object:
+    # modules are immutable, so the same object always converts to the same arrays (a
+    # sweep or benchmark calls the solvers many times with one `MirrorParams`). The entry
+    # goes with the object (weak reference); traced parameters are never kept.
+    key = id(params)
+    hit = _ARRAYS.get(key)
+    if hit is not None and hit[0]() is params:
+        return hit[1]
+    out = jax.tree_util.tree_map(_to_array, params)
+    if any(isinstance(leaf, jax.core.Tracer) for leaf in jax.tree_util.tree_leaves(out)):
+        return out
+    try:
+        ref = weakref.ref(params, lambda _, k=key: _ARRAYS.pop(k, None))
+    except TypeError:
+        return out
+    _ARRAYS[key] = (ref, out)
+    return out
 
 
 def _is_concrete(result: RESULTS) -> bool:

@@ -604,7 +604,9 @@ def _frequencies_from_params(params, torsion, n_bending, symmetric_only, exact, 
     g6 = model.gamma_6(voltages)
     S = jax.vmap(model.electrostatic_hessian)(x, g6)
     d, c = model.modal_structure()
-    lam, ok = rank2_eigvalsh(d, c, S, blocks=model.n_torsion)
+    # the small-angle capacitance is convex in (theta, u) (1/(1 - u - x theta) is, for
+    # each x on the electrode), so S is positive semidefinite
+    lam, ok = rank2_eigvalsh(d, c, S, blocks=model.n_torsion, psd=not exact)
 
     def dense(_):
         li = model.inverse_cholesky()
@@ -613,7 +615,8 @@ def _frequencies_from_params(params, torsion, n_bending, symmetric_only, exact, 
 
     lam = jax.lax.cond(jnp.all(ok), lambda _: lam, dense, None)
     om = jnp.where(beyond[:, None], jnp.nan, jnp.sqrt(lam))
-    return om, eq.pull_in_voltage, eq.result
+    vp = jnp.sqrt(prep.nu_p / prep.s_t / model.params.gamma_6)  # one scalar to the host
+    return om, vp, eq.result
 
 
 def _check_linearisation_range(v, pull_in_voltage, n_torsion, n_bending):
@@ -671,7 +674,7 @@ def natural_frequencies(
     _check_modes(n_torsion, n_bending)
     _check_electrostatics(electrostatics)
     # numpy, not jnp: a concrete voltage array goes straight to the jitted call
-    volts = np.atleast_1d(np.asarray(voltage, float)) if v is not None else \
+    volts = np.atleast_1d(v.astype(float)) if v is not None else \
         jnp.atleast_1d(jnp.asarray(voltage, float))
     om, vp, result = _frequencies_from_params(
         _arrays(params), _torsion(n_torsion, symmetric_only), n_bending, symmetric_only,

@@ -125,6 +125,8 @@ def _slice(sigma, d, w, s, psd):
     # PSD S: negative eigenvalues of I - G S (real, similar to a symmetric matrix)
     tr_t = 2.0 - tr_gs
     n_psd = jnp.where(tau < 0, 1, jnp.where(tr_t < 0, 2, 0))
+    if psd is True:  # declared by the caller: no general-S branch
+        return neg_d + n_psd, f1, h
     # otherwise: neg(S^-1 - G) - neg(S); det_x = tau / det S has the sign of tau det S
     det_x = tau * det_s
     tr_x = (s11 + s22) * (1.0 / jnp.where(det_s == 0, 1.0, det_s)) - (g11 + g22)
@@ -135,13 +137,16 @@ def _slice(sigma, d, w, s, psd):
 
 def rank2_eigvalsh(
     d: Float[Array, " N"], c: Float[Array, "N 2"], S: Float[Array, "*batch 2 2"],
-    *, blocks: int | None = None, max_steps: int = _MAX_STEPS,
+    *, blocks: int | None = None, psd: bool = False, max_steps: int = _MAX_STEPS,
 ) -> tuple[Float[Array, "*batch N"], Bool[Array, "*batch"]]:
     """Eigenvalues (ascending) of diag(d) - c S c^T for each symmetric 2x2 S of a batch.
 
     ``blocks=n`` declares a block-diagonal update: modes 0..n-1 couple to the first
     column of c only and the others to the second only (c's other entries are treated
     as zero; G(sigma) is then diagonal and each mode costs a third of the work).
+    ``psd=True`` declares every S positive semidefinite (the slicing then skips the
+    general-S branch; an S that is not is caught by the final check, ``converged``
+    False).
     Returns ``(eigenvalues, converged)``: ``converged`` is False for a matrix whose
     iteration did not converge in ``max_steps`` or whose eigenvalues fail the trace /
     Frobenius-norm check (see module docstring); use a dense solver for those. Runs in
@@ -167,7 +172,7 @@ def rank2_eigvalsh(
     ds = d[order]
     ws = tuple(wab[order] for wab in w)
     det_s = s11 * s22 - s12 * s12
-    psd = (det_s >= 0) & (s11 + s22 >= 0)
+    psd_lanes = (det_s >= 0) & (s11 + s22 >= 0)
     # Nonzero eigenvalues of c S c^T = those of S C, C = c^T c (real: similar to a
     # symmetric matrix).
     C11, C12, C22 = jnp.sum(w[0]), jnp.sum(w[1]), jnp.sum(w[2])
@@ -181,7 +186,7 @@ def rank2_eigvalsh(
     pad = 64.0 * jnp.finfo(d.dtype).eps * scale + jnp.finfo(d.dtype).tiny
     lo = ds[None, :] - e_max
     weyl = jnp.concatenate([jnp.full((2,), -jnp.inf, d.dtype), ds[:-2]])[None, :]
-    lo = jnp.where(psd, jnp.maximum(lo, weyl), lo) - pad
+    lo = jnp.where(psd_lanes, jnp.maximum(lo, weyl), lo) - pad
     hi = ds[None, :] - e_min + pad
     # Start: the first-order perturbation estimate d_k - E_kk, except for the two modes
     # that carry most of each column's weight, which the update couples strongly: for
@@ -212,7 +217,7 @@ def rank2_eigvalsh(
 
     def step(state):
         sigma, lo, hi, done, it = state
-        count, f1, h = _slice(sigma, d_lanes, wl, s, psd)
+        count, f1, h = _slice(sigma, d_lanes, wl, s, True if psd else psd_lanes)
         above = count >= k + 1
         hi = jnp.where(above, sigma, hi)
         lo = jnp.where(above, lo, sigma)
