@@ -279,8 +279,9 @@ def _first_sign_change(dth, t_lo, span, n_scan: int = 400):
     return 0.5 * (lo + hi), found
 
 
-def _eb_step(model: LumpedMirror, target: Target, x0, v0, state, weights):
-    """One pass of the iteration of Section 10.2: (u, udot, EL) -> V_1 -> t_p, u, udot, EL."""
+def _step_voltage(model: LumpedMirror, target: Target, x0, v0, state, bend_w):
+    """(V_1, V_1^2) of the energy balance of Section 10.2 for the state (u, udot, EL) at
+    the peak: mechanical + bending (weighted by ``bend_w``) + dissipated = V_1^2 dC / 2."""
     p = model.params
     u_p, ud_p, el = state
     tc2, d2 = p.theta_cr**2, p.gap**2
@@ -290,11 +291,18 @@ def _eb_step(model: LumpedMirror, target: Target, x0, v0, state, weights):
     mech = 0.5 * k11 * tc2 * (th_d**2 - x0[0] ** 2) - 0.5 * m11 * tc2 * v0[0] ** 2
     bend = (0.5 * k22 * d2 * (u_p**2 - x0[1] ** 2) + 0.5 * m22 * d2 * (ud_p**2 - v0[1] ** 2)
             - p.mirror_mass * p.gravity * p.gap * (u_p - x0[1]))
-    bend_w, nl_w, el_w = weights  # traced flags: one compilation serves every method
-    bend = bend_w * bend
     dC = es.capacitance(p, th_d, u_p) - es.capacitance(p, x0[0], x0[1])
-    v1_sq = (mech + bend + el) / (0.5 * dC)
-    v1 = jnp.sqrt(jnp.maximum(v1_sq, 0.0))
+    v1_sq = (mech + bend_w * bend + el) / (0.5 * dC)
+    return jnp.sqrt(jnp.maximum(v1_sq, 0.0)), v1_sq
+
+
+def _eb_step(model: LumpedMirror, target: Target, x0, v0, state, weights):
+    """One pass of the iteration of Section 10.2: (u, udot, EL) -> V_1 -> t_p, u, udot, EL."""
+    p = model.params
+    tc2, d2 = p.theta_cr**2, p.gap**2
+    th_d = target.theta
+    bend_w, nl_w, el_w = weights  # traced flags: one compilation serves every method
+    v1, v1_sq = _step_voltage(model, target, x0, v0, state, bend_w)
     # The equilibrium at V_1 lies between the start and the target (midway for a
     # linear system): Newton from the midpoint stays on the stable branch.
     guess = 0.5 * (x0 + jnp.stack([th_d, target.u]))
@@ -346,18 +354,11 @@ def _eb_step_sim(model: LumpedMirror, target: Target, x0, v0, state, weights):
     alongside the state). It isolates the error of the first-order solution (10.1)."""
     p = model.params
     _, _, el_w = weights
-    # V_1 from the balance exactly as `_eb_step` (same formula, same state).
-    u_p, ud_p, el = state
     tc2, d2 = p.theta_cr**2, p.gap**2
-    k11, k22 = model.stiffness
-    m11, m22 = model.mass
     th_d = target.theta
-    mech = 0.5 * k11 * tc2 * (th_d**2 - x0[0] ** 2) - 0.5 * m11 * tc2 * v0[0] ** 2
-    bend = (0.5 * k22 * d2 * (u_p**2 - x0[1] ** 2) + 0.5 * m22 * d2 * (ud_p**2 - v0[1] ** 2)
-            - p.mirror_mass * p.gravity * p.gap * (u_p - x0[1]))
-    dC = es.capacitance(p, th_d, u_p) - es.capacitance(p, x0[0], x0[1])
-    v1_sq = (mech + bend + el) / (0.5 * dC)
-    v1 = jnp.sqrt(jnp.maximum(v1_sq, 0.0))
+    # V_1 from the balance exactly as `_eb_step` (same formula, same state; the bending
+    # terms always included).
+    v1, v1_sq = _step_voltage(model, target, x0, v0, state, 1.0)
     mu = model.damping
 
     def field(t, y, args):
