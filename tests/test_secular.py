@@ -102,3 +102,15 @@ def test_declared_psd_is_checked():
     ref = _dense(d, c, S)
     err = np.abs(lam - ref).max(-1) / np.abs(ref).max(-1)
     assert err[ok].max() < 1e-13
+
+
+def test_bad_shapes_name_the_argument():
+    d, c, S = jnp.ones(4), jnp.ones((4, 2)), jnp.ones((3, 2, 2))
+    with pytest.raises(ValueError, match="c: expected"):
+        rank2_eigvalsh(d, jnp.ones((3, 2)), S)
+    with pytest.raises(ValueError, match="S: expected"):
+        rank2_eigvalsh(d, c, jnp.ones((3, 3)))
+    with pytest.raises(ValueError, match="d: expected"):
+        rank2_eigvalsh(jnp.ones((2, 2)), c, S)
+    with pytest.raises(ValueError, match="blocks"):
+        rank2_eigvalsh(d, c, S, blocks=4)

@@ -216,11 +216,9 @@ class GalerkinMirror(eqx.Module):
 
     def electrostatic_hessian(self, x, gamma_6):
         """S = gamma_6 Hess c(theta_m, u_m) (2x2) at coefficients x."""
-        pr = self.params
         th, u = self.mirror_state(x)
-        tc = jnp.asarray(pr.theta_cr) if self.exact_electrostatics else None
-        c_tt, c_tu, c_uu = _Static(pr.alpha, pr.beta, pr.kappa, pr.gravity_load,
-                                   tc).hess_c(th, u)
+        c_tt, c_tu, c_uu = _Static.of(
+            self.params, "exact" if self.exact_electrostatics else "small-angle").hess_c(th, u)
         return gamma_6 * jnp.stack([jnp.stack([c_tt, c_tu]), jnp.stack([c_tu, c_uu])])
 
     # ---------------------------------------------------------- condensation

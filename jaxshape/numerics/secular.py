@@ -152,9 +152,19 @@ def rank2_eigvalsh(
     Frobenius-norm check (see module docstring); use a dense solver for those. Runs in
     the caller's dtype (float64 for the library).
     """
+    d, c, S = jnp.asarray(d), jnp.asarray(c), jnp.asarray(S)
+    if d.ndim != 1 or d.shape[0] < 1:
+        raise ValueError(f"d: expected a 1-D array of N >= 1 diagonal entries, got shape "
+                         f"{d.shape}")
+    n = d.shape[0]
+    if c.shape != (n, 2):
+        raise ValueError(f"c: expected shape (N, 2) = ({n}, 2), got {c.shape}")
+    if S.ndim < 2 or S.shape[-2:] != (2, 2):
+        raise ValueError(f"S: expected shape (..., 2, 2), got {S.shape}")
+    if blocks is not None and not (isinstance(blocks, int) and 0 < blocks < n):
+        raise ValueError(f"blocks = {blocks!r}: must be an int with 0 < blocks < N = {n}")
     batch = S.shape[:-2]
     S = S.reshape((-1, 2, 2))
-    n = d.shape[0]
     s11, s12, s22 = S[:, 0, 0][:, None], 0.5 * (S[:, 0, 1] + S[:, 1, 0])[:, None], \
         S[:, 1, 1][:, None]
     if blocks is None:
