@@ -232,6 +232,20 @@ def test_structured_eigenvalues_match_dense_eigh():
     assert rel[12:, 1:].max() < 1e-8 and rel[12:, 0].max() < 1e-6
 
 
+def test_natural_frequencies_gradient():
+    # grad through the structured eigenvalues (their JVP rule, reverse mode) against
+    # central differences, d(omega_1 + omega_2)/d alpha
+    import equinox as eqx
+
+    def om(a):
+        return jnp.sum(natural_frequencies(eqx.tree_at(lambda m: m.alpha, P, a), 10.0, 9, 3)[:2])
+
+    a0 = jnp.asarray(float(P.alpha))
+    h = 1e-6
+    fd = (om(a0 + h) - om(a0 - h)) / (2 * h)
+    np.testing.assert_allclose(float(jax.grad(om)(a0)), float(fd), rtol=1e-5)
+
+
 @pytest.mark.slow
 def test_structured_eigenvalues_full_basis_and_exact_electrostatics():
     # the full basis (decoupled even / antisymmetric modes: deflated, exact) and the

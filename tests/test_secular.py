@@ -114,3 +114,25 @@ def test_bad_shapes_name_the_argument():
         rank2_eigvalsh(jnp.ones((2, 2)), c, S)
     with pytest.raises(ValueError, match="blocks"):
         rank2_eigvalsh(d, c, S, blocks=4)
+
+
+def test_gradients_match_finite_differences():
+    # the JVP rule (v^T dA v) against central differences of the primal solver, for d,
+    # c and S at once (reverse mode: jax.grad of a weighted sum of the eigenvalues)
+    rng = np.random.default_rng(5)
+    d, c, S, _ = _case("blocks", rng)
+    d, c, S = jnp.asarray(d), jnp.asarray(c), jnp.asarray(S[:4])
+    wts = jnp.asarray(rng.normal(size=(4, N)))
+
+    def loss(d, c, S):
+        return jnp.sum(wts * rank2_eigvalsh(d, c, S, blocks=8)[0])
+
+    g = jax.grad(loss, argnums=(0, 1, 2))(d, c, S)
+    dirs = [jnp.asarray(rng.normal(size=x.shape)) for x in (d, c, S)]
+    dirs[2] = dirs[2] + jnp.swapaxes(dirs[2], -1, -2)  # symmetric perturbation of S
+    dirs[1] = dirs[1].at[:8, 1].set(0.0).at[8:, 0].set(0.0)  # the structural zeros stay
+    h = 1e-6
+    fd = (loss(*(x + h * t for x, t in zip((d, c, S), dirs)))
+          - loss(*(x - h * t for x, t in zip((d, c, S), dirs)))) / (2 * h)
+    ad = sum(jnp.sum(gi * t) for gi, t in zip(g, dirs))
+    np.testing.assert_allclose(float(ad), float(fd), rtol=1e-6)

@@ -42,8 +42,11 @@ did not converge, or fails the check, is reported in ``converged``; callers fall
 dense solver for the batch (`jaxshape.mirror.rom` does).
 """
 
+import functools
+
 import jax
 import jax.numpy as jnp
+import numpy as np
 from jaxtyping import Array, Bool, Float
 
 _MAX_STEPS = 48
@@ -163,6 +166,20 @@ def rank2_eigvalsh(
         raise ValueError(f"S: expected shape (..., 2, 2), got {S.shape}")
     if blocks is not None and not (isinstance(blocks, int) and 0 < blocks < n):
         raise ValueError(f"blocks = {blocks!r}: must be an int with 0 < blocks < N = {n}")
+    return _rank2(d, c, S, blocks, psd, max_steps)
+
+
+def _structured(c, blocks):
+    """c with the structurally zero entries of ``blocks`` set to zero."""
+    if blocks is None:
+        return c
+    first = jnp.arange(c.shape[0]) < blocks
+    return jnp.stack([jnp.where(first, c[:, 0], 0.0), jnp.where(first, 0.0, c[:, 1])], 1)
+
+
+@functools.partial(jax.custom_jvp, nondiff_argnums=(3, 4, 5))
+def _rank2(d, c, S, blocks, psd, max_steps):
+    n = d.shape[0]
     batch = S.shape[:-2]
     S = S.reshape((-1, 2, 2))
     s11, s12, s22 = S[:, 0, 0][:, None], 0.5 * (S[:, 0, 1] + S[:, 1, 0])[:, None], \
@@ -205,9 +222,7 @@ def rank2_eigvalsh(
     # the iteration count depends on it.
     e_kk = ws[0][None, :] * s11 + 2.0 * ws[1][None, :] * s12 + ws[2][None, :] * s22
     k = jnp.arange(n)[None, :]
-    cc = c if blocks is None else jnp.stack(
-        [jnp.where(jnp.arange(n) < blocks, c[:, 0], 0.0),
-         jnp.where(jnp.arange(n) < blocks, 0.0, c[:, 1])], axis=1)
+    cc = _structured(c, blocks)
     ia, ib = jnp.argmax(w[0]), jnp.argmax(w[2])
     ca, cb = cc[ia], cc[ib]
     e_aa = ca[0] * ca[0] * s11 + 2.0 * ca[0] * ca[1] * s12 + ca[1] * ca[1] * s22
@@ -273,6 +288,28 @@ def rank2_eigvalsh(
     ok2 = jnp.abs(jnp.sum(lam * lam, -1) - fro2) <= 1e-10 * n * sc * sc
     converged = jnp.all(done, -1) & ok1 & ok2
     return lam.reshape(batch + (n,)), converged.reshape(batch)
+
+
+@_rank2.defjvp
+def _rank2_jvp(blocks, psd, max_steps, primals, tangents):
+    # d lambda_k = v_k^T dA v_k (simple eigenvalues; the eigh rule), with the unit
+    # eigenvectors v_k of the dense A = diag(d) - c S c^T. Only differentiation pays for
+    # this dense eigh; the tangent is linear in (dd, dc, dS), so reverse mode transposes
+    # it. (The primal loop itself is not differentiable: a while loop.)
+    d, c, S = primals
+    dd, dc, dS = tangents
+    lam, ok = _rank2(d, c, S, blocks, psd, max_steps)
+    cc, dcc = _structured(c, blocks), _structured(dc, blocks)
+    S = 0.5 * (S + jnp.swapaxes(S, -1, -2))
+    dS = 0.5 * (dS + jnp.swapaxes(dS, -1, -2))
+    A = jnp.diag(d) - jnp.einsum("ia,...ab,jb->...ij", cc, S, cc)
+    _, V = jnp.linalg.eigh(A)
+    Vc = jnp.einsum("ia,...ik->...ak", cc, V)    # c^T v_k
+    dVc = jnp.einsum("ia,...ik->...ak", dcc, V)  # dc^T v_k
+    dlam = (jnp.einsum("i,...ik->...k", dd, V * V)
+            - 2.0 * jnp.einsum("...ak,...ab,...bk->...k", dVc, S, Vc)
+            - jnp.einsum("...ak,...ab,...bk->...k", Vc, dS, Vc))
+    return (lam, ok), (dlam, np.zeros(ok.shape, jax.dtypes.float0))
 
 
 __all__ = ["rank2_eigvalsh"]
