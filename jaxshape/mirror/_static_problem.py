@@ -272,16 +272,19 @@ def _to_array(x):
     return jnp.asarray(x, dtype=float)
 
 
-_ARRAYS: dict = {}  # id(params) -> (weak reference, converted params)
+_ARRAYS: dict = {}  # (id(params), x64) -> (weak reference, converted params)
 
 
 def _arrays(params):
     # Python floats would be static under filter_jit (one compilation per value). The
-    # conversion (~20 us, a tree_map over the fields) is kept per parameter object:
-    # modules are immutable, so the same object always converts to the same arrays (a
-    # sweep or benchmark calls the solvers many times with one `MirrorParams`). The entry
-    # goes with the object (weak reference); traced parameters are never kept.
-    key = id(params)
+    # conversion is kept per parameter object: modules are immutable, so the same object
+    # always converts to the same arrays (a sweep or benchmark calls the solvers many
+    # times with one `MirrorParams`). Kept ON THE DEVICE (one `device_put` of the whole
+    # tree, once): a NumPy leaf is transferred again at every call of a jitted solver,
+    # ~3 us per leaf, ~50 us per call for the 15 fields. The entry goes with the object
+    # (weak reference); traced parameters are never kept. Keyed on the x64 flag too: a
+    # device array keeps the dtype it was made with.
+    key = (id(params), bool(jax.config.jax_enable_x64))
     hit = _ARRAYS.get(key)
     if hit is not None and hit[0]() is params:
         return hit[1]
@@ -292,6 +295,7 @@ def _arrays(params):
         ref = weakref.ref(params, lambda _, k=key: _ARRAYS.pop(k, None))
     except TypeError:
         return out
+    out = jax.device_put(out)
     _ARRAYS[key] = (ref, out)
     return out
 
