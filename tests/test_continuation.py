@@ -129,6 +129,27 @@ def test_continuation_failure_is_reported():
     assert np.all(np.isfinite(b.x)) and b.p.max() < 0.5
 
 
+def test_fold_point_with_a_given_null_vector():
+    # x^2 + y^2 - 1 = 0 meets y = p: folds at p = +-1, (x, y) = (0, +-1). The extended
+    # system is the same whether ell comes from the SVD or from a given null vector:
+    # R_x = [[2x, 2y], [0, 1]] is singular at x = 0 with null vector (1, 0), and a rough
+    # guess of it is enough (ell only fixes the scale of phi)
+    from jaxshape.numerics import fold_point
+
+    def residual(z, p, _):
+        return jnp.stack([z[0] ** 2 + z[1] ** 2 - 1.0, z[1] - p])
+
+    z0, p0 = jnp.array([0.1, 0.95]), jnp.asarray(0.97)
+    a = fold_point(residual, z0, p0)
+    b = fold_point(residual, z0, p0, null_vector0=jnp.array([3.0, 0.1]))
+    for f in (a, b):
+        assert f.result == RESULTS.successful
+        np.testing.assert_allclose(np.asarray(f.x), [0.0, 1.0], atol=1e-12)
+        np.testing.assert_allclose(float(f.parameter), 1.0, atol=1e-12)
+    with pytest.raises(ValueError, match="null_vector0"):
+        fold_point(residual, z0, p0, null_vector0=jnp.ones(3))
+
+
 def test_bad_arguments():
     with pytest.raises(ValueError, match="direction"):
         continuation(_duffing, jnp.zeros(2), -1.0, direction=0)

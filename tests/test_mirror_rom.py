@@ -145,6 +145,18 @@ def test_rom_pull_in_matches_independent_condensed_solve(model9, pull9, exact):
     assert exact[0] < float(pull9.voltage) < 1.01 * exact[0]
 
 
+def test_condensed_null_vector_is_the_rom_null_vector(model9, pull9):
+    # rom_pull_in takes the fold system's normalisation from the condensed problem
+    # (no SVD): at the fold it must be the null vector of the full ROM Jacobian
+    g6 = float(model9.gamma_6(pull9.voltage))
+    x = model9.expand(pull9.theta, pull9.u, g6)
+    phi = np.asarray(model9.condensed_null_vector(pull9.theta, pull9.u, g6))
+    J = np.asarray(model9.stiffness(x, g6))
+    assert np.linalg.norm(J @ phi) < 1e-12 * np.linalg.norm(J) * np.linalg.norm(phi)
+    v = np.linalg.svd(J)[2][-1]  # independent: smallest right singular vector
+    assert abs(abs(v @ phi) / np.linalg.norm(phi) - 1.0) < 1e-10
+
+
 def test_pull_in_converges_to_exact_like_one_over_n(model9, pull9, exact):
     """Observed rate of |V_p(n) - V_p| with n odd torsion modes (m = 3)."""
     s_b = float(model9.compliances[1])

@@ -246,6 +246,27 @@ class GalerkinMirror(eqx.Module):
              / (2.0 * pr.gamma_2 * self.bending.Upsilon))
         return jnp.concatenate([p, q])
 
+    def condensed_null_vector(self, theta_m, u_m, gamma_6):
+        """Null vector of the ROM Jacobian at a fold, from the condensed problem.
+
+        J = K_0 - gamma_6 B^T H B (H = Hess c at (theta_m, u_m)); phi = K_0^-1 B^T w has
+        B phi = D w, D = diag(S_t, S_b), so J phi = B^T (I - gamma_6 H D) w: phi is a null
+        vector exactly when w is one of the 2x2 I - gamma_6 H D, the condensed fold
+        condition. Returned unnormalised (exact only at the fold; elsewhere a guess)."""
+        s_t, s_b = self.compliances
+        problem = _Static.of(self.params, "exact" if self.exact_electrostatics
+                             else "small-angle")
+        h_tt, h_tu, h_uu = problem.hess_c(theta_m, u_m)
+        a, b = 1.0 - gamma_6 * h_tt * s_t, -gamma_6 * h_tu * s_b
+        c, d = -gamma_6 * h_tu * s_t, 1.0 - gamma_6 * h_uu * s_b
+        # perpendicular to the larger row (the other is then a multiple of it)
+        first = a * a + b * b >= c * c + d * d
+        w_t, w_u = jnp.where(first, -b, d), jnp.where(first, a, -c)
+        pr = self.params
+        return jnp.concatenate([w_t * self.torsion.mid / (2.0 * self.torsion.Lambda),
+                                w_u * self.bending.mid
+                                / (2.0 * pr.gamma_2 * self.bending.Upsilon)])
+
     # ------------------------------------------------------------- shapes
     def shapes(self, x, xi):
         """(theta(xi), u(xi)) = (sum x_p psi(xi), sum x_q phi(xi)) for coefficient
@@ -339,11 +360,12 @@ def _rom_pull_in_core(params, torsion, n_bending, exact):  # filter_jit (all lea
     _, th0, u0, nu0 = _condensed_fold(problem)  # condensed fold: the initial guess
     g0 = jax.lax.stop_gradient(nu0 / s_t)
     x0 = jax.lax.stop_gradient(model.expand(th0, u0, g0))
+    phi0 = jax.lax.stop_gradient(model.condensed_null_vector(th0, u0, g0))
     # The condensed fold is the ROM's fold to rounding (|grad Pi| ~ 1e-15, |K ell| ~ 1e-12
     # against ||K|| ~ 1e4): the residual-first Newton confirms it without a step unless
     # it is off. atol 1e-10 on rows of size up to ||K|| (the J phi rows) is 1e-14 relative.
     fold = fold_point(lambda x, g, mdl: mdl.residual(x, g), x0, g0, model,
-                      atol=1e-10, residual_first=True)
+                      atol=1e-10, residual_first=True, null_vector0=phi0)
     theta, u = model.mirror_state(fold.x)
     g6 = fold.parameter
     ok = (g6 > 0) & (theta > 0) & (params.beta * theta < 1.0 - u)
@@ -397,6 +419,7 @@ class _Prepared(eqx.Module):
     s_t: Array
     r_table: Array   # stable-branch r grid on [0, r_p], clustered at the fold
     nu_table: Array  # nu(r) on it (increasing)
+    s_table: Array   # sqrt(nu_p - nu) on it (decreasing): r is smooth in s at the fold
 
 
 _BRANCH_ITERS = 16  # Newton steps of the scalar branch equation (converged well before)
@@ -455,27 +478,37 @@ def _prepare(model: GalerkinMirror) -> _Prepared:
     # fold, where nu(r) ~ nu_p - a (r - r_p)^2
     j = jnp.linspace(0.0, 1.0, _TABLE)
     r_tab = r_p * (1.0 - (1.0 - j) ** 2)
-    nu_tab = jax.vmap(lambda r: _bp(r, problem)[2])(r_tab).at[0].set(0.0)
-    return _Prepared(model, problem, nu_p, r_p, s_t, r_tab, jax.lax.stop_gradient(nu_tab))
+    nu_tab = jax.lax.stop_gradient(
+        jax.vmap(lambda r: _bp(r, problem)[2])(r_tab).at[0].set(0.0))
+    s_tab = jnp.sqrt(jnp.maximum(nu_p - nu_tab, 0.0))
+    return _Prepared(model, problem, nu_p, r_p, s_t, r_tab, nu_tab, s_tab)
+
+
+_LOCATE_STABLE_NEWTON = 2  # after the table start: error ~1e-5 -> 1e-9 -> rounding
 
 
 def _locate_stable(prep: _Prepared, target):
     """`_locate` on the stable branch from the shared table: the bracket from one
-    comparison with the tabulated nu, a linear-interpolation start, then the same
-    bracketed Newton steps (the per-voltage nested grids of `_locate` were most of a
-    sweep's equilibrium cost)."""
-    nu_t, r_t = prep.nu_table, prep.r_table
+    comparison with the tabulated nu, then a start interpolated linearly in
+    s = sqrt(nu_p - nu), in which r(nu) is smooth (nu_p - nu ~ (r_p - r)^2 at the fold:
+    interpolating in nu itself starts ~3 % off in r, and near V_p Newton on the
+    nearly double root then converges only linearly), then bracketed Newton steps. Over
+    0 <= V < 0.999 V_p the start is within ~3e-5 and two steps reach rounding (4e-15);
+    within 1e-3 of V_p, 1e-10 (r is determined only to ~sqrt(eps) there). The per-voltage
+    nested grids of `_locate` were most of a sweep's equilibrium cost."""
+    nu_t, r_t, s_t = prep.nu_table, prep.r_table, prep.s_table
     i = jnp.clip(jnp.sum(nu_t < target) - 1, 0, _TABLE - 2)
     lo, hi = r_t[i], r_t[i + 1]
-    f_lo, f_hi = nu_t[i], nu_t[i + 1]
-    w = jnp.clip((target - f_lo) / jnp.where(f_hi > f_lo, f_hi - f_lo, 1.0), 0.0, 1.0)
+    f_lo, f_hi = s_t[i], s_t[i + 1]
+    s = jnp.sqrt(jnp.maximum(prep.nu_p - target, 0.0))
+    w = jnp.clip((s - f_lo) / jnp.where(f_hi != f_lo, f_hi - f_lo, 1.0), 0.0, 1.0)
     problem = prep.problem
 
     def newton(_, r):
         nu, dnu = jax.jvp(lambda rr: _bp(rr, problem)[2], (r,), (jnp.ones_like(r),))
         return jnp.clip(r - (nu - target) / jnp.where(dnu != 0, dnu, 1.0), lo, hi)
 
-    return jax.lax.fori_loop(0, _LOCATE_NEWTON + 1, newton, lo + w * (hi - lo),
+    return jax.lax.fori_loop(0, _LOCATE_STABLE_NEWTON, newton, lo + w * (hi - lo),
                              unroll=True)
 
 

@@ -123,6 +123,7 @@ def fold_point(
     atol: float = 1e-12,
     max_steps: int = 64,
     residual_first: bool = False,
+    null_vector0: Float[Array, " n"] | None = None,
 ) -> FoldSolution:
     """Locate a fold of ``residual(x, p, args) = 0`` as ONE extended system.
 
@@ -136,7 +137,9 @@ def fold_point(
     for many degrees of freedom (the Galerkin models), and at a quadratic fold its
     Jacobian is non-singular, so Newton converges quadratically and the implicit function
     theorem gives d(x, p)/d(args). ``ell`` is the smallest right singular vector of
-    R_x at the initial guess (held constant: it only fixes the scale of phi).
+    R_x at the initial guess (held constant: it only fixes the scale of phi), or
+    ``null_vector0`` normalised, when the caller knows the null vector (e.g. in closed
+    form from a reduced problem: then no SVD is computed).
 
     The initial guess must be close (a coarse scan along the branch is the usual source).
     ``residual_first=True``: see `newton_solve` (for a guess that is already a fold up to
@@ -144,9 +147,16 @@ def fold_point(
     """
     x0 = jnp.asarray(x0)
     n = x0.shape[0]
-    jac0 = jax.jacfwd(residual)(x0, p0, args)
-    _, _, vt = jnp.linalg.svd(jax.lax.stop_gradient(jac0))
-    ell = vt[-1]
+    if null_vector0 is None:
+        jac0 = jax.jacfwd(residual)(x0, p0, args)
+        _, _, vt = jnp.linalg.svd(jax.lax.stop_gradient(jac0))
+        ell = vt[-1]
+    else:
+        if jnp.shape(null_vector0) != (n,):
+            raise ValueError(f"null_vector0: expected shape ({n},) like x0, got "
+                             f"{jnp.shape(null_vector0)}")
+        phi = jax.lax.stop_gradient(jnp.asarray(null_vector0, x0.dtype))
+        ell = phi / jnp.linalg.norm(phi)
     phi0 = ell
 
     def extended(z, args):
