@@ -93,6 +93,19 @@ def test_mass_weighted_orthonormality(basis_fn):
     np.testing.assert_allclose(G, np.eye(6) - M_R * np.outer(b.mid, b.mid), atol=1e-11)
 
 
+@pytest.mark.parametrize("n_modes", [3, 12, 30])
+def test_quadrature_rule_resolves_the_basis(n_modes):
+    # the half-beam Gauss rule shrinks with the basis (16 + 4 n nodes): the identities
+    # <phi_i, phi_j>_m = delta_ij and int phi_i''^2 = k_i^4 (both exact, independent of
+    # the quadrature) must still hold to rounding at the largest k of the basis
+    for m_r in (0.0, M_R):
+        b = bending_basis(np.float64(m_r), n_modes)
+        np.testing.assert_allclose(np.asarray(mass_weighted_gram(b)), np.eye(n_modes),
+                                   atol=1e-11)
+        k4 = np.asarray(b.k) ** 4
+        np.testing.assert_allclose(np.diag(np.asarray(b.upsilon_matrix)), k4, rtol=1e-10)
+
+
 def test_heavy_plate_fundamental_is_the_lumped_spring(basis_fn):
     # k^4 -> 192/m_r (mass on two clamped-guided springs) as m_r -> infinity
     b = basis_fn(np.float64(1e6))

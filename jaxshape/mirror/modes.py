@@ -45,6 +45,7 @@ gamma_1 I (gamma_4 = m_r gamma_1). G and Upsilon are computed by Gauss-Legendre
 quadrature (not from these identities), which the tests check against.
 """
 
+import functools
 import math
 
 import equinox as eqx
@@ -56,14 +57,22 @@ from jaxtyping import Array, Float
 from ..numerics import require_x64
 from ..numerics._x64 import concrete_values
 
-# Gauss-Legendre rule on the half beam [0, 1/2]. Integrands are products of two modes
-# with k up to ~(2 m + 1) pi: 160 nodes integrate them to rounding for m <= 30 modes.
-_GL_NODES = 160
 _MAX_MODES = 30
 _MAX_TORSION = 1024  # sines are exact; the limit only bounds the ROM's size
-_x, _w = np.polynomial.legendre.leggauss(_GL_NODES)
-_HALF_XI = 0.25 * (_x + 1.0)
-_HALF_W = 0.25 * _w
+
+
+@functools.lru_cache(maxsize=None)
+def _half_beam_rule(n_modes: int):
+    """Gauss-Legendre rule on the half beam [0, 1/2] for products of two of the first
+    ``n_modes`` modes (k up to ~6.2 n_modes for the symmetric ones): 16 + 4 n_modes
+    nodes, at most 160. Against 320 nodes (m_r in {0, 1, 20}, symmetric modes, Gram,
+    Upsilon and mid-span values): rounding (2e-13) from 16 nodes for n_modes = 3, 24 for
+    6, 32 for 10, 64 for 20 and 96 for 30 (this rule: 28, 40, 56, 96, 136). Fewer nodes
+    for a small basis because these mode evaluations (cos, sin, two exp per node and
+    mode) were most of the cost of building a ROM, which every jitted ROM solve does;
+    tests/test_mirror_modes.py checks the rule against 320 nodes."""
+    x, w = np.polynomial.legendre.leggauss(min(160, 16 + 4 * n_modes))
+    return 0.25 * (x + 1.0), 0.25 * w
 
 _ROOT_NEWTON = 6  # Newton steps after the halvings (quadratic: 3-4 reach rounding)
 _GRID_PER_PI = 24  # bracketing grid: roots are ~pi apart in c, never closer than ~pi/2
@@ -329,7 +338,7 @@ def bending_basis(mass_ratio, n_bending: int, *, symmetric_only: bool = True
     raw = BendingBasis(k=k, symmetric=sym, coef=_half_coefficients(k, sym), mass_ratio=m_r,
                        mid=jnp.zeros_like(k), gram=jnp.eye(k.shape[0]),
                        upsilon_matrix=jnp.eye(k.shape[0]))
-    xi, w = jnp.asarray(_HALF_XI), jnp.asarray(_HALF_W)
+    xi, w = (jnp.asarray(a) for a in _half_beam_rule(k.shape[0]))
     phi = raw.derivative(xi)                      # (Q, m), left half
     mid = raw.derivative(jnp.asarray(0.5))
     # Antisymmetric modes vanish at 1/2 exactly; zero the rounding residue so that they
