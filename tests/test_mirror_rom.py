@@ -242,6 +242,17 @@ def test_structured_eigenvalues_match_dense_eigh():
     # next to the fold omega_1 -> 0: the dense solver's error is relative to the largest
     # eigenvalue (~1e-16 x 3e3 / omega_1^2 ~ 1e-10 .. 1e-8 here)
     assert rel[12:, 1:].max() < 1e-8 and rel[12:, 0].max() < 1e-6
+    # the sweep's cost: from its starting point one Laguerre step and the certificate
+    # (one inertia count) settle every eigenvalue at every voltage (rank2_eigvalsh)
+    from jaxshape.numerics import rank2_eigvalsh
+
+    model = galerkin_model(P, 9, 3)
+    d, c = model.modal_structure()
+    eq = rom_static_equilibrium(P, volts, 9, 3)
+    S = jax.vmap(model.electrostatic_hessian)(eq.x, model.gamma_6(volts))
+    lam, ok = rank2_eigvalsh(d, c, S, blocks=9, psd=True, max_steps=1)
+    assert np.all(np.asarray(ok))
+    np.testing.assert_allclose(np.sqrt(np.asarray(lam)), fast, rtol=1e-12)
 
 
 def test_natural_frequencies_gradient():

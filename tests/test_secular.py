@@ -61,6 +61,28 @@ def test_against_lapack(kind):
     assert err[ok].max() < 1e-13, err[ok].max()
 
 
+@pytest.mark.parametrize("kind", [k for k in _SEEDS if k not in ("zero", "clustered")])
+def test_early_stopping_is_sound(kind):
+    # With at most 1-3 steps a matrix is reported converged only if every lane was
+    # certified by the inertia count after a one-sided Laguerre step, or stopped on its
+    # own: those must be exact (the others are flagged, never wrong). The updates are
+    # weakened (S / 100) so that a useful share of matrices gets there in so few steps.
+    rng = np.random.default_rng(100 + list(_SEEDS).index(kind))
+    d, c, S, blocks = _case(kind, rng)
+    S = S / 100.0
+    ref = _dense(d, c, S)
+    seen = 0
+    for steps in (1, 2, 3):
+        lam, ok = _solve(jnp.asarray(d), jnp.asarray(c), jnp.asarray(S), blocks=blocks,
+                         max_steps=steps)
+        lam, ok = np.asarray(lam), np.asarray(ok)
+        if ok.any():
+            err = np.abs(lam - ref) / np.abs(ref).max(-1, keepdims=True)
+            assert err[ok].max() < 1e-13, (steps, err[ok].max())
+        seen += ok.sum()
+    assert seen > 0
+
+
 def test_small_eigenvalues_relative_accuracy():
     # d spans 8 decades: every eigenvalue, also the smallest, to ~1e-12 RELATIVE
     # (LAPACK's dense solver is only accurate relative to the largest one, so the

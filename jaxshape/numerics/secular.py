@@ -36,6 +36,15 @@ the iteration is globally convergent. Weyl's inequalities bracket every eigenval
 lambda_k in [d_k - e_max, d_k - e_min] (e the nonzero eigenvalues of c S c^T), and
 lambda_k >= d_{k-2} for positive semidefinite S.
 
+Stopping. A lane stops when a Laguerre step is below 32 eps (relative), when its bracket
+is that narrow, or by a certificate after a one-sided step: a left step from
+(lambda_k, lambda_{k+1}) lands in [lambda_k, sigma) (the iteration never crosses the root
+it converges to), so one inertia count at sigma - tol showing at most k eigenvalues below
+proves lambda_k in [sigma - tol, sigma] (right steps symmetrically). The count needs only
+the first-order sums, about a third of a step, and replaces the second step that would
+only confirm what the first reached: from the starting point the ROM's eigenvalues are all
+within 6e-7, and one step brings them to rounding.
+
 Check. The returned eigenvalues are tested against two invariants computed without
 them: sum lambda = tr A and sum lambda^2 = ||A||_F^2 (closed forms in d, c, S). A lane that
 did not converge, or fails the check, is reported in ``converged``; callers fall back to a
@@ -52,12 +61,14 @@ from jaxtyping import Array, Bool, Float
 _MAX_STEPS = 48
 
 
-def _sums(sigma, d, w):
+def _sums(sigma, d, w, derivatives: bool = True):
     """sum_i of 1/(d_i - sigma)^p and of w_ab,i/(d_i - sigma)^p, p = 1, 2, 3, and the
     count #{d_i < sigma}, for lanes sigma (B, K). ``w[ab][i] is None`` marks a weight
-    that is zero by structure (skipped). Unrolled over the modes: fused elementwise
-    loops over the lanes (XLA's CPU reductions over a short minor axis cost several
-    times more; taking several reciprocals from one division fused worse and ran slower).
+    that is zero by structure (skipped). ``derivatives=False``: only the p = 1 weighted
+    sums and the count (what the inertia count needs; sr, sr2 and p = 2, 3 are None).
+    Unrolled over the modes: fused elementwise loops over the lanes (XLA's CPU
+    reductions over a short minor axis cost several times more; taking several
+    reciprocals from one division fused worse and ran slower).
     """
     z = jnp.zeros_like(sigma)
     sr = sr2 = z
@@ -69,15 +80,22 @@ def _sums(sigma, d, w):
         delta = d[i] - sigma
         fi = jnp.finfo(sigma.dtype)
         r = 1.0 / jnp.where(delta == 0, fi.eps * jnp.abs(d[i]) + fi.tiny, delta)
+        neg = neg + (d[i] < sigma).astype(jnp.int32)
+        if not derivatives:
+            for ab in range(3):
+                if w[ab][i] is not None:
+                    g[ab][0] = g[ab][0] + w[ab][i] * r
+            continue
         r2 = r * r
         r3 = r2 * r
         sr = sr + r
         sr2 = sr2 + r2
-        neg = neg + (d[i] < sigma).astype(jnp.int32)
         for ab in range(3):
             wi = w[ab][i]
             if wi is not None:
                 g[ab] = [g[ab][0] + wi * r, g[ab][1] + wi * r2, g[ab][2] + wi * r3]
+    if not derivatives:
+        return None, None, [[gab[0], None, None] for gab in g], neg
     return sr, sr2, g, neg
 
 
@@ -98,6 +116,35 @@ def _mul(*factors):
     for f in factors[1:]:
         out = out * f
     return out
+
+
+def _count(sigma, d, w, s, psd):
+    """#{eigenvalues < sigma} at every lane (the inertia count of `_slice` alone: p = 1
+    sums only, about a third of the work of a Laguerre step)."""
+    s11, s12, s22 = s
+    _, _, g, neg_d = _sums(sigma, d, w, derivatives=False)
+    g11, g22 = g[0][0], g[2][0]
+    g12 = g[1][0] if any(wi is not None for wi in w[1]) else None
+    det_s = s11 * s22 - s12 * s12
+    tr_gs = _add(g11 * s11, _mul(2.0, g12, s12), g22 * s22)
+    det_g = _add(g11 * g22, _mul(-1.0, g12, g12))
+    tau = 1.0 - tr_gs + det_g * det_s
+    return neg_d + _negative_count(tau, tr_gs, det_s, s11, s22, g11, g22, psd)
+
+
+def _negative_count(tau, tr_gs, det_s, s11, s22, g11, g22, psd):
+    """Negative eigenvalues of the 2x2 Schur complement (module docstring)."""
+    # PSD S: negative eigenvalues of I - G S (real, similar to a symmetric matrix)
+    tr_t = 2.0 - tr_gs
+    n_psd = jnp.where(tau < 0, 1, jnp.where(tr_t < 0, 2, 0))
+    if psd is True:  # declared by the caller: no general-S branch
+        return n_psd
+    # otherwise: neg(S^-1 - G) - neg(S); det_x = tau / det S has the sign of tau det S
+    det_x = tau * det_s
+    tr_x = (s11 + s22) * (1.0 / jnp.where(det_s == 0, 1.0, det_s)) - (g11 + g22)
+    neg_s = jnp.where(det_s < 0, 1, 2)
+    n_gen = jnp.where(det_x < 0, 1, jnp.where(tr_x < 0, 2, 0)) - neg_s
+    return jnp.where(psd, n_psd, n_gen)
 
 
 def _slice(sigma, d, w, s, psd):
@@ -125,17 +172,7 @@ def _slice(sigma, d, w, s, psd):
     q = tau1 * inv_tau
     f1 = q - sr
     h = sr2 + q * q - tau2 * inv_tau
-    # PSD S: negative eigenvalues of I - G S (real, similar to a symmetric matrix)
-    tr_t = 2.0 - tr_gs
-    n_psd = jnp.where(tau < 0, 1, jnp.where(tr_t < 0, 2, 0))
-    if psd is True:  # declared by the caller: no general-S branch
-        return neg_d + n_psd, f1, h
-    # otherwise: neg(S^-1 - G) - neg(S); det_x = tau / det S has the sign of tau det S
-    det_x = tau * det_s
-    tr_x = (s11 + s22) * (1.0 / jnp.where(det_s == 0, 1.0, det_s)) - (g11 + g22)
-    neg_s = jnp.where(det_s < 0, 1, 2)
-    n_gen = jnp.where(det_x < 0, 1, jnp.where(tr_x < 0, 2, 0)) - neg_s
-    return neg_d + jnp.where(psd, n_psd, n_gen), f1, h
+    return neg_d + _negative_count(tau, tr_gs, det_s, s11, s22, g11, g22, psd), f1, h
 
 
 def rank2_eigvalsh(
@@ -240,9 +277,20 @@ def _rank2(d, c, S, blocks, psd, max_steps):
     tol = 32.0 * jnp.finfo(d.dtype).eps
     s = (s11, s12, s22)
 
-    def step(state):
-        sigma, lo, hi, done, it = state
-        count, f1, h = _slice(sigma, d_lanes, wl, s, True if psd else psd_lanes)
+    psd_arg = True if psd else psd_lanes
+
+    # A runtime 1.0 (XLA cannot fold it): x / one is x, and XLA's CPU fusion never
+    # duplicates a division into several consumers, so x is computed once. Without it
+    # the ~150 operations that combine the pole sums into (count, F', H) were fused
+    # anew into each of the step's six outputs, and the whole step into each of the
+    # certificate's twelve per-pole kernels (jax.lax.optimization_barrier would say
+    # this directly, but the CPU compiler expands it before fusion). 1.7x faster.
+    one = jnp.where(jnp.isnan(d[0]), 2.0, 1.0)
+
+    def advance(sigma, lo, hi, done):
+        count, f1, h = _slice(sigma, d_lanes, wl, s, psd_arg)
+        count = (count.astype(sigma.dtype) / one).astype(count.dtype)
+        f1, h = f1 / one, h / one
         above = count >= k + 1
         hi = jnp.where(above, sigma, hi)
         lo = jnp.where(above, lo, sigma)
@@ -262,13 +310,35 @@ def _rank2(d, c, S, blocks, psd, max_steps):
         conv = (use_left | use_right) & ~bad & (jnp.abs(nxt - sigma) <= small)
         new_done = done | conv | (hi - lo <= small)
         nxt = jnp.where(done, sigma, nxt)
-        return nxt, lo, hi, new_done, it + 1
+        laguerre = ~done & ~bad
+        return nxt, lo, hi, new_done, laguerre & use_left, laguerre & use_right
+
+    def certify(sigma, done, from_above, from_below):
+        # (module docstring, "Stopping") from above lambda_k: the step landed in
+        # [lambda_k, sigma_old), so #{lambda < sigma - tol} <= k proves convergence
+        small = tol * (jnp.abs(sigma) + 1e-3 * jnp.abs(ds)[None, :])
+        probe = jnp.where(from_above, sigma - small, sigma + small)
+        above = _count(probe, d_lanes, wl, s, psd_arg) >= k + 1
+        fresh = (from_above | from_below) & ~done
+        # (only `done` is updated, not the brackets: XLA would recompute the count once
+        # per output array)
+        return done | (fresh & jnp.where(from_above, ~above, above))
+
+    def step(state):
+        sigma, lo, hi, done, it = state
+        return advance(sigma, lo, hi, done)[:4] + (it + 1,)
 
     def cond(state):
         return (state[4] < max_steps) & ~jnp.all(state[3])
 
     done0 = jnp.zeros(sigma.shape, bool)
-    sigma, _, _, done, _ = jax.lax.while_loop(cond, step, (sigma, lo, hi, done0, 0))
+    it = 0
+    if max_steps > 0:
+        # the first step outside the loop, so that its result can be certified
+        sigma, lo, hi, done0, from_above, from_below = advance(sigma, lo, hi, done0)
+        done0 = certify(sigma / one, done0, from_above, from_below)
+        it = 1
+    sigma, _, _, done, _ = jax.lax.while_loop(cond, step, (sigma, lo, hi, done0, it))
     # lane k converges to lambda_k by construction (count-based): no sort needed (and an
     # XLA CPU sort of a (B, N) array costs more than the whole iteration)
     lam = sigma
