@@ -9,9 +9,9 @@ continuation over the voltages with `fsolve` (analytic Jacobian) for each equili
 `natural_frequencies` on the voltage array (one jitted call: the equilibria from the
 exact static condensation, then the eigenvalues of diag(d) - c S(V) c^T for all voltages
 at once by `jaxshape.numerics.rank2_eigvalsh`, the electrostatic stiffness being a
-rank-two update in whitened modal coordinates). Timings after compilation (minimum of
-many repeats for the sub-millisecond jaxshape calls, of a few for the baseline);
-compile time reported separately.
+rank-two update in whitened modal coordinates). Timings after compilation and 0.3 s of
+warm-up calls on each side (minimum of many repeats for the sub-millisecond jaxshape
+calls, of a few for the baseline); compile time reported separately.
 
     python benchmarks/rom.py [--quick]
 """
@@ -102,6 +102,16 @@ class NumpyROM:
         return np.array(out)
 
 
+def _warm(fn, seconds=0.3):
+    """Call ``fn`` for ``seconds`` before timing it. The first ~200 calls of the jitted
+    pair after compilation run ~20 % slower (0.71-0.73 ms against 0.58-0.60 ms from the
+    300th call on, measured): without a warm-up the minimum of the next 100 calls
+    still sits in that regime. Both sides get the same warm-up time."""
+    t0 = time.perf_counter()
+    while time.perf_counter() - t0 < seconds:
+        fn()
+
+
 def _best(fn, repeats):
     ts = []
     for _ in range(repeats):
@@ -130,6 +140,7 @@ def main(quick: bool = False) -> dict:
     # sub-millisecond calls on a shared machine: the minimum of many repeats (the
     # 40-60 ms baseline needs few)
     fast = 20 if quick else 100
+    _warm(jx, 0.05 if quick else 0.3)
     t_jax, (vp_jax, om_jax) = _best(jx, fast)
 
     model = galerkin_model(p, 9, 3)
@@ -144,6 +155,7 @@ def main(quick: bool = False) -> dict:
         x, g6 = base.pull_in(x_guess, g_guess)
         return float(np.sqrt(g6 / base.g6v)), base.sweep(volts)
 
+    _warm(bl, 0.05 if quick else 0.3)
     t_base, (vp_base, om_base) = _best(bl, max(1, repeats - 2))
     err_vp = abs(vp_base / vp_jax - 1)
     err_om = float(np.nanmax(np.abs(om_base[:, :3] / om_jax[:, :3] - 1)))
@@ -152,8 +164,12 @@ def main(quick: bool = False) -> dict:
           f"compile {compile_s:.1f} s")
     print(f"numpy/scipy: {t_base * 1e3:.2f} ms; speedup {speed:.1f}x (target >= 50x)")
     print(f"agreement: V_p {err_vp:.1e}, omega_1..3 {err_om:.1e} (relative)")
-    t_pi, _ = _best(lambda: float(rom_pull_in(p, 9, 3).voltage), fast)
-    t_sw, _ = _best(lambda: np.asarray(natural_frequencies(p, volts, 9, 3)), fast)
+    part_pi = lambda: float(rom_pull_in(p, 9, 3).voltage)  # noqa: E731
+    part_sw = lambda: np.asarray(natural_frequencies(p, volts, 9, 3))  # noqa: E731
+    _warm(part_pi, 0.05 if quick else 0.2)
+    t_pi, _ = _best(part_pi, fast)
+    _warm(part_sw, 0.05 if quick else 0.2)
+    t_sw, _ = _best(part_sw, fast)
     load = os.getloadavg()[0]
     print(f"jaxshape parts: rom_pull_in {t_pi * 1e3:.2f} ms, {nv}-voltage sweep "
           f"{t_sw * 1e3:.2f} ms; load average (1 min) {load:.2f}")
