@@ -284,7 +284,9 @@ def _rank2(d, c, S, blocks, psd, max_steps):
     # the ~150 operations that combine the pole sums into (count, F', H) were fused
     # anew into each of the step's six outputs, and the whole step into each of the
     # certificate's twelve per-pole kernels (jax.lax.optimization_barrier would say
-    # this directly, but the CPU compiler expands it before fusion). 1.7x faster.
+    # this directly, but the CPU compiler expands it before fusion). With the
+    # certificate: 172 -> 100 us for the ROM sweep's 200 x 12 eigenvalues. (2.0 only for
+    # a NaN d, whose eigenvalues are NaN anyway and fail the final check.)
     one = jnp.where(jnp.isnan(d[0]), 2.0, 1.0)
 
     def advance(sigma, lo, hi, done):
