@@ -148,6 +148,8 @@ def test_fold_point_with_a_given_null_vector():
         np.testing.assert_allclose(float(f.parameter), 1.0, atol=1e-12)
     with pytest.raises(ValueError, match="null_vector0"):
         fold_point(residual, z0, p0, null_vector0=jnp.ones(3))
+    with pytest.raises(ValueError, match="finite and nonzero"):
+        fold_point(residual, z0, p0, null_vector0=jnp.zeros(2))
 
 
 def test_bad_arguments():

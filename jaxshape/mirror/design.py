@@ -43,6 +43,7 @@ import optax
 from ..numerics import newton_solve, require_x64, sweep
 from . import electrostatics as es
 from .lumped import LumpedMirror
+from ._static_problem import _arrays
 from .params import MirrorParams
 from .statics import exact_pull_in
 
@@ -56,10 +57,6 @@ VARIABLES = {
 }
 
 _N_GRID = 32  # points on the stable branch [0, V_p)
-
-
-def _arrays(p):
-    return jax.tree_util.tree_map(lambda x: jnp.asarray(x, dtype=float), p)
 
 
 def _template_model():

@@ -82,6 +82,7 @@ from ..numerics.periodic import ShootingResidual, flow
 from ..numerics.taylor import monomial_coefficients, monomial_coefficients_jet
 from . import electrostatics as es
 from .lumped import LumpedMirror
+from ._static_problem import _arrays
 from .params import MirrorParams
 from .statics import static_equilibrium
 
@@ -95,11 +96,6 @@ _CASES = {
 # Order of the dissertation's alpha_i1 .. alpha_i10 in (8.2): exponents of (theta, u).
 ALPHA_MONOMIALS = ((0, 0), (1, 0), (0, 1), (1, 1), (2, 0), (0, 2), (1, 2), (2, 1), (3, 0),
                    (0, 3))
-
-
-def _arrays(tree):
-    return jax.tree_util.tree_map(lambda x: jnp.asarray(x, dtype=float)
-                                  if isinstance(x, (float, int)) else x, tree)
 
 
 def _check_q(quality_factor):

@@ -214,11 +214,15 @@ class GalerkinMirror(eqx.Module):
         c = jnp.zeros((self.size, 2)).at[:n, 0].set(c_t).at[n:, 1].set(c_b)
         return jnp.concatenate([d_t, d_b]), c
 
+    def _capacitance(self) -> _Static:
+        # the electrostatic part of the static problem (its hess_c), this model's form
+        return _Static.of(self.params,
+                          "exact" if self.exact_electrostatics else "small-angle")
+
     def electrostatic_hessian(self, x, gamma_6):
         """S = gamma_6 Hess c(theta_m, u_m) (2x2) at coefficients x."""
         th, u = self.mirror_state(x)
-        c_tt, c_tu, c_uu = _Static.of(
-            self.params, "exact" if self.exact_electrostatics else "small-angle").hess_c(th, u)
+        c_tt, c_tu, c_uu = self._capacitance().hess_c(th, u)
         return gamma_6 * jnp.stack([jnp.stack([c_tt, c_tu]), jnp.stack([c_tu, c_uu])])
 
     # ---------------------------------------------------------- condensation
@@ -254,9 +258,7 @@ class GalerkinMirror(eqx.Module):
         vector exactly when w is one of the 2x2 I - gamma_6 H D, the condensed fold
         condition. Returned unnormalised (exact only at the fold; elsewhere a guess)."""
         s_t, s_b = self.compliances
-        problem = _Static.of(self.params, "exact" if self.exact_electrostatics
-                             else "small-angle")
-        h_tt, h_tu, h_uu = problem.hess_c(theta_m, u_m)
+        h_tt, h_tu, h_uu = self._capacitance().hess_c(theta_m, u_m)
         a, b = 1.0 - gamma_6 * h_tt * s_t, -gamma_6 * h_tu * s_b
         c, d = -gamma_6 * h_tu * s_t, 1.0 - gamma_6 * h_uu * s_b
         # perpendicular to the larger row (the other is then a multiple of it)

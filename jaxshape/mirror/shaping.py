@@ -79,16 +79,11 @@ from ..numerics import RESULTS, newton_solve, require_x64
 from ..numerics._x64 import concrete_values
 from . import electrostatics as es
 from .lumped import LumpedMirror
+from ._static_problem import _arrays
 from .params import MirrorParams
 from .statics import exact_pull_in
 
 Method = Literal["energy-balance", "no-bending", "linear", "simulated"]
-
-
-def _arrays(tree):
-    # Python floats would be static under filter_jit (one compilation per value).
-    return jax.tree_util.tree_map(
-        lambda x: jnp.asarray(x, dtype=float) if isinstance(x, (float, int)) else x, tree)
 
 
 def _q_pair(quality_factor):

@@ -13,8 +13,11 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 import lineax as lx
+import numpy as np
 import optimistix as optx
 from jaxtyping import Array, Float
+
+from ._x64 import concrete_values
 
 
 class RESULTS(optx.RESULTS):  # pyright: ignore[reportGeneralTypeIssues]
@@ -155,6 +158,10 @@ def fold_point(
         if jnp.shape(null_vector0) != (n,):
             raise ValueError(f"null_vector0: expected shape ({n},) like x0, got "
                              f"{jnp.shape(null_vector0)}")
+        v = concrete_values(null_vector0)
+        if v is not None and not (np.all(np.isfinite(v)) and np.any(v != 0)):
+            raise ValueError(f"null_vector0 = {v!r}: must be finite and nonzero (it "
+                             "fixes the normalisation ell . phi = 1)")
         phi = jax.lax.stop_gradient(jnp.asarray(null_vector0, x0.dtype))
         ell = phi / jnp.linalg.norm(phi)
     phi0 = ell

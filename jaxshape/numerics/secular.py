@@ -125,11 +125,18 @@ def _count(sigma, d, w, s, psd):
     _, _, g, neg_d = _sums(sigma, d, w, derivatives=False)
     g11, g22 = g[0][0], g[2][0]
     g12 = g[1][0] if any(wi is not None for wi in w[1]) else None
+    det_s, tr_gs, tau = _schur(g11, g12, g22, s)
+    return neg_d + _negative_count(tau, tr_gs, det_s, s11, s22, g11, g22, psd)
+
+
+def _schur(g11, g12, g22, s):
+    """(det S, tr(G S), tau = det(I - G S)) of the 2x2 Schur complement; ``g12`` None
+    when the update is block-structured (G diagonal)."""
+    s11, s12, s22 = s
     det_s = s11 * s22 - s12 * s12
     tr_gs = _add(g11 * s11, _mul(2.0, g12, s12), g22 * s22)
     det_g = _add(g11 * g22, _mul(-1.0, g12, g12))
-    tau = 1.0 - tr_gs + det_g * det_s
-    return neg_d + _negative_count(tau, tr_gs, det_s, s11, s22, g11, g22, psd)
+    return det_s, tr_gs, 1.0 - tr_gs + det_g * det_s
 
 
 def _negative_count(tau, tr_gs, det_s, s11, s22, g11, g22, psd):
@@ -157,15 +164,12 @@ def _slice(sigma, d, w, s, psd):
         g12 = g12p = g12pp = None
     g11pp, g22pp = 2.0 * g11pp, 2.0 * g22pp
     g12pp = _mul(2.0, g12pp)
-    det_s = s11 * s22 - s12 * s12
-    tr_gs = _add(g11 * s11, _mul(2.0, g12, s12), g22 * s22)
+    det_s, tr_gs, tau = _schur(g11, g12, g22, s)
     tr_gps = _add(g11p * s11, _mul(2.0, g12p, s12), g22p * s22)
     tr_gpps = _add(g11pp * s11, _mul(2.0, g12pp, s12), g22pp * s22)
-    det_g = _add(g11 * g22, _mul(-1.0, g12, g12))
     det_gp = _add(g11p * g22, g11 * g22p, _mul(-2.0, g12, g12p))
     det_gpp = _add(g11pp * g22, 2.0 * g11p * g22p, g11 * g22pp,
                    _mul(-2.0, g12p, g12p), _mul(-2.0, g12, g12pp))
-    tau = 1.0 - tr_gs + det_g * det_s
     tau1 = det_s * det_gp - tr_gps
     tau2 = det_s * det_gpp - tr_gpps
     inv_tau = 1.0 / tau
