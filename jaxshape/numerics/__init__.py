@@ -8,6 +8,11 @@ from .roots import (
     FoldSolution as FoldSolution,
 )
 from .sweep import sweep as sweep, batch_mesh as batch_mesh
+from ._optimize import (
+    optimize as optimize,
+    OptimizeResult as OptimizeResult,
+    box_projection as box_projection,
+)
 from .secular import rank2_eigvalsh as rank2_eigvalsh
 from .delay import solve_delay as solve_delay, DDESolution as DDESolution
 from .taylor import (

@@ -1,0 +1,283 @@
+"""One gradient-descent driver over optax for every design loop of jaxshape.
+
+`optimize` runs an optax `GradientTransformation` on a scalar objective: optional
+projection onto a feasible set after each step (box bounds through `box_projection`),
+best-so-far tracking, a per-step history of the objective and its auxiliary outputs,
+stopping on a small relative change of the objective, and progress (a tqdm bar, or a
+callback). It returns one `OptimizeResult` Module.
+
+Two loops, the same iteration:
+
+- ``loop="scan"`` (default): the whole run is one `jax.lax.scan` (a fixed number of steps,
+  stopping by freezing the iterate), so it composes with `jit` and `vmap` (e.g. one
+  vmapped run per constraint margin);
+- ``loop="python"``: one compiled step per iteration called from Python, so the run can
+  show progress, stop early for real, and use an objective that is not traceable end to
+  end (e.g. a mean over samples evaluated one compiled call each).
+
+The step is the standard optax one::
+
+    value, grad = value_and_grad(fn)(x, args)
+    updates, state = optimizer.update(grad, state, x)
+    x = projection(optax.apply_updates(x, updates))
+
+and the best iterate is the one with the lowest finite objective (evaluated before its
+update), so the returned parameters are never worse than any visited point.
+"""
+
+import math
+from collections.abc import Callable
+from typing import Any
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+from jaxtyping import Array, PyTree
+
+from ._x64 import concrete_values, require_x64
+
+__all__ = ["OptimizeResult", "optimize", "box_projection"]
+
+
+class OptimizeResult(eqx.Module):
+    """The outcome of `optimize`.
+
+    - ``params``: the best parameters found (lowest finite objective over the visited
+      iterates; with ``keep_best=False``, the last iterate);
+    - ``value``: the objective at ``params``; ``aux``: its auxiliary output (``has_aux``);
+    - ``history``: ``{"value": (steps,), "aux": pytree of (steps, ...)}``, one entry per
+      evaluated step (entries after an early stop repeat the frozen iterate in the scan
+      loop, and are absent in the Python loop);
+    - ``iterations``: steps evaluated; ``best_iteration``: the step of ``params``;
+    - ``converged``: True if the relative change of the objective fell below ``rtol``
+      (or ``rtol`` was None and the run completed ``max_steps`` finite steps);
+    - ``message``: why the run stopped (a string; per lane a code in ``stop_code``:
+      0 converged, 1 ran all steps, 2 non-finite objective).
+    """
+
+    params: PyTree
+    value: Array
+    aux: Any
+    history: dict
+    iterations: Array
+    best_iteration: Array
+    converged: Array
+    stop_code: Array
+
+    @property
+    def message(self) -> str:
+        codes = np.atleast_1d(np.asarray(self.stop_code))
+        text = {0: "converged (relative change of the objective below rtol)",
+                1: "completed max_steps",
+                2: "stopped: the objective or its gradient is not finite"}
+        return "; ".join(sorted({text[int(c)] for c in codes}))
+
+    def __repr__(self) -> str:
+        try:
+            v = np.asarray(self.value)
+            it = np.asarray(self.iterations)
+            vs = f"{float(v):.6g}" if v.ndim == 0 else f"array{tuple(v.shape)}"
+            its = f"{int(it)}" if it.ndim == 0 else f"array{tuple(it.shape)}"
+            return f"OptimizeResult(value={vs}, iterations={its}, message={self.message!r})"
+        except Exception:  # traced: fall back to the Module repr
+            return eqx.Module.__repr__(self)
+
+
+def box_projection(lower: PyTree, upper: PyTree) -> Callable[[PyTree], PyTree]:
+    """A projection onto the box ``lower <= x <= upper`` (leafwise clip), for
+    ``optimize(projection=...)``. ``lower``/``upper`` have the structure of the parameters
+    (or are scalars)."""
+
+    def project(x):
+        lo = jax.tree_util.tree_map(lambda a, b: jnp.broadcast_to(b, jnp.shape(a)), x, lower) \
+            if jax.tree_util.tree_structure(lower) == jax.tree_util.tree_structure(x) \
+            else jax.tree_util.tree_map(lambda a: jnp.broadcast_to(lower, jnp.shape(a)), x)
+        hi = jax.tree_util.tree_map(lambda a, b: jnp.broadcast_to(b, jnp.shape(a)), x, upper) \
+            if jax.tree_util.tree_structure(upper) == jax.tree_util.tree_structure(x) \
+            else jax.tree_util.tree_map(lambda a: jnp.broadcast_to(upper, jnp.shape(a)), x)
+        return jax.tree_util.tree_map(jnp.clip, x, lo, hi)
+
+    return project
+
+
+def _check_options(max_steps, rtol, optimizer, loop):
+    if isinstance(max_steps, bool) or not isinstance(max_steps, (int, np.integer)) \
+            or max_steps < 1:
+        raise ValueError(f"optimize: max_steps = {max_steps!r} is invalid: must be an "
+                         "integer >= 1")
+    if rtol is not None:
+        r = concrete_values(rtol)
+        if r is None or not (np.ndim(r) == 0 and math.isfinite(float(r)) and float(r) >= 0):
+            raise ValueError(f"optimize: rtol = {rtol!r} is invalid: must be None or a "
+                             "finite number >= 0")
+    if not isinstance(optimizer, optax.GradientTransformation):
+        raise TypeError(f"optimize: optimizer must be an optax.GradientTransformation, got "
+                        f"{type(optimizer).__name__}")
+    if loop not in ("scan", "python"):
+        raise ValueError(f"optimize: loop = {loop!r}: must be 'scan' or 'python'")
+
+
+def _finite_tree(tree) -> Array:
+    leaves = [jnp.all(jnp.isfinite(x)) for x in jax.tree_util.tree_leaves(tree)
+              if jnp.issubdtype(jnp.result_type(x), jnp.inexact)]
+    return jnp.all(jnp.stack(leaves)) if leaves else jnp.asarray(True)
+
+
+def optimize(
+    fn: Callable[..., Any],
+    x0: PyTree,
+    args: Any = None,
+    *,
+    optimizer: optax.GradientTransformation,
+    max_steps: int,
+    projection: Callable[[PyTree], PyTree] | None = None,
+    has_aux: bool = False,
+    value_and_grad: Callable[[PyTree, Any], Any] | None = None,
+    rtol: float | None = None,
+    keep_best: bool = True,
+    loop: str = "scan",
+    progress: bool | Callable[[int, float], None] = False,
+    progress_every: int = 1,
+) -> OptimizeResult:
+    """Minimise the scalar ``fn(x, args)`` (``-> value`` or ``(value, aux)`` with
+    ``has_aux``) from ``x0`` with the optax ``optimizer`` for at most ``max_steps`` steps.
+
+    - ``projection``: applied to the iterate after every update (e.g. `box_projection`,
+      or a map onto a feasible set); ``x0`` is projected first.
+    - ``value_and_grad``: replaces ``jax.value_and_grad(fn, has_aux=has_aux)`` (a caller
+      that averages compiled per-sample gradients, say); same return convention.
+    - ``rtol``: stop when |f_k - f_{k-1}| <= rtol |f_k| (None: run all steps).
+    - ``keep_best``: return the best visited iterate (default) or the last.
+    - ``loop``: ``"scan"`` (jit/vmap-able, fixed step count) or ``"python"`` (real early
+      stop, progress).
+    - ``progress``: True shows a tqdm bar with the objective (Python loop only; under
+      ``loop="scan"`` it is rejected); a callable gets ``(step, value)`` every
+      ``progress_every`` steps.
+
+    A non-finite objective or gradient stops the run (``stop_code`` 2) and keeps the best
+    finite iterate; it is never reported as converged.
+    """
+    require_x64("numerics.optimize")
+    _check_options(max_steps, rtol, optimizer, loop)
+    if progress and loop == "scan":
+        raise ValueError("optimize: progress needs loop='python' (a scan loop is one "
+                         "compiled call)")
+    if isinstance(progress_every, bool) or not isinstance(progress_every, int) \
+            or progress_every < 1:
+        raise ValueError(f"optimize: progress_every = {progress_every!r}: must be an "
+                         "integer >= 1")
+    project = (lambda x: x) if projection is None else projection
+    vg = value_and_grad if value_and_grad is not None else \
+        jax.value_and_grad(fn, has_aux=has_aux)
+    rt = None if rtol is None else float(rtol)
+
+    def split(out):
+        (val, aux), g = (out if has_aux else ((out[0], None), out[1]))
+        return val, aux, g
+
+    x0 = project(x0)
+    if loop == "scan":
+        return _scan(vg, split, x0, args, optimizer, max_steps, project, rt, keep_best)
+    return _python(vg, split, x0, args, optimizer, max_steps, project, rt, keep_best,
+                   progress, progress_every)
+
+
+def _update(optimizer, project, x, g, state):
+    upd, state = optimizer.update(g, state, x)
+    return project(optax.apply_updates(x, upd)), state
+
+
+def _scan(vg, split, x0, args, optimizer, max_steps, project, rtol, keep_best):
+    val0, aux0, _ = split(jax.eval_shape(vg, x0, args))
+    aux_zero = jax.tree_util.tree_map(lambda s: jnp.full(s.shape, jnp.nan, s.dtype), aux0)
+
+    def body(carry, k):
+        x, state, best, prev, stopped, code, n_it = carry
+        val, aux, g = split(vg(x, args))
+        finite = jnp.isfinite(val) & _finite_tree(g)
+        active = ~stopped
+        better = active & finite & (val < best[1])
+        best = jax.tree_util.tree_map(lambda new, old: jnp.where(better, new, old),
+                                      (x, val, aux, k), best)
+        small = (rtol is not None) & (k > 0) & (jnp.abs(val - prev) <= (rtol or 0.0)
+                                                * jnp.abs(val))
+        new_code = jnp.where(~finite, 2, jnp.where(small, 0, code))
+        stop_now = active & (~finite | small)
+        x_new, state_new = _update(optimizer, project, x, g, state)
+        keep = stopped | stop_now
+        x_next = jax.tree_util.tree_map(lambda a, b: jnp.where(keep, a, b), x, x_new)
+        state_next = jax.tree_util.tree_map(lambda a, b: jnp.where(keep, a, b), state,
+                                            state_new)
+        n_it = n_it + active.astype(n_it.dtype)
+        code = jnp.where(active, new_code, code)
+        hist = (val, aux)
+        return (x_next, state_next, best, jnp.where(active, val, prev), keep, code, n_it), hist
+
+    best0 = (x0, jnp.asarray(jnp.inf, val0.dtype), aux_zero, jnp.asarray(0))
+    init = (x0, optimizer.init(x0), best0, jnp.asarray(jnp.nan, val0.dtype),
+            jnp.asarray(False), jnp.asarray(1), jnp.asarray(0))
+    (x, _, best, _, _, code, n_it), (hv, ha) = jax.lax.scan(
+        body, init, jnp.arange(max_steps))
+    if keep_best:
+        px, pv, pa, pk = best
+    else:
+        pv, pa, _ = split(vg(x, args))
+        px, pk = x, n_it - 1
+    converged = (code == 0) | ((rtol is None) & (code == 1))
+    return OptimizeResult(px, pv, pa, {"value": hv, "aux": ha}, n_it, pk, converged, code)
+
+
+def _python(vg, split, x0, args, optimizer, max_steps, project, rtol, keep_best, progress,
+            progress_every):
+    step_vg = eqx.filter_jit(vg)
+    step_update = eqx.filter_jit(lambda x, g, state: _update(optimizer, project, x, g, state))
+    x, state = x0, optimizer.init(x0)
+    best = (x0, np.inf, None, 0)
+    values, auxes = [], []
+    code, prev = 1, None
+    bar = None
+    if progress is True:
+        from tqdm.auto import tqdm
+
+        bar = tqdm(total=max_steps, desc="optimize", leave=False)
+    k = 0
+    try:
+        for k in range(max_steps):
+            val, aux, g = split(step_vg(x, args))
+            v = float(val)
+            finite = math.isfinite(v) and bool(_finite_tree(g))
+            values.append(v)
+            auxes.append(aux)
+            if bar is not None:
+                bar.update(1)
+                bar.set_postfix(value=f"{v:.4e}")
+            elif callable(progress) and (k % progress_every == 0 or k == max_steps - 1):
+                progress(k, v)
+            if not finite:
+                code = 2
+                break
+            if v < best[1]:
+                best = (x, v, aux, k)
+            if rtol is not None and prev is not None and abs(v - prev) <= rtol * abs(v):
+                code = 0
+                break
+            prev = v
+            x, state = step_update(x, g, state)
+    finally:
+        if bar is not None:
+            bar.close()
+    n_it = len(values)
+    if keep_best and best[1] < np.inf:
+        px, pv, pa, pk = best
+    else:
+        pv, pa, _ = split(step_vg(x, args))
+        px, pk = x, n_it - 1
+    aux_hist = (jax.tree_util.tree_map(lambda *a: jnp.stack(a), *auxes)
+                if auxes and auxes[0] is not None else None)
+    converged = code == 0 or (rtol is None and code == 1)
+    return OptimizeResult(px, jnp.asarray(pv), pa,
+                          {"value": jnp.asarray(values), "aux": aux_hist},
+                          jnp.asarray(n_it), jnp.asarray(pk), jnp.asarray(converged),
+                          jnp.asarray(code))
