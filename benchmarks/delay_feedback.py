@@ -42,7 +42,7 @@ import numpy as np  # noqa: E402
 import scipy.optimize  # noqa: E402
 
 from jaxshape.crane import CraneParams, frequency_coefficients  # noqa: E402
-from jaxshape.crane.feedback import _guesses, stability_chart  # noqa: E402
+from jaxshape.crane import stability_chart  # noqa: E402
 from jaxshape.numerics import solve_delay  # noqa: E402
 
 NU = 0.0033
@@ -152,6 +152,22 @@ def _jitcdde_run(dde, c, K, ts, tol):
     dde.set_parameters(K)
     dde.step_on_discontinuities()
     return np.array([dde.integrate(tt) for tt in ts])
+
+
+def _start_guesses(K, gamma, nu, n_chain):
+    """Starting guesses for the scipy baseline's root loop (numpy): the pendulum roots
+    near +-i shifted to first order in K, and the neutral chain's asymptotes
+    z_m = [ln|K| + i (2 pi m - arg(-1/K))] / (2 pi gamma), as the library starts from."""
+    two_pi = 2.0 * math.pi
+    pend = np.array([1.0j, 0.7j, 1.3j, 0.4j, 2.0j, 0.3, -0.3]) - nu
+    pend[0] += -0.5j * K * np.exp(-two_pi * 1.0j * gamma)
+    absk = max(abs(K), 1e-300)
+    theta = math.pi if K > 0 else 0.0
+    m = np.arange(1, n_chain + 1)
+    gg = max(gamma, 1e-12)
+    chain = (math.log(absk) + 1.0j * (two_pi * m - theta)) / (two_pi * gg)
+    chain0 = math.log(absk) / (two_pi * gg) + 0.0j
+    return np.concatenate([pend, chain, [chain0]])
 
 
 def _scipy_point(K, g, nu, guesses):
@@ -273,8 +289,8 @@ def main(quick: bool = False) -> dict:
     m = 100 if quick else 400
     idx = rng.integers(0, n * n, size=m)
     sigma_np = np.asarray(ch.sigma)
-    guess = [np.asarray(_guesses(jnp.asarray(K[int(k) % n]), jnp.asarray(g[int(k) // n]), NU,
-                                 12)) for k in idx]  # the starting guesses, not timed
+    guess = [_start_guesses(K[int(k) % n], g[int(k) // n], NU, 12)
+             for k in idx]  # the starting guesses, not timed
     scipy_chart = math.inf
     for r in range(2):
         t0 = time.perf_counter()

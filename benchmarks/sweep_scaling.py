@@ -90,7 +90,7 @@ _ROBUST = {}
 
 def _robust(n):
     from jaxshape.crane import CraneParams, DoubleStep, HoistPlan, TrolleyLimits
-    from jaxshape.crane.design import _shift_hoist, residual_rms
+    from jaxshape.crane.design import residual_rms
     from jaxshape.numerics import sweep
 
     if not _ROBUST:
@@ -103,7 +103,10 @@ def _robust(n):
             dl, kbar = sample
             params, trolley, hoist = args
             q = eqx.tree_at(lambda c: c.radius_of_gyration, params, kbar)
-            return residual_rms(q, trolley, _shift_hoist(hoist, dl), stop, 10.0)
+            prof = hoist.profile  # the hoist plan with its cable lengths shifted by dl
+            shifted = eqx.tree_at(lambda r: r.initial_position, prof,
+                                  prof.initial_position + dl)
+            return residual_rms(q, trolley, shifted, stop, 10.0)
 
         _ROBUST.update(fn=one, args=(jax.tree_util.tree_map(jnp.asarray, p), cmd.trolley,
                                      plan))
