@@ -37,6 +37,7 @@ def _fmt(x) -> str:
 
 
 def write_report(out_dir: Path, rows: list[Row], status: list[dict], meta: dict) -> None:
+    """Write ``report.json`` and ``report.md`` into ``out_dir``."""
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     (out_dir / "report.json").write_text(

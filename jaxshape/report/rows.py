@@ -9,6 +9,8 @@ import math
 from typing import Any
 
 HELD_OUT = "held out"
+"""The ``reference`` of a row whose dissertation value is held out (kept from the
+implementation, see the seed README): its verdict is "computed (held out)"."""
 
 
 @dataclasses.dataclass(frozen=True)
