@@ -13,3 +13,4 @@ from . import numerics as numerics
 from . import report as report
 from . import mirror as mirror
 from . import crane as crane
+from ._cache import enable_compilation_cache as enable_compilation_cache

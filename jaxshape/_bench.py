@@ -5,8 +5,14 @@ benchmark, jaxshape_s, baseline_s, speedup, compile_s, target (its baseline runs
 same process). A benchmark is "met" when ``speedup >= target``; for the benchmarks whose
 target is a cost ratio (gradient over forward, lower is better) the module sets
 ``"lower_is_better": True``.
+
+``jaxshape bench --json`` prints the table's rows (`table_rows`) as one JSON list on
+standard output, everything else on standard error, so that ``jaxshape bench --json |
+python -m json.tool`` works; ``--out`` (default results/bench.json) always gets the full
+results.
 """
 
+import contextlib
 import importlib.util
 import json
 import sys
@@ -55,12 +61,66 @@ def _rows(r: dict) -> list[dict]:
             for i, c in enumerate(cases)]
 
 
-def main(only=None, out="results/bench.json", quick: bool = False) -> int:
-    paths = sorted(p for p in _bench_dir().glob("*.py") if not p.name.startswith("_"))
-    if only:
-        paths = [p for p in paths if p.stem in only]
-        if not paths:
-            raise SystemExit(f"jaxshape bench: no benchmark named {only}")
+def _select(paths: list[Path], only) -> list[Path]:
+    if not only:
+        return paths
+    names = [p.stem for p in paths]
+    unknown = [o for o in only if o not in names]
+    if unknown:
+        import difflib
+
+        parts = []
+        for o in unknown:
+            near = difflib.get_close_matches(o, names, n=3, cutoff=0.6)
+            parts.append(f"{o!r} (did you mean {', '.join(near)}?)" if near else repr(o))
+        raise ValueError(f"--only: no benchmark named {'; '.join(parts)}; "
+                         f"benchmarks: {', '.join(names)}")
+    return [p for p in paths if p.stem in only]
+
+
+def table_rows(results: list[dict]) -> list[dict]:
+    """The rows of the printed table (one per case), as printed: benchmark (with
+    ``/case``), jaxshape_s, baseline_s, speedup, compile_s, target, lower_is_better and
+    status ("met", "not met", "—" or "failed"), plus any other keys of the case."""
+    rows = []
+    for r in results:
+        if "error" in r:
+            rows.append({"benchmark": r["benchmark"], "status": "failed", "error": r["error"]})
+            continue
+        for row in _rows(r):
+            row = {k: v for k, v in row.items() if k not in ("cases", "case")}
+            row.setdefault("lower_is_better", False)
+            row["status"] = _met(row)
+            rows.append(row)
+    return rows
+
+
+def main(only=None, out="results/bench.json", quick: bool = False,
+         json_out: bool = False) -> int:
+    """Run the benchmarks (all, or those named in ``only``), print the table, write the
+    full results to ``out``; with ``json_out`` the table's rows go to standard output
+    as one JSON list and everything else (progress, the text table) to standard error."""
+    paths = _select(sorted(p for p in _bench_dir().glob("*.py") if not p.name.startswith("_")),
+                    only)
+    stdout = sys.stdout
+    with contextlib.redirect_stdout(sys.stderr) if json_out else contextlib.nullcontext():
+        results = _run_all(paths, quick)
+        print(_table(results))
+        for r in results:
+            r["status"] = "failed" if "error" in r else _met(r)
+            for c in r.get("cases") or []:
+                c["status"] = _met(c)
+        out = Path(out)
+        out.parent.mkdir(parents=True, exist_ok=True)
+        out.write_text(json.dumps(results, indent=1, default=_jsonable) + "\n")
+        print(f"\nwrote {out}")
+    if json_out:
+        stdout.write(json.dumps(table_rows(results), indent=1, default=_jsonable) + "\n")
+        stdout.flush()
+    return 1 if any("error" in r for r in results) else 0
+
+
+def _run_all(paths, quick) -> list[dict]:
     results = []
     for i, p in enumerate(paths, 1):
         print(f"[{i}/{len(paths)}] benchmarks/{p.name}", flush=True)
@@ -77,27 +137,23 @@ def main(only=None, out="results/bench.json", quick: bool = False) -> int:
             r = {"benchmark": p.stem, "error": f"{type(exc).__name__}: {exc}"}
         r["wall_s"] = time.perf_counter() - t0
         results.append(r)
+    return results
+
+
+def _table(results) -> str:
     head = f"{'benchmark':28s} {'jaxshape s':>11s} {'baseline s':>11s} {'ratio':>9s} " \
            f"{'compile s':>10s} {'target':>8s}  status"
-    print("\n" + head + "\n" + "-" * len(head))
+    lines = ["", head, "-" * len(head)]
     for r in results:
         if "error" in r:
-            print(f"{r['benchmark']:28s} FAILED: {r['error']}")
+            lines.append(f"{r['benchmark']:28s} FAILED: {r['error']}")
             continue
         for row in _rows(r):
-            print(f"{row['benchmark']:28s} {_fmt(row.get('jaxshape_s')):>11s} "
-                  f"{_fmt(row.get('baseline_s')):>11s} {_fmt(row.get('speedup')):>9s} "
-                  f"{_fmt(row.get('compile_s')):>10s} {_fmt(row.get('target')):>8s}  "
-                  f"{_met(row)}")
-    for r in results:
-        r["status"] = "failed" if "error" in r else _met(r)
-        for c in r.get("cases") or []:
-            c["status"] = _met(c)
-    out = Path(out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(json.dumps(results, indent=1, default=_jsonable) + "\n")
-    print(f"\nwrote {out}")
-    return 1 if any("error" in r for r in results) else 0
+            lines.append(f"{row['benchmark']:28s} {_fmt(row.get('jaxshape_s')):>11s} "
+                         f"{_fmt(row.get('baseline_s')):>11s} {_fmt(row.get('speedup')):>9s} "
+                         f"{_fmt(row.get('compile_s')):>10s} {_fmt(row.get('target')):>8s}  "
+                         f"{_met(row)}")
+    return "\n".join(lines)
 
 
 def _jsonable(o):

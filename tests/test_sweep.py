@@ -2,7 +2,7 @@
 
 The sharded path runs on CPU with 4 virtual devices in a subprocess
 (XLA_FLAGS=--xla_force_host_platform_device_count=4), since the device count is fixed
-when JAX starts.
+when JAX starts. Several processes (multi-host): tests/test_multihost.py.
 """
 
 import os
@@ -41,7 +41,9 @@ def test_single_argument_form_and_errors():
 _SCRIPT = textwrap.dedent("""
     import os, json
     import jax
+    import jaxshape
     jax.config.update("jax_enable_x64", True)
+    jaxshape.enable_compilation_cache()  # $JAXSHAPE_CACHE: the suite's cache (conftest)
     import numpy as np
     import jax.numpy as jnp
     from jaxshape.numerics import sweep, batch_mesh
@@ -101,9 +103,8 @@ _SCRIPT = textwrap.dedent("""
 """)
 
 
-def test_sharded_sweeps_match_single_device():
-    env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=4",
-               JAX_PLATFORMS="cpu")
+def test_sharded_sweeps_match_single_device(jax_cache_env):
+    env = dict(jax_cache_env, XLA_FLAGS="--xla_force_host_platform_device_count=4")
     r = subprocess.run([sys.executable, "-c", _SCRIPT], env=env, capture_output=True,
                        text=True, timeout=600)
     assert r.returncode == 0, r.stderr[-3000:]

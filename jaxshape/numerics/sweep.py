@@ -89,7 +89,7 @@ def _place(batch, mesh: Mesh, axis: str):
 
 
 def _gather(out):
-    if jax.process_count() > 1:  # pragma: no cover - needs several hosts
+    if jax.process_count() > 1:  # covered by tests/test_multihost.py (two processes)
         from jax.experimental import multihost_utils
 
         return multihost_utils.process_allgather(out, tiled=True)
@@ -166,12 +166,23 @@ def _sharded_traced(fn, batch, args, has_args, mesh, axis, chunk):
     step = ndev * chunk if chunk else None
     padded, n = _pad(batch, ndev if step is None else step)
     if step is None:
-        return _unpad(constrain(g(constrain(padded), args)), n)
+        return _replicate_multihost(_unpad(constrain(g(constrain(padded), args)), n), mesh)
     k = _leading(padded) // step
     stacked = jax.tree_util.tree_map(lambda x: x.reshape((k, step) + x.shape[1:]), padded)
     out = jax.lax.map(lambda b: constrain(g(constrain(b), args)), stacked)
     out = jax.tree_util.tree_map(lambda x: x.reshape((k * step,) + x.shape[2:]), out)
-    return _unpad(out, n)
+    return _replicate_multihost(_unpad(out, n), mesh)
+
+
+def _replicate_multihost(out, mesh: Mesh):
+    # With several processes a batch-sharded output of the surrounding jit would span
+    # other hosts' devices, so no process could read it (np.asarray raises). As in the
+    # eager path, every process gets the whole result: an all-gather inside the
+    # computation (CPU: gloo collectives). One process: no constraint, nothing changes.
+    if jax.process_count() == 1:
+        return out
+    rep = NamedSharding(mesh, P())
+    return jax.tree_util.tree_map(lambda x: jax.lax.with_sharding_constraint(x, rep), out)
 
 
 def _chunks(f, batch, step, progress):

@@ -113,21 +113,32 @@ def load_experiments(dirs: list[Path] | None = None) -> dict[str, Experiment]:
     return registered()
 
 
+def _matches(e: Experiment, o: str) -> bool:
+    short_mod = e.module.rsplit(".", 1)[-1]
+    # exact name, module name, or a name followed by a dash-suffix (table-6.2 also
+    # selects table-6.2-rom) -- but fig-9.1 does not select fig-9.10
+    return e.name == o or e.name.startswith(o + "-") or short_mod == o
+
+
 def _selected(exps: dict[str, Experiment], only: list[str] | None) -> list[Experiment]:
+    """The experiments named by ``only`` (all when empty). A name that selects nothing
+    is an error (ValueError) listing the nearest registered names: a misspelt name must
+    not silently drop its experiment from the report."""
     if not only:
         return list(exps.values())
-    out = []
-    for e in exps.values():
-        short_mod = e.module.rsplit(".", 1)[-1]
-        # exact name, module name, or a name followed by a dash-suffix (table-6.2 also
-        # selects table-6.2-rom) -- but fig-9.1 does not select fig-9.10
-        if any(e.name == o or e.name.startswith(o + "-") or short_mod == o for o in only):
-            out.append(e)
-    if not out:
-        raise SystemExit(
-            f"no experiment matches {only}; registered: {', '.join(sorted(exps))}"
-        )
-    return out
+    unknown = [o for o in only if not any(_matches(e, o) for e in exps.values())]
+    if unknown:
+        import difflib
+
+        choices = sorted(set(exps) | {e.module.rsplit(".", 1)[-1] for e in exps.values()})
+        parts = []
+        for o in unknown:
+            near = difflib.get_close_matches(o, choices, n=5, cutoff=0.6)
+            parts.append(f"{o!r} (did you mean {', '.join(near)}?)" if near else repr(o))
+        raise ValueError(
+            f"--only: no experiment named {'; '.join(parts)}; "
+            "`jaxshape reproduce --list` lists the registered experiments")
+    return [e for e in exps.values() if any(_matches(e, o) for o in only)]
 
 
 def run_experiments(
