@@ -130,10 +130,25 @@ def test_vmap_over_args():
 
 
 def test_bad_input():
-    with pytest.raises(ValueError, match="delay must be > 0"):
+    with pytest.raises(ValueError, match="delay must be finite and > 0"):
         solve_delay(_retarded, 0.0, 1.0, jnp.array([1.0]), 0.0)
-    with pytest.raises(ValueError, match="delay must be > 0"):
+    with pytest.raises(ValueError, match="delay must be finite and > 0"):
         solve_delay(_retarded, 0.0, 1.0, jnp.array([1.0]), -0.5)
+    for bad in (np.nan, np.inf):
+        with pytest.raises(ValueError, match="delay must be finite and > 0"):
+            solve_delay(_retarded, 0.0, 1.0, jnp.array([1.0]), bad)
+    with pytest.raises(ValueError, match="t1 must be finite and > t0"):
+        solve_delay(_retarded, 0.0, np.inf, jnp.array([1.0]), 1.0)
+    with pytest.raises(ValueError, match="t0 must be finite"):
+        solve_delay(_retarded, np.nan, 1.0, jnp.array([1.0]), 1.0)
+    with pytest.raises(ValueError, match="max_steps must be a positive integer"):
+        solve_delay(_retarded, 0.0, 1.0, jnp.array([1.0]), 1.0, max_steps=0)
+    with pytest.raises(ValueError, match="match_tol"):
+        solve_delay(_retarded, 0.0, 1.0, jnp.array([1.0]), 1.0, match_tol=np.nan)
+    with pytest.raises(ValueError, match="unroll"):
+        solve_delay(_retarded, 0.0, 1.0, jnp.array([1.0]), 1.0, unroll=0)
+    with pytest.raises(TypeError, match="vector_field must be callable"):
+        solve_delay(None, 0.0, 1.0, jnp.array([1.0]), 1.0)
     with pytest.raises(ValueError, match="does not match the initial state"):
         solve_delay(_retarded, 0.0, 1.0, jnp.array([1.0]), 1.0, y0=jnp.array([2.0]))
     with pytest.raises(ValueError, match="steps_per_delay"):
@@ -158,3 +173,23 @@ def test_agrees_with_jitcdde_on_crane_feedback():
     dde, _ = bench._jitcdde_setup(c)
     yj = bench._jitcdde_run(dde, c, 0.4, ts[1:], 1e-9)[:, 0]
     assert np.max(np.abs(yj - np.asarray(sol.ys[::32, 0])[1:])) < 1e-6
+
+
+def test_step_budget_refused_up_front():
+    """A tiny delay over a long window is refused before anything is allocated, with the
+    size and the budget in the message (20 s at delay 1e-6 s: 2e7 x 32 steps; 1e-12 s
+    would exhaust memory)."""
+    import time
+
+    for tau in (1e-6, 1e-12):
+        t = time.perf_counter()
+        with pytest.raises(ValueError, match=r"over the budget max_steps = 1048576"):
+            solve_delay(_retarded, 0.0, 20.0, jnp.array([1.0]), tau)
+        assert time.perf_counter() - t < 1.0
+    with pytest.raises(ValueError, match=r"100 x 32 = 3200 steps, over the budget"):
+        solve_delay(_retarded, 0.0, None, jnp.array([1.0]), 1.0, n_intervals=100,
+                    max_steps=1000)
+    # at the budget it runs
+    sol = solve_delay(_retarded, 0.0, 2.0, jnp.array([1.0]), 1.0, steps_per_delay=8,
+                      max_steps=16)
+    assert sol.ys.shape == (17, 1)

@@ -53,7 +53,16 @@ from jaxtyping import Array, Float
 from ._x64 import concrete_values, require_x64
 from .roots import RESULTS
 
-__all__ = ["DDESolution", "solve_delay", "hermite"]
+__all__ = ["DDESolution", "solve_delay", "hermite", "MAX_DELAY_STEPS"]
+
+
+# Default step budget of `solve_delay` (about 10 s of a cheap vector field on the 2-core
+# machine, ~200 MB of stored grid for an 8-state system).
+MAX_DELAY_STEPS = 2**20
+
+
+def _is_int(v):
+    return isinstance(v, (int, np.integer)) and not isinstance(v, (bool, np.bool_))
 
 
 def hermite(y0, y1, f0, f1, h, s):
@@ -229,6 +238,7 @@ def solve_delay(
     unroll: int = 1,
     stage_loop: bool = False,
     match_tol: float = 1e-9,
+    max_steps: int = MAX_DELAY_STEPS,
     throw: bool = True,
 ) -> DDESolution:
     """Integrate a (neutral) delay equation with one constant delay from t0 on.
@@ -250,26 +260,63 @@ def solve_delay(
     instead of writing the stages out; compiles faster for an expensive vector field, runs
     slower for a cheap one under vmap (the written-out stages are the default).
 
-    Raises ValueError for delay <= 0, bad step counts, or a history that does not match y0.
+    ``max_steps``: budget of steps (n_intervals x steps_per_delay, default
+    `MAX_DELAY_STEPS` = 1,048,576; the solution stores every step): a larger grid is refused
+    up front with its size in the message (a 20 s window at delay 1e-6 s would take minutes
+    and 1e-12 s exhaust memory).
+
+    Raises ValueError for a delay that is not finite and > 0, bad step counts, a grid over
+    ``max_steps``, or a history that does not match y0. Traced delays are not checked
+    (pass ``n_intervals``); a non-finite solution is ``RESULTS.nonfinite``.
     """
     require_x64("numerics.solve_delay")
-    if not isinstance(steps_per_delay, (int, np.integer)) or steps_per_delay < 2:
-        raise ValueError(f"steps_per_delay must be an integer >= 2, got {steps_per_delay!r}")
+    if not callable(vector_field):
+        raise TypeError(f"solve_delay: vector_field must be callable, got "
+                        f"{type(vector_field).__name__}")
+    if not _is_int(steps_per_delay) or steps_per_delay < 2:
+        raise ValueError(f"solve_delay: steps_per_delay must be an integer >= 2, got "
+                         f"{steps_per_delay!r}")
+    if not _is_int(max_steps) or max_steps < 1:
+        raise ValueError(f"solve_delay: max_steps must be a positive integer, got "
+                         f"{max_steps!r}")
+    c = concrete_values(match_tol)
+    if c is None or not (np.ndim(c) == 0 and np.isfinite(c) and c >= 0):
+        raise ValueError(f"solve_delay: match_tol must be a finite number >= 0, got "
+                         f"{match_tol!r}")
     delay = jnp.asarray(delay, dtype=float)
     t0 = jnp.asarray(t0, dtype=float)
     d = concrete_values(delay)
-    if d is not None and not np.all(d > 0):
-        raise ValueError(f"delay must be > 0 (a constant delay tau in seconds), got {d}")
+    if d is not None and not np.all(np.isfinite(d) & (d > 0)):
+        raise ValueError(f"solve_delay: delay must be finite and > 0 (a constant delay tau "
+                         f"in seconds), got {d}")
+    c0 = concrete_values(t0)
+    if c0 is not None and not np.all(np.isfinite(c0)):
+        raise ValueError(f"solve_delay: t0 must be finite, got {c0}")
     if n_intervals is None:
-        if t1 is None or d is None or concrete_values(t0) is None:
-            raise ValueError("n_intervals is required when t1 is None or the delay / t0 is "
-                             "traced (the number of steps must be static)")
+        if t1 is None or d is None or c0 is None:
+            raise ValueError("solve_delay: n_intervals is required when t1 is None or the "
+                             "delay / t0 is traced (the number of steps must be static)")
         span = float(t1) - float(t0)
-        if not span > 0:
-            raise ValueError(f"t1 must be > t0, got t0={float(t0)}, t1={t1}")
-        n_intervals = int(np.ceil(span / float(d) - 1e-12))
-    if not isinstance(n_intervals, (int, np.integer)) or n_intervals < 1:
-        raise ValueError(f"n_intervals must be a positive integer, got {n_intervals!r}")
+        if not (np.isfinite(span) and span > 0):
+            raise ValueError(f"solve_delay: t1 must be finite and > t0, got t0={float(t0)}, "
+                             f"t1={t1}")
+        ratio = span / float(np.min(d))
+        if ratio * steps_per_delay > max_steps:
+            raise ValueError(
+                f"solve_delay: the grid needs ceil((t1 - t0) / delay) x steps_per_delay = "
+                f"{int(np.ceil(ratio))} x {steps_per_delay} steps (t1 - t0 = {span:.6g} s, "
+                f"delay = {float(np.min(d)):.6g} s), over the budget max_steps = {max_steps} "
+                "(pass a larger max_steps, a longer delay or fewer steps_per_delay)")
+        n_intervals = int(np.ceil(ratio - 1e-12))
+    if not _is_int(n_intervals) or n_intervals < 1:
+        raise ValueError(f"solve_delay: n_intervals must be a positive integer, got "
+                         f"{n_intervals!r}")
+    if n_intervals * steps_per_delay > max_steps:
+        raise ValueError(
+            f"solve_delay: the grid needs n_intervals x steps_per_delay = {n_intervals} x "
+            f"{steps_per_delay} = {n_intervals * steps_per_delay} steps, over the budget "
+            f"max_steps = {max_steps} (pass a larger max_steps, a longer delay or fewer "
+            "steps_per_delay)")
 
     if callable(history):
         hist = history
@@ -295,8 +342,9 @@ def solve_delay(
                     "the history does not match the initial state: history(t0) = "
                     f"{b.tolist()}, y0 = {a.tolist()} (the solution must be continuous at "
                     "switch-on; pass y0=None to start from history(t0))")
-    if not isinstance(unroll, (int, np.integer)) or unroll < 1:
-        raise ValueError(f"unroll must be a positive integer, got {unroll!r}")
+    if not _is_int(unroll) or not 1 <= unroll <= 10_000:
+        raise ValueError(f"solve_delay: unroll must be an integer in [1, 10000], got "
+                         f"{unroll!r}")
     sol = _solve_core(vector_field, t0, delay, hist, history_derivative, args, y0,
                       int(steps_per_delay), int(n_intervals), int(unroll), bool(stage_loop))
     if throw:
