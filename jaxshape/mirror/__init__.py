@@ -58,3 +58,21 @@ from .design import (
     frequency_curve as frequency_curve,
     min_frequency_ratio as min_frequency_ratio,
 )
+from ._actuator import (
+    AbstractElectrostaticActuator as AbstractElectrostaticActuator,
+    ActuatorEquilibrium as ActuatorEquilibrium,
+    ActuatorPullIn as ActuatorPullIn,
+    ActuatorFrequencies as ActuatorFrequencies,
+    VoltageCommand as VoltageCommand,
+    ActuatorSolution as ActuatorSolution,
+    DynamicPullIn as DynamicPullIn,
+    ActuatorCommand as ActuatorCommand,
+    actuator_equilibrium as actuator_equilibrium,
+    actuator_pull_in as actuator_pull_in,
+    actuator_frequencies as actuator_frequencies,
+    simulate_actuator as simulate_actuator,
+    dynamic_pull_in as dynamic_pull_in,
+    two_step_command as two_step_command,
+    optimize_actuator_command as optimize_actuator_command,
+    actuator_residual_energy as actuator_residual_energy,
+)

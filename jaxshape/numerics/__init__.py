@@ -35,3 +35,11 @@ from .periodic import (
     PeriodicOrbit as PeriodicOrbit,
     ShootingResidual as ShootingResidual,
 )
+from ._response import (
+    AbstractForcedOscillator as AbstractForcedOscillator,
+    ForcedOscillator as ForcedOscillator,
+    HarmonicBalance as HarmonicBalance,
+    Shooting as Shooting,
+    ResponseCurve as ResponseCurve,
+    frequency_response as frequency_response,
+)
