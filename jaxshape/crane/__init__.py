@@ -53,3 +53,16 @@ from .shapers import (
     insensitivity_band as insensitivity_band,
     rigid_body_command as rigid_body_command,
 )
+from .design import (
+    MultiPulseDesign as MultiPulseDesign,
+    UncertaintySamples as UncertaintySamples,
+    uncertainty_samples as uncertainty_samples,
+    residual_after_stop as residual_after_stop,
+    optimize_robust as optimize_robust,
+    robust_objective as robust_objective,
+    robust_initial_design as robust_initial_design,
+    smooth_max as smooth_max,
+    CraneDesign as CraneDesign,
+    save_design as save_design,
+    load_design as load_design,
+)

@@ -12,11 +12,25 @@
   samples, vmapped), through `simulate` (diffrax, piecewise, so derivatives with respect
   to a switching time are exact): Levenberg-Marquardt (optimistix; J is a sum of squares,
   forward-mode Jacobian) for the intervals, or Adam (optax, reverse mode, cosine-decayed
-  rate) with the step levels projected onto [LEVEL_MIN, 1] a_max.
-- `cli_main(argv)`: ``jaxshape design crane --distance 50 --hoist 35:20 [--robust L=+-1]``.
+  rate) with the step levels projected onto [LEVEL_MIN, 1] a_max. With samples this is
+  an *expected* (sample-mean) residual, not a worst case: on the 40 m transfer hoisting
+  30 -> 22 m it leaves 81 / 199 / 59 mm at -10 % / nominal / +10 % (issue 20), because
+  the mean of squares trades the nominal for the edges and the two-step shape has one
+  residual zero per stage (no freedom to flatten the residual over a band).
+- Robust designs that meet a criterion (issue 20): `uncertainty_samples` (cable-length
+  error, kbar, payload mass), `residual_after_stop` (the criterion's metric: max |sway|
+  over [t_stop + settle, t_stop + settle + W]), `MultiPulseDesign` (full-drive pulses,
+  K per stage), `smooth_max`, `robust_objective` and `optimize_robust`: the fastest
+  command whose worst case over the samples meets the criterion (Adam on the move time
+  with the log-sum-exp worst case as a penalised constraint, through vmapped four-bar
+  simulations, started from `robust_initial_design`, a linear-model design).
+- `CraneDesign`, `save_design`, `load_design`: a designed transfer as JSON.
+- `cli_main(argv)`: ``jaxshape design crane --distance 40 --hoist 30:22 [--robust L=+-10%]
+  [--save FILE | --load FILE]``.
 """
 
 import argparse
+import dataclasses
 import json
 import math
 import time
@@ -34,11 +48,15 @@ from ..numerics import require_x64, sweep
 from .models import FourBar
 from .params import CraneParams
 from .profiles import PiecewiseConstantAcceleration
-from .shapers import DoubleStep, HoistPlan, ShapedCommand, TrolleyLimits, linear_frequency
+from .shapers import (DoubleStep, HoistPlan, ShapedCommand, TrolleyLimits, linear_frequency,
+                      rigid_body_command)
 from .simulate import simulate
 
 __all__ = ["TwoStepDesign", "sway_metrics", "residual_rms", "optimize_shaper",
-           "robust_samples", "cli_main"]
+           "robust_samples", "cli_main", "MultiPulseDesign", "UncertaintySamples",
+           "uncertainty_samples", "residual_after_stop", "default_window", "optimize_robust",
+           "robust_objective", "robust_initial_design", "smooth_max", "CraneDesign",
+           "save_design", "load_design"]
 
 
 # ------------------------------------------------------------------ parametrisation
@@ -192,6 +210,9 @@ def optimize_shaper(params: CraneParams, distance, hoist: HoistPlan, limits: Tro
     residual_rms (per sample, [m]), total_time [s], history, method, num_steps.
     """
     require_x64("crane.design.optimize_shaper")
+    fn = "optimize_shaper"
+    if not isinstance(levels, (bool, np.bool_)):
+        raise ValueError(f"{fn}: levels = {levels!r} must be True or False")
     method = ("adam" if levels else "levenberg-marquardt") if method is None else method
     if method not in ("adam", "levenberg-marquardt"):
         raise ValueError(f"optimize_shaper: method = {method!r}: 'adam' or "
@@ -199,8 +220,19 @@ def optimize_shaper(params: CraneParams, distance, hoist: HoistPlan, limits: Tro
     if levels and method != "adam":
         raise ValueError("optimize_shaper: levels=True needs method='adam' (the level bounds "
                          "are enforced by projection after each Adam step)")
-    if not (isinstance(steps, int) and steps >= 1):
-        raise ValueError(f"optimize_shaper: steps = {steps!r} must be an integer >= 1")
+    # every option checked up front (issue 17): a NaN rate or weight used to run one step
+    # and return the initial design as if converged
+    steps = _check_int(fn, "steps", steps, 1)
+    n = _check_int(fn, "n", n, 2)
+    learning_rate = _check_pos(fn, "learning_rate", learning_rate)
+    time_weight = _check_pos(fn, "time_weight", time_weight)
+    rtol = _check_pos(fn, "rtol", rtol, upper=1e-2)
+    _check_pos(fn, "distance", distance)
+    _check_pos(fn, "start", start, zero_ok=True)
+    if window is not None:
+        window = _check_pos(fn, "window", window)
+    if samples is not None:
+        _check_robust_samples(fn, params, hoist, samples)
     if init is None:
         init = TwoStepDesign.from_command(DoubleStep().command(params, distance, hoist, limits,
                                                                start=start))
@@ -268,6 +300,32 @@ def optimize_shaper(params: CraneParams, distance, hoist: HoistPlan, limits: Tro
                 method=method, num_steps=steps)
 
 
+def _check_robust_samples(fn, params, hoist, samples):
+    """samples = (stacked CraneParams, cable offsets [m]) as `robust_samples` builds them."""
+    try:
+        ps, dls = samples
+    except (TypeError, ValueError):
+        raise ValueError(f"{fn}: samples must be (stacked params, cable offsets) from "
+                         "robust_samples, or None") from None
+    if not isinstance(ps, CraneParams):
+        raise ValueError(f"{fn}: samples[0] must be stacked CraneParams (robust_samples), "
+                         f"got {type(ps).__name__}")
+    d = np.asarray(dls, float)
+    if d.ndim != 1 or d.size == 0 or not np.all(np.isfinite(d)):
+        raise ValueError(f"{fn}: samples[1] (cable offsets) = {dls!r} must be a non-empty "
+                         "1-D array of finite lengths [m]")
+    for leaf in jax.tree_util.tree_leaves(ps):
+        if np.shape(leaf)[:1] != d.shape:
+            raise ValueError(f"{fn}: samples: {d.size} cable offsets but stacked params of "
+                             f"leading size {np.shape(leaf)[:1]}; build both with "
+                             "robust_samples")
+    L0 = float(hoist.profile.initial_position)
+    lo = float(params.min_cable_length)
+    if np.any(L0 + d <= lo):
+        raise ValueError(f"{fn}: samples: cable offsets {d.tolist()} m make the cable length "
+                         f"{L0:g} + offset too short (valid: > {lo:g} m)")
+
+
 def _result_name(result):
     msg = optx.RESULTS[result]
     return "converged" if not msg else msg.split(".")[0].lower()
@@ -332,109 +390,912 @@ def _step(design, state, lr, free, data, weights, n, rtol, mesh=None):
     return TwoStepDesign(new_u, new_lv), state, val, r, stop
 
 
+# ================================================================== robust designs (issue 20)
+class MultiPulseDesign(eqx.Module):
+    """A transfer command made of full-drive acceleration pulses (issue 20's robust design).
+
+    The acceleration stage is ``K = len(acc_widths)`` pulses at +a_max with coasts
+    between them, the deceleration stage K pulses at -a_max; each stage changes the speed
+    by v_max, so the pulse widths of a stage sum to v_max / a_max [s]:
+
+        width_i = (v_max / a_max) |acc_widths_i| / sum_j |acc_widths_j|   (any real values),
+        gap_i = |acc_gaps_i| [s] (coast between pulse i and i + 1),
+
+    and the same for the deceleration stage. The deceleration stage starts at
+    T_d = t0 + S / v_max + c_a - c_d (c_a, c_d: the width-weighted mean pulse times of the
+    stages, from their starts), which makes the trolley travel exactly S and stop at rest
+    for every value of the design variables. Where the stages overlap their accelerations
+    add (+a and -a give 0), so |f''| <= a_max and |f'| <= v_max always hold.
+
+    K = 2 with zero gaps is the rigid-body command's shape split in two; K = 3 with widths
+    in the ratio 1:2:1 and centres half a period apart is the ZVD shaper in pulse form
+    (`from_impulses`), which is where the robust optimisation starts. The move time is
+    ``profile(...).switch_times[-1]``.
+    """
+
+    acc_widths: jax.Array
+    acc_gaps: jax.Array
+    dec_widths: jax.Array
+    dec_gaps: jax.Array
+
+    def __init__(self, acc_widths, acc_gaps, dec_widths, dec_gaps):
+        self.acc_widths = jnp.asarray(acc_widths, float)
+        self.acc_gaps = jnp.asarray(acc_gaps, float)
+        self.dec_widths = jnp.asarray(dec_widths, float)
+        self.dec_gaps = jnp.asarray(dec_gaps, float)
+
+    def __check_init__(self):
+        for w, g, what in ((self.acc_widths, self.acc_gaps, "acc"),
+                           (self.dec_widths, self.dec_gaps, "dec")):
+            if w.ndim != 1 or w.shape[0] < 1 or g.shape != (w.shape[0] - 1,):
+                raise ValueError(f"MultiPulseDesign: {what}_widths has shape {w.shape} and "
+                                 f"{what}_gaps {g.shape}: need K >= 1 widths and K - 1 gaps")
+
+    @classmethod
+    def from_impulses(cls, amplitudes, acc_times, dec_times, limits: TrolleyLimits):
+        """Pulses whose areas are the impulse ``amplitudes`` (summing to 1) centred at the
+        impulse times [s] (one set per stage, from 0): an impulse shaper in pulse form.
+        Gaps that would be negative (pulses wider than the impulse spacing) are 0."""
+        A = jnp.asarray(amplitudes, float)
+        tv = limits.max_velocity / limits.max_acceleration
+        w = tv * A / jnp.sum(A)
+
+        def gaps(t):
+            t = jnp.asarray(t, float)
+            return jnp.maximum(jnp.diff(t) - 0.5 * (w[1:] + w[:-1]), 0.0)
+
+        return cls(A, gaps(acc_times), A, gaps(dec_times))
+
+    @property
+    def pulses(self) -> int:
+        return int(self.acc_widths.shape[0])
+
+    def profile(self, distance, limits: TrolleyLimits, start=0.0):
+        """The trolley acceleration profile [m/s^2] (`PiecewiseConstantAcceleration`)."""
+        a, v = limits.max_acceleration, limits.max_velocity
+        S, t0 = jnp.asarray(distance, float), jnp.asarray(start, float)
+        tv = v / a
+
+        def stage(wr, gr):
+            wr = jnp.abs(wr)
+            w = tv * wr / jnp.sum(wr)
+            s = jnp.concatenate([jnp.zeros(1), jnp.cumsum(w[:-1] + jnp.abs(gr))])
+            return s, s + w, jnp.sum(w * (s + 0.5 * w)) / tv
+
+        sa, ea, ca = stage(self.acc_widths, self.acc_gaps)
+        sd, ed, cd = stage(self.dec_widths, self.dec_gaps)
+        td = t0 + S / v + ca - cd
+        k = sa.shape[0]
+        times = jnp.concatenate([t0 + sa, t0 + ea, td + sd, td + ed])
+        one = jnp.ones(k)
+        jumps = jnp.concatenate([a * one, -a * one, -a * one, a * one])
+        order = jnp.argsort(times)
+        # t0 first (the first accel pulse starts there unless a deceleration pulse precedes
+        # it, which would need S < 0)
+        return PiecewiseConstantAcceleration(times[order], jnp.cumsum(jumps[order]),
+                                             start_time=jnp.minimum(t0, jnp.min(times)))
+
+
+def smooth_max(values, temperature):
+    """Smooth maximum of |values| [their unit]: tau log sum_i (e^{v_i/tau} + e^{-v_i/tau}).
+
+    An upper bound of max_i |v_i| that exceeds it by at most tau log(2N) (N values) and is
+    infinitely differentiable (the log-sum-exp of the values and their negatives): the
+    worst-case objective of `optimize_robust`, over all samples and window times at once.
+    """
+    v = jnp.ravel(jnp.asarray(values, float))
+    tau = jnp.asarray(temperature, float)
+    return tau * jax.nn.logsumexp(jnp.concatenate([v, -v]) / tau)
+
+
+class UncertaintySamples(eqx.Module):
+    """Plant samples for a robust design: stacked `CraneParams` (leading axis N) and per
+    sample the true cable length L_s(t) = (1 + cable_errors_s) L(t) + cable_offsets_s [m]
+    for the planned L(t). Build it with `uncertainty_samples`."""
+
+    params: CraneParams
+    cable_errors: jax.Array
+    cable_offsets: jax.Array
+
+    @property
+    def size(self) -> int:
+        return int(self.cable_errors.shape[0])
+
+
+def uncertainty_samples(params: CraneParams, cable_errors=(0.0,), *, cable_offsets=(0.0,),
+                        kbars=None, payload_masses=None) -> UncertaintySamples:
+    """The outer product of relative cable-length errors [1] (e.g. -0.1 ... 0.1 for
+    +-10 %), absolute cable-length offsets [m], radii of gyration ``kbars`` [m] and payload
+    masses [kg] (None: the nominal value; the sway does not depend on the mass unless the
+    crane has damping, but it is accepted so a stated uncertainty can be sampled as is)."""
+    def arr(x, what, lo=-np.inf, strict=False):
+        a = np.atleast_1d(np.asarray(x, float))
+        if a.ndim != 1 or a.size == 0 or not np.all(np.isfinite(a)) or \
+                np.any(a <= lo if strict else a < lo):
+            raise ValueError(f"uncertainty_samples: {what} = {x!r}: need a non-empty list of "
+                             f"finite values {'>' if strict else '>='} {lo:g}")
+        return a
+
+    e = arr(cable_errors, "cable_errors", -1.0, strict=True)
+    o = arr(cable_offsets, "cable_offsets")
+    kb = arr(params.radius_of_gyration if kbars is None else kbars, "kbars", 0.0, True)
+    m = arr(params.payload_mass if payload_masses is None else payload_masses,
+            "payload_masses", 0.0, True)
+    E, O, K, M = (g.ravel() for g in np.meshgrid(e, o, kb, m, indexing="ij"))
+    ps = jax.tree_util.tree_map(lambda x: jnp.full(E.shape, x, dtype=float), params)
+    ps = eqx.tree_at(lambda p: (p.radius_of_gyration, p.payload_mass), ps,
+                     (jnp.asarray(K), jnp.asarray(M)))
+    return UncertaintySamples(ps, jnp.asarray(E), jnp.asarray(O))
+
+
+def _perturbed_hoist(prof, err, off):
+    """L_s(t) = (1 + err) L(t) + off for a piecewise-constant-acceleration hoist profile."""
+    if not isinstance(prof, PiecewiseConstantAcceleration):
+        raise TypeError("robust designs need the hoist as a PiecewiseConstantAcceleration "
+                        f"(a HoistPlan's profile), got {type(prof).__name__}")
+    s = 1.0 + err
+    return eqx.tree_at(lambda p: (p.initial_position, p.initial_velocity, p.levels), prof,
+                       (s * prof.initial_position + off, s * prof.initial_velocity,
+                        s * prof.levels))
+
+
+def _pad_profile(prof, multiple):
+    """The same motion with zero-jump switches appended, to a multiple of `multiple`
+    switches (shapers of different lengths then share one compiled simulation)."""
+    k = prof.switch_times.shape[0]
+    n = max(multiple, -(-k // multiple) * multiple)
+    if n == k:
+        return prof
+    t = jnp.concatenate([prof.switch_times, jnp.full((n - k,), prof.switch_times[-1])])
+    lv = jnp.concatenate([prof.levels, jnp.full((n - k,), prof.levels[-1])])
+    return PiecewiseConstantAcceleration(t, lv, prof.initial_position, prof.initial_velocity,
+                                         prof.start_time)
+
+
+def _window_offsets(trolley, hoist_prof, samples, settle, window, n, rtol, adjoint=None):
+    """x_s(t_k) [m]: payload CG offset from the trolley at t_k = t_stop + settle + k W/(n-1)
+    for each sample (vmapped four-bar simulations)."""
+    stop = trolley.switch_times[-1]
+    ts = stop + settle + jnp.linspace(0.0, 1.0, n) * window
+
+    def one(p, e, o):
+        sol = simulate(FourBar(), p, trolley, _perturbed_hoist(hoist_prof, e, o),
+                       (0.0, ts[-1]), saveat=ts, rtol=rtol, atol=rtol, check_limits=False,
+                       throw=False, adjoint=adjoint)
+        # a failed solve (NaN) must not read as a small residual
+        x = sol.payload_offset[:, 0]
+        return jnp.where(sol.result == diffrax.RESULTS.successful, x, jnp.inf)
+
+    return jax.vmap(one)(samples.params, samples.cable_errors, samples.cable_offsets), stop
+
+
+@eqx.filter_jit
+def _window_offsets_jit(trolley, hoist_prof, samples, settle, window, n, rtol):
+    return _window_offsets(trolley, hoist_prof, samples, settle, window, n, rtol)
+
+
+def default_window(params: CraneParams, hoist: HoistPlan, samples: UncertaintySamples,
+                   periods=2.0):
+    """W [s]: ``periods`` times the longest linear sway period 2 pi / omega(L) (3.22) over
+    the samples' cable lengths at the end of the hoist plan (where the motion after the
+    stop is a free oscillation)."""
+    prof = hoist.profile
+    t_end = float(hoist.end_time())
+    L_end = float(prof.position(jnp.asarray([t_end]))[0])
+    Ls = (1 + np.asarray(samples.cable_errors)) * L_end + np.asarray(samples.cable_offsets)
+    kb = np.asarray(samples.params.radius_of_gyration)
+    om = [float(linear_frequency(eqx.tree_at(lambda p: p.radius_of_gyration, params,
+                                             float(k)), float(L)))
+          for L, k in {(float(L), float(k)) for L, k in zip(Ls, kb)}]
+    return float(periods * 2 * np.pi / min(om))
+
+
+def residual_after_stop(params: CraneParams, trolley, hoist: HoistPlan,
+                        samples: UncertaintySamples | None = None, *, settle=5.0,
+                        window=None, n=800, rtol=1e-9):
+    """Residual sway [m] of a trolley command, per uncertainty sample: the criterion metric
+
+        r_s = max |x_s(t)| over t in [t_stop + settle, t_stop + settle + W],
+
+    x_s the payload CG's horizontal offset from the trolley (the trolley is at rest after
+    t_stop, so this is the distance from the rest position), computed by the four-bar
+    model (`FourBar`, `simulate`) on ``n`` equally spaced times. ``settle`` [s] = 5 for the
+    industrial criterion "within +-50 mm of rest within 5 s after the trolley stops"; W
+    (``window``) defaults to `default_window` (two periods of the slowest sample: after the
+    hoist has stopped the sway is a free oscillation, so its maximum over two periods is
+    its maximum for all later times). ``trolley``: a `PiecewiseConstantAcceleration` (e.g.
+    ``command.trolley`` or ``design.profile(...)``); the hoist must have stopped by
+    t_stop + settle. Returns (r (N,) [m], t_stop [s]).
+    """
+    require_x64("crane.design.residual_after_stop")
+    samples = uncertainty_samples(params) if samples is None else samples
+    _check_pos("residual_after_stop", "settle", settle, zero_ok=True)
+    if not (isinstance(n, int) and n >= 2):
+        raise ValueError(f"residual_after_stop: n = {n!r} must be an integer >= 2")
+    window = default_window(params, hoist, samples) if window is None else window
+    _check_pos("residual_after_stop", "window", window)
+    stop = float(trolley.switch_times[-1])
+    if float(hoist.end_time()) > stop + settle + 1e-9:
+        raise ValueError(f"residual_after_stop: the hoist moves until {float(hoist.end_time()):.3f}"
+                         f" s, after t_stop + settle = {stop + settle:.3f} s; the residual is "
+                         "defined once both have stopped")
+    x, stop = _window_offsets_jit(_pad_profile(trolley, 16), _pad_profile(hoist.profile, 8),
+                                  samples, jnp.asarray(settle, float),
+                                  jnp.asarray(window, float), n, rtol)
+    return np.max(np.abs(np.asarray(x)), axis=1), float(stop)
+
+
+def _check_pos(fn, name, value, *, zero_ok=False, upper=None):
+    try:
+        v = float(value)
+    except (TypeError, ValueError):
+        raise ValueError(f"{fn}: {name} = {value!r} must be a number") from None
+    ok = np.isfinite(v) and (v >= 0 if zero_ok else v > 0) and (upper is None or v < upper)
+    if not ok:
+        rng = (">= 0" if zero_ok else "> 0") + ("" if upper is None else f" and < {upper:g}")
+        raise ValueError(f"{fn}: {name} = {value!r} is invalid: must be finite and {rng}")
+    return v
+
+
+def _check_int(fn, name, value, lo):
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < lo:
+        raise ValueError(f"{fn}: {name} = {value!r} is invalid: must be an integer >= {lo}")
+    return int(value)
+
+
+def _robust_loss(design, data, n, rtol, temperature):
+    (hoist_prof, samples, distance, limits, start, settle, window, tol, t_ref, mu) = data
+    prof = design.profile(distance, limits, start)
+    x, stop = _window_offsets(prof, hoist_prof, samples, settle, window, n, rtol)
+    worst = smooth_max(x, temperature)
+    excess = jax.nn.relu(worst / tol - 1.0)
+    return stop / t_ref + mu * excess**2, (worst, stop, jnp.max(jnp.abs(x), axis=1))
+
+
+_ADAM = optax.scale_by_adam()  # one instance: its functions are static jit arguments
+
+
+@eqx.filter_jit
+def _robust_step(design, state, lr, data, n, rtol, temperature):
+    (val, aux), g = jax.value_and_grad(_robust_loss, has_aux=True)(design, data, n, rtol,
+                                                                   temperature)
+    upd, new_state = _ADAM.update(g, state, design)
+    # a failed solve (inf / NaN cost) must not move the design: keep the iterate
+    ok = jnp.isfinite(val) & jnp.all(jnp.stack([jnp.all(jnp.isfinite(u))
+                                                for u in jax.tree_util.tree_leaves(upd)]))
+    new = jax.tree_util.tree_map(lambda d, u: jnp.where(ok, d - lr * u, d), design, upd)
+    state = jax.tree_util.tree_map(lambda a, b: jnp.where(ok, a, b), new_state, state)
+    return new, state, val, aux
+
+
+def robust_objective(design, params: CraneParams, distance, hoist: HoistPlan,
+                     limits: TrolleyLimits, samples: UncertaintySamples, *, start=0.0,
+                     settle=5.0, window=None, tolerance=0.05, penalty=100.0,
+                     temperature=1e-3, n=48, rtol=1e-8):
+    """The cost `optimize_robust` minimises, J = t_stop / t_ref + penalty
+    max(0, R / tolerance - 1)^2, with R = `smooth_max` (temperature [m]) of the payload
+    offsets x_s(t_k) over all samples s and n window times t_k in
+    [t_stop + settle, t_stop + settle + W], and t_ref = the rigid-body move time [s].
+    Returns (J, R [m], t_stop [s]); differentiable in ``design`` (jax.grad)."""
+    window = default_window(params, hoist, samples) if window is None else window
+    data = _robust_data(params, distance, hoist, limits, samples, start, settle, window,
+                        tolerance, penalty)
+    J, (R, stop, _) = _robust_loss(design, data, n, rtol, temperature)
+    return J, R, stop
+
+
+def _robust_data(params, distance, hoist, limits, samples, start, settle, window, tol, mu):
+    bt, _ = rigid_body_command(distance, limits, start)
+    f = lambda x: jnp.asarray(x, float)  # noqa: E731
+    return (_pad_profile(hoist.profile, 8), samples, f(distance), limits, f(start), f(settle),
+            f(window), f(tol), f(bt[-1]), f(mu))
+
+
+def _stage_amplitudes(wr, gr, tv, a, omegas):
+    """Linear-pendulum residual amplitude [m] after one stage of full-drive pulses, at each
+    frequency: x'' + omega^2 x = -f'' gives |a / omega^2 sum_i (e^{i omega s_i} -
+    e^{i omega e_i})| (pulse i from s_i to e_i); and the stage's time cost [s] (the
+    width-weighted mean pulse time, which adds to the move time)."""
+    wr = jnp.abs(wr)
+    w = tv * wr / jnp.sum(wr)
+    s = jnp.concatenate([jnp.zeros(1), jnp.cumsum(w[:-1] + jnp.abs(gr))])
+    e = s + w
+    ph_s, ph_e = omegas[:, None] * s, omegas[:, None] * e
+    re = jnp.sum(jnp.cos(ph_s) - jnp.cos(ph_e), axis=1)
+    im = jnp.sum(jnp.sin(ph_s) - jnp.sin(ph_e), axis=1)
+    return a / omegas**2 * jnp.sqrt(re**2 + im**2 + 1e-30), jnp.sum(w * (s + 0.5 * w)) / tv
+
+
+@eqx.filter_jit
+def _stage_solve(wr, gr, tv, a, omegas, tol, steps, lr0):
+    """Adam on c / tv + 100 max(0, smooth_max(amplitudes) / tol - 1)^2 (the stage
+    version of `optimize_robust`'s cost, on the linear model); the fastest iterate whose
+    max amplitude is below tol (else the smallest-amplitude one)."""
+    adam = optax.scale_by_adam()
+
+    def loss(x):
+        amp, c = _stage_amplitudes(x[0], x[1], tv, a, omegas)
+        R = smooth_max(amp, 1e-3 * tol)
+        return c / tv + 100.0 * jax.nn.relu(R / tol - 1.0)**2, (jnp.max(amp), c)
+
+    def body(carry, k):
+        x, st, best = carry
+        (val, (amp, c)), g = jax.value_and_grad(loss, has_aux=True)(x)
+        upd, st = adam.update(g, st, x)
+        lr = lr0 * (0.05 + 0.95 * 0.5 * (1 + jnp.cos(jnp.pi * k / steps)))
+        score = jnp.where(amp <= tol, c, 1e6 + amp)
+        better = score < best[0]
+        best = jax.tree_util.tree_map(lambda b, n: jnp.where(better, n, b), best,
+                                      (score, x[0], x[1]))
+        x = jax.tree_util.tree_map(lambda p, u: p - lr * u, x, upd)
+        return (x, st, best), None
+
+    x0 = (wr, gr)
+    init = (x0, adam.init(x0), (jnp.asarray(jnp.inf), wr, gr))
+    (_, _, best), _ = jax.lax.scan(body, init, jnp.arange(steps, dtype=float))
+    return best[1], best[2]
+
+
+def robust_initial_design(params: CraneParams, distance, hoist: HoistPlan,
+                          limits: TrolleyLimits, *, start=0.0, samples=None, tolerance=0.05,
+                          pulses=3, steps=400):
+    """A `MultiPulseDesign` found on the linear pendulum, the start of `optimize_robust`.
+
+    Each stage (acceleration, deceleration) is designed on its own: x'' + omega^2 x = -f''
+    with omega the linear frequency (3.22) of the sampled cable lengths (and radii of
+    gyration) at the stage (the plan's length a period after the trolley starts, and at
+    the rigid-body command's stop), 24 frequencies across that band; Adam on the stage's
+    time cost with the residual amplitude <= tolerance / 2 at every frequency as a
+    penalty. It starts from ZVD in pulse form (widths 1:2:1, centres half a period
+    apart); ``pulses`` = K pulses per stage (K = 3: ZVD-like; K = 2 cannot be robust).
+    """
+    samples = uncertainty_samples(params) if samples is None else samples
+    K = _check_int("robust_initial_design", "pulses", pulses, 1)
+    bt, _ = rigid_body_command(distance, limits, start)
+    bt = np.asarray(bt)
+    a = float(limits.max_acceleration)
+    tv = float(limits.max_velocity) / a
+    prof = hoist.profile
+    errs = np.asarray(samples.cable_errors)
+    offs = np.asarray(samples.cable_offsets)
+    kbs = np.asarray(samples.params.radius_of_gyration)
+
+    def band(t):
+        L = float(prof.position(jnp.asarray([t]))[0])
+        Ls = (1 + errs) * L + offs
+        om = [float(linear_frequency(eqx.tree_at(lambda p: p.radius_of_gyration, params,
+                                                 float(k)), float(x)))
+              for x, k in zip(Ls, kbs)]
+        return jnp.linspace(min(om), max(om), 24), 2 * np.pi / float(
+            linear_frequency(params, L))
+
+    om_a, T_a = band(bt[0] + 0.5 * tv + 0.5 * 2 * np.pi / float(linear_frequency(
+        params, float(prof.position(jnp.asarray([bt[0]]))[0]))))
+    om_d, T_d = band(bt[3])
+    # ZVD in pulse form: areas 1:2:1 (binomial for other K), centres T/2 apart
+    A = np.array([math.comb(K - 1, i) for i in range(K)], float)
+    A /= A.sum()
+    w = tv * A
+
+    def solve(om, T):
+        g = np.maximum(0.5 * T - 0.5 * (w[1:] + w[:-1]), 0.0)
+        wr, gr = _stage_solve(jnp.asarray(A), jnp.asarray(g), tv, a, om,
+                              0.5 * tolerance, steps, 0.05 * tv)
+        return wr, gr
+
+    wa, ga = solve(om_a, T_a)
+    wd, gd = solve(om_d, T_d)
+    # the deceleration stage is the time reverse of a designed acceleration stage: the
+    # same amplitudes, and its cost D - c is the reversed stage's c
+    return MultiPulseDesign(wa, ga, wd[::-1], gd[::-1])
+
+
+def optimize_robust(params: CraneParams, distance, hoist: HoistPlan, limits: TrolleyLimits,
+                    samples: UncertaintySamples, *, start=0.0, tolerance=0.05, settle=5.0,
+                    window=None, init=None, steps=80, learning_rate=0.05, penalty=100.0,
+                    margin=0.1, temperature=1e-3, n=48, rtol=1e-8, verify_n=600,
+                    progress=None):
+    """The fastest command whose worst-case residual over ``samples`` meets the criterion.
+
+    Criterion: `residual_after_stop` <= ``tolerance`` [m] (default 50 mm) from ``settle``
+    [s] (default 5) after the trolley stops, at every sample. Method:
+
+    1. Design variables: a `MultiPulseDesign` (default `robust_initial_design`: ZVD in
+       pulse form at the stage frequencies), so distance, rest and the drive limits hold
+       for every iterate.
+    2. ``steps`` optax Adam steps (cosine-decayed rate from ``learning_rate`` [s]) on
+       J = t_stop / t_ref + penalty max(0, R / ((1 - margin) tolerance) - 1)^2, R the
+       `smooth_max` (log-sum-exp, an upper bound of the sampled max |x|) of the payload
+       offsets over all samples and ``n`` window times (vmapped four-bar simulations,
+       reverse mode through diffrax): the move time in the objective and the worst case
+       as a penalised constraint, with a ``margin`` for the coarse design grid.
+    3. Every iterate with R <= tolerance is a candidate; the candidates are checked
+       from the fastest on by `residual_after_stop` (``verify_n`` window times, tighter
+       rtol) and the first that meets the criterion at every sample is returned.
+
+    Returns dict: design, profile, stop_time [s] (when the trolley stops), move_time [s]
+    (trolley start to stop), worst_residual [m] (verified), residuals (N,) [m] (verified,
+    per sample), feasible (bool: some iterate met the criterion; if False the least-bad
+    iterate is returned), step (the Adam iterate returned), initial (design),
+    initial_move_time, initial_worst_residual, history (per step: loss, smooth max R,
+    stop time), window [s].
+    """
+    require_x64("crane.design.optimize_robust")
+    fn = "optimize_robust"
+    tolerance = _check_pos(fn, "tolerance", tolerance)
+    settle = _check_pos(fn, "settle", settle, zero_ok=True)
+    learning_rate = _check_pos(fn, "learning_rate", learning_rate)
+    penalty = _check_pos(fn, "penalty", penalty)
+    margin = _check_pos(fn, "margin", margin, zero_ok=True, upper=1.0)
+    temperature = _check_pos(fn, "temperature", temperature)
+    rtol = _check_pos(fn, "rtol", rtol, upper=1e-2)
+    steps = _check_int(fn, "steps", steps, 1)
+    n = _check_int(fn, "n", n, 2)
+    verify_n = _check_int(fn, "verify_n", verify_n, 2)
+    _check_pos(fn, "distance", distance)
+    start = _check_pos(fn, "start", start, zero_ok=True)
+    if not isinstance(samples, UncertaintySamples):
+        raise TypeError(f"{fn}: samples must be an UncertaintySamples (uncertainty_samples)")
+    window = default_window(params, hoist, samples) if window is None else window
+    window = _check_pos(fn, "window", window)
+    init = robust_initial_design(params, distance, hoist, limits, start=start,
+                                 samples=samples, tolerance=tolerance) if init is None else init
+    data = _robust_data(params, distance, hoist, limits, samples, start, settle, window,
+                        (1 - margin) * tolerance, penalty)
+    state = _ADAM.init(init)
+    design, history, cands = init, [], []
+    for k in range(steps):
+        # cosine decay from learning_rate to 5 % of it (optax's schedule, evaluated here so
+        # that the rate is a traced argument: one compilation for any rate and step count)
+        lr = jnp.asarray(optax.cosine_decay_schedule(learning_rate, steps, alpha=0.05)(k))
+        new, state, val, (R, stop, _) = _robust_step(design, state, lr, data, n, rtol,
+                                                     temperature)
+        R, stop = float(R), float(stop)
+        history.append(dict(step=k, loss=float(val), smooth_max_m=R, stop_time=stop))
+        cands.append((R > tolerance, stop if R <= tolerance else R, k, design))
+        if progress is not None and (k % 10 == 0 or k == steps - 1):
+            progress(f"robust step {k}: R = {1e3 * R:.1f} mm, t_stop = {stop:.3f} s")
+        design = new
+    cands.sort(key=lambda c: (c[0], c[1], c[2]))
+    r0, t0_ = residual_after_stop(params, init.profile(distance, limits, start), hoist,
+                                  samples, settle=settle, window=window, n=verify_n)
+    chosen = None
+    for bad, _, k, d in cands[:8]:
+        r, stop = residual_after_stop(params, d.profile(distance, limits, start), hoist,
+                                      samples, settle=settle, window=window, n=verify_n)
+        if chosen is None:
+            chosen = (d, r, stop, k)
+        if not bad and np.max(r) <= tolerance:
+            chosen = (d, r, stop, k)
+            break
+    d, r, stop, k = chosen
+    feasible = bool(np.max(r) <= tolerance)
+    if progress is not None:
+        progress(f"robust: step {k}, t_stop {stop:.3f} s, worst residual {1e3 * np.max(r):.1f}"
+                 f" mm ({'meets' if feasible else 'misses'} {1e3 * tolerance:g} mm); start "
+                 f"{t0_:.3f} s / {1e3 * np.max(r0):.1f} mm")
+    return dict(design=d, profile=d.profile(distance, limits, start), stop_time=stop,
+                move_time=stop - start, worst_residual=float(np.max(r)), residuals=r,
+                feasible=feasible, initial=init, initial_move_time=t0_ - start,
+                initial_worst_residual=float(np.max(r0)), history=history, window=window,
+                step=k)
+
+
 # ------------------------------------------------------------------ CLI
 def _parse_robust(spec: str | None):
-    """'L=+-1' -> cable offsets [-1, 0, 1] m; 'L=+-1,kbar=+-0.2' adds kbar 1 +- 0.2."""
+    """The stated uncertainty of ``--robust``: 'L=+-10%' (relative cable-length error),
+    'L=+-1' (cable-length offset [m]), ',kbar=+-20%' or ',kbar=+-0.2' (radius of gyration,
+    relative), ',m=+-10%' (payload mass, relative). Returns dict(cable_rel, cable_abs,
+    kbar_rel, mass_rel) or None."""
     if not spec:
         return None
-    dl, dk = 0.0, 0.0
+    out = dict(cable_rel=0.0, cable_abs=0.0, kbar_rel=0.0, mass_rel=0.0)
     for part in spec.split(","):
-        key, _, val = part.partition("=")
-        val = val.replace("+-", "").replace("±", "")
-        if key.strip() == "L":
-            dl = float(val)
-        elif key.strip() in ("kbar", "k"):
-            dk = float(val)
+        key, eq, val = part.partition("=")
+        key = key.strip()
+        raw = val.strip()
+        v = raw.replace("+-", "").replace("±", "")
+        pct = v.endswith("%")
+        try:
+            x = float(v.rstrip("%")) / (100.0 if pct else 1.0)
+        except ValueError:
+            x = float("nan")
+        if not eq or not np.isfinite(x) or x < 0:
+            raise ValueError(f"--robust {spec!r}: {part!r} must be KEY=+-VALUE with a finite "
+                             "VALUE >= 0 (e.g. L=+-10%, L=+-1 for metres, kbar=+-20%)")
+        if key == "L":
+            out["cable_rel" if pct else "cable_abs"] = x
+        elif key in ("kbar", "k"):
+            out["kbar_rel"] = x
+        elif key in ("m", "mass"):
+            out["mass_rel"] = x
         else:
-            raise SystemExit(f"--robust: unknown key {key!r} (use L=+-DL[,kbar=+-DK])")
-    return dl, dk
+            raise ValueError(f"--robust {spec!r}: unknown key {key!r} (use L=+-10% or L=+-DL "
+                             "[m], kbar=+-DK, m=+-DM)")
+    if out["cable_rel"] >= 1 or out["kbar_rel"] >= 1 or out["mass_rel"] >= 1:
+        raise ValueError(f"--robust {spec!r}: relative errors must be below 100 %")
+    return out
+
+
+def _robust_from_spec(params, spec, n_cable):
+    """UncertaintySamples for a parsed ``--robust`` spec: n_cable cable errors across the
+    range, and the kbar and mass extremes with the nominal."""
+    def three(x):
+        return [0.0] if not x else [-x, 0.0, x]
+
+    rel = np.linspace(-spec["cable_rel"], spec["cable_rel"], n_cable) \
+        if spec["cable_rel"] else [0.0]
+    off = np.linspace(-spec["cable_abs"], spec["cable_abs"], n_cable) \
+        if spec["cable_abs"] else [0.0]
+    kb = [float(params.radius_of_gyration) * (1 + d) for d in three(spec["kbar_rel"])]
+    m = [float(params.payload_mass) * (1 + d) for d in three(spec["mass_rel"])]
+    return uncertainty_samples(params, rel, cable_offsets=off, kbars=kb, payload_masses=m)
+
+
+# ------------------------------------------------------------------ saved designs
+_FORMAT = "jaxshape.crane.design/1"
+
+
+class CraneDesign(eqx.Module):
+    """A designed transfer that can be saved, loaded and simulated: the crane, the trolley
+    command (acceleration profile [m/s^2]), the hoist plan, the drive limits, the distance
+    [m] and the trolley start [s]; ``design`` holds the design variables when there are any
+    (`TwoStepDesign` or `MultiPulseDesign`) and ``info`` what the designer recorded (method,
+    criterion, residuals). `save_design` / `load_design` write and read it as JSON;
+    ``jaxshape design crane --load FILE`` simulates it."""
+
+    params: CraneParams
+    trolley: PiecewiseConstantAcceleration
+    hoist: HoistPlan
+    limits: TrolleyLimits
+    distance: float = eqx.field(static=True)
+    start: float = eqx.field(static=True)
+    design: eqx.Module | None = None
+    info: dict = eqx.field(static=True, default_factory=dict)
+
+    @property
+    def move_time(self) -> float:
+        """Trolley start to stop [s]."""
+        return float(self.trolley.switch_times[-1]) - self.start
+
+    def simulate(self, t_after=20.0, n=1200, **kw):
+        """The four-bar simulation (`simulate`) from t = 0 to ``t_after`` [s] after the stop
+        on ``n`` times; keyword arguments go to `simulate`."""
+        t_end = float(self.trolley.switch_times[-1]) + t_after
+        kw = dict(saveat=jnp.linspace(0.0, t_end, n), rtol=1e-9, atol=1e-9) | kw
+        return simulate(FourBar(), self.params, self.trolley, self.hoist.profile,
+                        (0.0, t_end), **kw)
+
+    def residuals(self, samples=None, **kw):
+        """`residual_after_stop` of this command: (r (N,) [m], t_stop [s])."""
+        return residual_after_stop(self.params, self.trolley, self.hoist, samples, **kw)
+
+
+def _num(x):
+    v = float(x)
+    return None if math.isinf(v) else v
+
+
+def _profile_json(prof):
+    return dict(switch_times=np.asarray(prof.switch_times).tolist(),
+                levels=np.asarray(prof.levels).tolist(),
+                initial_position=float(prof.initial_position),
+                initial_velocity=float(prof.initial_velocity),
+                start_time=float(prof.start_time))
+
+
+def save_design(path, design: CraneDesign) -> Path:
+    """Write ``design`` (a `CraneDesign`) as JSON to ``path``; `load_design` reads it."""
+    params = {f.name: _num(getattr(design.params, f.name))
+              for f in dataclasses.fields(design.params)}
+    d = design.design
+    dv = None
+    if d is not None:
+        dv = dict(kind=type(d).__name__,
+                  fields={k: (None if v is None else np.asarray(v).tolist())
+                          for k, v in ((f.name, getattr(d, f.name))
+                                       for f in dataclasses.fields(d))})
+    doc = dict(format=_FORMAT, params=params, distance=design.distance, start=design.start,
+               limits=dict(max_acceleration=float(design.limits.max_acceleration),
+                           max_velocity=float(design.limits.max_velocity),
+                           inversion_delay=float(design.limits.inversion_delay)),
+               trolley=_profile_json(design.trolley),
+               hoist=_profile_json(design.hoist.profile), design=dv, info=design.info)
+    path = Path(path)
+    path.write_text(json.dumps(doc, indent=2, default=float))
+    return path
+
+
+def load_design(path) -> CraneDesign:
+    """Read a design saved by `save_design` (or ``jaxshape design crane --save``); returns
+    a `CraneDesign` (``.simulate()``, ``.residuals(samples)``, ``.trolley`` for `simulate`).
+    Raises ValueError naming the file and the field when it is not such a file."""
+    path = Path(path)
+    try:
+        doc = json.loads(path.read_text())
+    except (OSError, json.JSONDecodeError) as exc:
+        raise ValueError(f"load_design: cannot read {str(path)!r}: {exc}") from None
+    if not isinstance(doc, dict) or doc.get("format") != _FORMAT:
+        raise ValueError(f"load_design: {str(path)!r} is not a saved crane design (format "
+                         f"{doc.get('format') if isinstance(doc, dict) else None!r}, expected "
+                         f"{_FORMAT!r})")
+    try:
+        params = CraneParams(**{k: (math.inf if v is None else v)
+                                for k, v in doc["params"].items()})
+
+        def prof(d):
+            return PiecewiseConstantAcceleration(d["switch_times"], d["levels"],
+                                                 d["initial_position"], d["initial_velocity"],
+                                                 d["start_time"])
+
+        dv = doc.get("design")
+        design = None
+        if dv is not None:
+            cls = {"TwoStepDesign": TwoStepDesign,
+                   "MultiPulseDesign": MultiPulseDesign}[dv["kind"]]
+            f = {k: (None if v is None else jnp.asarray(v, float))
+                 for k, v in dv["fields"].items()}
+            design = cls(**f)
+        return CraneDesign(params, prof(doc["trolley"]), HoistPlan(prof(doc["hoist"])),
+                           TrolleyLimits(**doc["limits"]), float(doc["distance"]),
+                           float(doc["start"]), design, dict(doc.get("info") or {}))
+    except (KeyError, TypeError) as exc:
+        raise ValueError(f"load_design: {str(path)!r}: missing or invalid field {exc}") \
+            from None
+
+
+# ------------------------------------------------------------------ CLI
+_TRANSFER_KEYS = ("distance", "hoist", "length_is", "hoist_acceleration", "hoist_velocity",
+                  "trolley_start", "robust", "tolerance", "settle")
+
+
+def _read_params_file(path):
+    """CraneParams fields (and an optional [transfer] table of CLI options) from TOML/JSON."""
+    import tomllib
+
+    p = Path(path)
+    try:
+        text = p.read_bytes()
+        doc = tomllib.loads(text.decode()) if p.suffix.lower() == ".toml" else json.loads(text)
+    except (OSError, ValueError) as exc:
+        raise ValueError(f"--params {str(p)!r}: cannot read it as "
+                         f"{'TOML' if p.suffix.lower() == '.toml' else 'JSON'}: {exc}") from None
+    if not isinstance(doc, dict):
+        raise ValueError(f"--params {str(p)!r}: expected a table of CraneParams fields")
+    doc = dict(doc)
+    transfer = doc.pop("transfer", {}) or {}
+    crane_tbl = doc.pop("crane", None)
+    fields = {f.name for f in dataclasses.fields(CraneParams)}
+    vals = dict(crane_tbl or {}) | doc
+    bad = sorted(set(vals) - fields)
+    if bad:
+        raise ValueError(f"--params {str(p)!r}: unknown crane field(s) {bad}; valid: "
+                         f"{sorted(fields)} and a [transfer] table")
+    bad = sorted(set(transfer) - set(_TRANSFER_KEYS))
+    if bad:
+        raise ValueError(f"--params {str(p)!r}: unknown [transfer] key(s) {bad}; valid: "
+                         f"{list(_TRANSFER_KEYS)}")
+    return vals, transfer
+
+
+def _positive(name, x, zero_ok=False):
+    try:
+        v = float(x)
+    except (TypeError, ValueError):
+        v = float("nan")
+    if not (np.isfinite(v) and (v >= 0 if zero_ok else v > 0)):
+        raise ValueError(f"{name} {x!r}: must be a finite number {'>=' if zero_ok else '>'} 0")
+    return v
 
 
 def cli_main(argv=None) -> int:
-    """``jaxshape design crane --distance 50 --hoist 35:20 [--robust L=+-1]``.
+    """``jaxshape design crane --distance 40 --hoist 30:22 [--robust L=+-10%] [--save F]``.
 
-    --hoist A:B: CG depth below the trolley from A to B [m] (Table 3.1's L); the hoist runs
-    at 0.75 m/s^2 to 1.5 m/s and the trolley starts when the hoist acceleration is over
-    (the assumption for Fig. 3.14). Writes profile / sway / phase-portrait PNGs and
-    summary.json to --out.
+    --hoist A:B[:C...]: the cable length L [m] from A to B (then C ...), or the payload CG
+    depth below the trolley with ``--length-is cg-depth`` (Table 3.1's L). The hoist moves
+    at --hoist-acceleration / --hoist-velocity (default 0.75 m/s^2, 1.5 m/s; scale model 0.5,
+    1.0) from t = 0; the trolley starts at --trolley-start (default: when the first hoist
+    acceleration ends, the assumption of Fig. 3.14). --params FILE (TOML or JSON): crane
+    fields (CraneParams names) and an optional [transfer] table with these options (flags
+    win). --robust states the uncertainty; the design is then `optimize_robust` (the
+    fastest command meeting --tolerance [m] from --settle [s] after the stop at every
+    sample), unless --method says otherwise, and the summary gives each command's worst
+    residual over the stated uncertainty beside its nominal one. --save FILE writes the
+    design (JSON, `load_design`); --load FILE simulates a saved one instead of designing.
+    Writes profile / sway / phase-portrait PNGs and summary.json to --out.
     """
-    ap = argparse.ArgumentParser(prog="jaxshape design crane")
-    ap.add_argument("--distance", type=float, default=50.0, help="transfer distance S [m]")
-    ap.add_argument("--hoist", default="20:20", help="CG depth start:end [m]")
-    ap.add_argument("--robust", default=None, help="e.g. L=+-1 or L=+-1,kbar=+-0.2")
+    ap = argparse.ArgumentParser(prog="jaxshape design crane",
+                                 description="Shaped trolley commands for a crane transfer.")
+    ap.add_argument("--distance", type=float, default=None,
+                    help="transfer distance S [m] (default 50)")
+    ap.add_argument("--hoist", default=None,
+                    help="lengths start:end[:...] [m] (cable length unless --length-is "
+                         "cg-depth; default 20:20)")
+    ap.add_argument("--length-is", choices=("cable", "cg-depth"), default=None,
+                    help="what --hoist gives: the cable length (default) or the CG depth")
+    ap.add_argument("--hoist-acceleration", type=float, default=None,
+                    help="hoist acceleration [m/s^2] (default 0.75; scale model 0.5)")
+    ap.add_argument("--hoist-velocity", type=float, default=None,
+                    help="hoist top speed [m/s] (default 1.5; scale model 1.0)")
+    ap.add_argument("--trolley-start", type=float, default=None,
+                    help="trolley start time [s] (default: end of the hoist acceleration)")
+    ap.add_argument("--params", default=None, metavar="FILE",
+                    help="crane parameters (and [transfer] options) from a TOML/JSON file")
+    ap.add_argument("--robust", default=None,
+                    help="stated uncertainty, e.g. L=+-10%% (relative), L=+-1 (m), "
+                         "kbar=+-20%%, m=+-10%%")
+    ap.add_argument("--samples", type=int, default=7,
+                    help="cable-length samples across --robust's range (design; the "
+                         "summary uses 2n-1)")
+    ap.add_argument("--tolerance", type=float, default=None,
+                    help="criterion: max |sway| [m] after the settle time (default 0.05)")
+    ap.add_argument("--settle", type=float, default=None,
+                    help="criterion: seconds after the stop (default 5)")
     ap.add_argument("--scale-model", action="store_true", help="1:10 scale model (Table 4.1)")
-    ap.add_argument("--steps", type=int, default=30,
-                    help="max Levenberg-Marquardt iterations / Adam steps")
+    ap.add_argument("--steps", type=int, default=None,
+                    help="max Levenberg-Marquardt iterations / Adam steps (default 30; "
+                         "robust 80)")
     ap.add_argument("--levels", action="store_true",
                     help="also optimise the four step levels (projected Adam, |a| <= a_max)")
-    ap.add_argument("--method", choices=("levenberg-marquardt", "adam"), default=None,
-                    help="default: levenberg-marquardt, or adam with --levels")
+    ap.add_argument("--method", choices=("levenberg-marquardt", "adam", "robust"),
+                    default=None, help="default: robust with --robust, else "
+                    "levenberg-marquardt (adam with --levels)")
     ap.add_argument("--time-weight", type=float, default=0.02)
+    ap.add_argument("--save", default=None, metavar="FILE",
+                    help="write the design as JSON (default OUT/design.json)")
+    ap.add_argument("--load", default=None, metavar="FILE",
+                    help="simulate a saved design instead of designing one")
     ap.add_argument("--out", default="results/design-crane")
     args = ap.parse_args(argv)
     jax.config.update("jax_enable_x64", True)
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
     t_start = time.perf_counter()
 
     def progress(msg):
         print(f"  [{time.perf_counter() - t_start:7.1f}s] {msg}", flush=True)
 
-    params = CraneParams.scale_model() if args.scale_model else CraneParams.full_scale()
+    file_params, transfer = ({}, {}) if args.params is None else _read_params_file(args.params)
+    for k, v in transfer.items():  # flags win over the file
+        dest = k
+        if getattr(args, dest, None) is None:
+            setattr(args, dest, v if k != "hoist" or isinstance(v, str)
+                    else ":".join(str(x) for x in v))
+    if args.load is not None:
+        if args.params is not None or args.hoist is not None or args.distance is not None:
+            raise ValueError("--load: the saved design fixes the crane and the transfer; "
+                             "do not combine it with --params, --hoist or --distance")
+        return _cli_load(args, progress)
+    base = CraneParams.scale_model() if args.scale_model else CraneParams.full_scale()
+    params = CraneParams(**({f.name: getattr(base, f.name) for f in dataclasses.fields(base)}
+                            | file_params)) if file_params else base
+    distance = _positive("--distance", 50.0 if args.distance is None else args.distance)
+    length_is = args.length_is or "cable"
+    hacc = _positive("--hoist-acceleration", args.hoist_acceleration if
+                     args.hoist_acceleration is not None else (0.5 if args.scale_model
+                                                               else 0.75))
+    hvel = _positive("--hoist-velocity", args.hoist_velocity if args.hoist_velocity is not None
+                     else (1.0 if args.scale_model else 1.5))
+    hoist_spec = "20:20" if args.hoist is None else str(args.hoist)
     try:
-        a, b = (float(x) for x in args.hoist.split(":"))
+        vals = [float(x) for x in hoist_spec.split(":")]
     except ValueError:
-        raise SystemExit(f"--hoist {args.hoist!r}: expected START:END CG depths in m")
-    hacc, hvel = (0.5, 1.0) if args.scale_model else (0.75, 1.5)
-    hoist = HoistPlan.move(params, params.cable_length_for_cg_depth(a),
-                           params.cable_length_for_cg_depth(b), max_acceleration=hacc,
-                           max_velocity=hvel)
-    start = float(min(hvel / hacc, float(hoist.end_time())))
+        vals = []
+    if len(vals) < 2 or not all(np.isfinite(vals)):
+        raise ValueError(f"--hoist {hoist_spec!r}: expected START:END[:...] lengths in m")
+    lo = float(params.min_cable_length) if length_is == "cable" else \
+        float(params.cg_depth(params.min_cable_length)) if hasattr(params, "cg_depth") else 0.0
+    if any(v <= lo for v in vals):
+        raise ValueError(f"--hoist {hoist_spec!r}: every {length_is.replace('-', ' ')} must be "
+                         f"> {lo:.4g} m (the shortest the geometry allows)")
+    L = vals if length_is == "cable" else [float(params.cable_length_for_cg_depth(v))
+                                           for v in vals]
+    hoist = HoistPlan.moves(params, L[0], L[1:], max_acceleration=hacc, max_velocity=hvel)
+    start = (float(min(hvel / hacc, float(hoist.end_time()))) if args.trolley_start is None
+             else _positive("--trolley-start", args.trolley_start, zero_ok=True))
+    tol = _positive("--tolerance", 0.05 if args.tolerance is None else args.tolerance)
+    settle = _positive("--settle", 5.0 if args.settle is None else args.settle, zero_ok=True)
+    if not (isinstance(args.samples, int) and args.samples >= 1):
+        raise ValueError(f"--samples {args.samples!r}: must be an integer >= 1")
+    spec = _parse_robust(args.robust)
+    method = args.method or ("robust" if spec is not None else
+                             ("adam" if args.levels else "levenberg-marquardt"))
+    if method == "robust" and args.levels:
+        raise ValueError("--levels: not used by --method robust (full-drive pulses)")
     limits = TrolleyLimits.of(params)
-    progress(f"DS shaper for S = {args.distance} m, CG depth {a} -> {b} m")
-    ds = DoubleStep().command(params, args.distance, hoist, limits, start=start)
-    z = np.asarray(ds.switching_times)
-    progress(f"DS switching times t_a1..t_a2 = {np.round(z[:4], 4).tolist()}, "
-             f"T = {z[4]:.4f} s, end {float(ds.end_time):.3f} s")
-    robust = _parse_robust(args.robust)
-    samples = None
-    if robust is not None:
-        dl, dk = robust
-        offs = [-dl, 0.0, dl] if dl else [0.0]
-        kbs = [params.radius_of_gyration * (1 - dk), params.radius_of_gyration,
-               params.radius_of_gyration * (1 + dk)] if dk else [params.radius_of_gyration]
-        samples = robust_samples(params, offs, kbs)
-        progress(f"robust over {len(offs) * len(kbs)} samples (cable offsets {offs} m, "
-                 f"kbar {kbs} m)")
-    res = optimize_shaper(params, args.distance, hoist, limits, start=start, samples=samples,
-                          steps=args.steps, time_weight=args.time_weight, progress=progress,
-                          method=args.method, levels=args.levels)
-    prof = res["profile"]
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    progress(f"S = {distance:g} m, cable length {' -> '.join(f'{x:.3f}' for x in L)} m, hoist "
+             f"{hacc:g} m/s^2 / {hvel:g} m/s, trolley from t = {start:g} s")
+    ds = DoubleStep().command(params, distance, hoist, limits, start=start)
+    design_samples = None if spec is None else _robust_from_spec(params, spec, args.samples)
+    if method == "robust":
+        samples = design_samples if design_samples is not None else uncertainty_samples(params)
+        res = optimize_robust(params, distance, hoist, limits, samples, start=start,
+                              tolerance=tol, settle=settle,
+                              steps=80 if args.steps is None else args.steps,
+                              progress=progress)
+        prof, dvars = res["profile"], res["design"]
+        info = dict(method="robust", feasible=res["feasible"], adam_step=res["step"])
+    else:
+        old = None
+        if design_samples is not None:  # the legacy sample-mean objective over offsets
+            offs = np.unique(np.asarray(design_samples.cable_offsets)
+                             + np.asarray(design_samples.cable_errors) * L[0])
+            old = robust_samples(params, offs, np.unique(np.asarray(
+                design_samples.params.radius_of_gyration)))
+        res = optimize_shaper(params, distance, hoist, limits, start=start, samples=old,
+                              steps=30 if args.steps is None else args.steps,
+                              time_weight=args.time_weight, progress=progress, method=method,
+                              levels=args.levels)
+        prof, dvars = res["profile"], res["design"]
+        info = dict(method=res["method"], iterations=res["num_steps"])
+    check = None if spec is None else _robust_from_spec(params, spec, 2 * args.samples - 1)
+    cmds = {"DS": ds.trolley, "optimized": prof}
+    summary = dict(distance=distance, cable_lengths=L, length_is=length_is,
+                   hoist_input=vals, hoist_acceleration=hacc, hoist_velocity=hvel,
+                   trolley_start=start, robust=args.robust, criterion=dict(
+                       tolerance_m=tol, settle_s=settle), method=method, commands={})
+    for name, tr in cmds.items():
+        summary["commands"][name] = _summarize(params, tr, hoist, start, check, tol, settle)
+        s = summary["commands"][name]
+        progress(f"{name}: move {s['move_time_s']:.2f} s, nominal residual "
+                 f"{1e3 * s['nominal_residual_m']:.1f} mm" + (
+                     "" if check is None else f", worst over the uncertainty "
+                     f"{1e3 * s['worst_residual_m']:.1f} mm ({'meets' if s['meets'] else 'misses'}"
+                     f" {1e3 * tol:g} mm)"))
+    summary["optimized"] = dict(summary["commands"]["optimized"], **info)
+    design = CraneDesign(params, prof, hoist, limits, distance, start, dvars,
+                         dict(info, criterion=summary["criterion"], robust=args.robust,
+                              summary=summary["commands"]["optimized"]))
+    saved = save_design(args.save or out / "design.json", design)
     plt_ = _figure_style()
-    stop_ds, stop_opt = float(ds.end_time), float(prof.switch_times[-1])
-    m_ds = sway_metrics(params, ds.trolley, hoist.profile, start + z[3], z[4], stop_ds)
     zt = np.asarray(prof.switch_times)
-    m_opt = sway_metrics(params, prof, hoist.profile, zt[3], zt[4], stop_opt)
-    summary = dict(distance=args.distance, hoist_cg_depth=[a, b], robust=args.robust,
-                   method=res["method"], iterations=res["num_steps"],
-                   levels=(None if res["design"].levels is None
-                           else np.asarray(res["design"].levels).tolist()),
-                   trolley_start=start,
-                   ds=dict(switching_times=z.tolist(), total_time=stop_ds,
-                           after_acceleration_m=m_ds["after_acceleration"],
-                           residual_m=m_ds["residual"]),
-                   optimized=dict(switching_times=zt.tolist(), total_time=stop_opt,
-                                  after_acceleration_m=m_opt["after_acceleration"],
-                                  residual_m=m_opt["residual"],
-                                  residual_rms_samples_m=np.asarray(res["residual_rms"]).tolist(),
-                                  initial_residual_rms_samples_m=np.asarray(
-                                      res["initial_residual_rms"]).tolist()),
-                   history=res["history"])
+    z = np.asarray(ds.switching_times)
+    m_ds = sway_metrics(params, ds.trolley, hoist.profile, start + z[3], z[4],
+                        float(ds.end_time))
+    m_opt = sway_metrics(params, prof, hoist.profile, zt[3], zt[4], float(zt[-1]))
     _plots(plt_, out, params, [("DS shaper", ds.trolley, m_ds), ("optimized", prof, m_opt)],
            hoist)
-    (out / "summary.json").write_text(json.dumps(summary, indent=2))
-    progress(f"DS: {stop_ds:.2f} s, residual {1e3 * m_ds['residual']:.1f} mm; optimized: "
-             f"{stop_opt:.2f} s, residual {1e3 * m_opt['residual']:.1f} mm")
+    summary["history"] = res["history"]
+    (out / "summary.json").write_text(json.dumps(summary, indent=2, default=float))
+    progress(f"wrote {saved}, {out}/summary.json, profile.png, sway.png, phase.png")
+    return 0
+
+
+def _summarize(params, trolley, hoist, start, samples, tol, settle):
+    r_nom, stop = residual_after_stop(params, trolley, hoist, None, settle=settle)
+    out = dict(move_time_s=stop - start, stop_time_s=stop,
+               nominal_residual_m=float(r_nom[0]))
+    if samples is not None:
+        r, _ = residual_after_stop(params, trolley, hoist, samples, settle=settle)
+        out.update(worst_residual_m=float(np.max(r)), residuals_m=np.asarray(r).tolist(),
+                   cable_errors=np.asarray(samples.cable_errors).tolist(),
+                   cable_offsets_m=np.asarray(samples.cable_offsets).tolist(),
+                   meets=bool(np.max(r) <= tol))
+    else:
+        out["meets"] = bool(r_nom[0] <= tol)
+    return out
+
+
+def _cli_load(args, progress):
+    d = load_design(args.load)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    crit = d.info.get("criterion", {})
+    tol = _positive("--tolerance", args.tolerance if args.tolerance is not None
+                    else crit.get("tolerance_m", 0.05))
+    settle = _positive("--settle", args.settle if args.settle is not None
+                       else crit.get("settle_s", 5.0), zero_ok=True)
+    spec = _parse_robust(args.robust if args.robust is not None else d.info.get("robust"))
+    check = None if spec is None else _robust_from_spec(d.params, spec, 2 * args.samples - 1)
+    s = _summarize(d.params, d.trolley, d.hoist, d.start, check, tol, settle)
+    progress(f"{args.load}: move {s['move_time_s']:.2f} s, nominal residual "
+             f"{1e3 * s['nominal_residual_m']:.1f} mm" + (
+                 "" if check is None else f", worst {1e3 * s['worst_residual_m']:.1f} mm"))
+    zt = np.asarray(d.trolley.switch_times)
+    m = sway_metrics(d.params, d.trolley, d.hoist.profile, zt[0], zt[-1], float(zt[-1]))
+    _plots(_figure_style(), out, d.params, [("loaded", d.trolley, m)], d.hoist)
+    (out / "summary.json").write_text(json.dumps(dict(loaded=str(args.load), **s), indent=2,
+                                                 default=float))
     progress(f"wrote {out}/summary.json, profile.png, sway.png, phase.png")
     return 0
 
