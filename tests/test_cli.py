@@ -189,3 +189,17 @@ def test_enable_compilation_cache_writes_then_loads(tmp_path):
         import jaxshape
 
         jaxshape.enable_compilation_cache(tmp_path / "c", min_compile_time_secs=-1)
+
+
+@pytest.mark.parametrize("argv, cache, folder", [
+    (["reproduce"], True, None),
+    (["--no-cache", "reproduce"], False, None),  # a subcommand's default must not undo it
+    (["reproduce", "--no-cache"], False, None),
+    (["--cache-dir", "/tmp/a", "bench"], True, "/tmp/a"),
+    (["design", "--cache-dir", "/tmp/b", "crane", "--steps", "2"], True, "/tmp/b"),
+])
+def test_cache_options_before_or_after_the_subcommand(argv, cache, folder):
+    args = cli._parser().parse_args(argv)
+    assert args.cache is cache and args.cache_dir == folder
+    if args.command == "design":
+        assert args.options == ["--steps", "2"]
