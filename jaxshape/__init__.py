@@ -5,6 +5,10 @@ The library never changes global JAX configuration at import. Its solvers need f
 (pull-in voltages and switching times are compared to 5-6 significant digits); enable it
 with ``jax.config.update("jax_enable_x64", True)`` before calling them. The ``jaxshape``
 command line, the experiments, benchmarks and tests do this themselves.
+
+Compiling the solvers is most of a first call in a new process; the one line
+``jaxshape.enable_compilation_cache()`` (opt-in: it changes JAX's configuration) keeps
+the compiled programs on disk for later processes.
 """
 
 __version__ = "0.1.0"
