@@ -152,6 +152,8 @@ _CHILD = textwrap.dedent("""
         "lower_s": tot("/jax/core/compile/jaxpr_to_mlir_module_duration"),
         "top_compiles": sorted(comp, reverse=True)[:5],
         "recompiles_in_steady_calls": n_later, "not_cached": sorted(set(_h.names)),
+        "by_name": {f: [sum(1 for _, g in comp if g == f), sum(d for d, g in comp if g == f)]
+                    for f in sorted({g for _, g in comp})},
     }))
 """)
 
@@ -207,7 +209,8 @@ def main(quick: bool = False, only=None, with_off: bool = False, timeout: float 
             "met_warm": w["first_s"] <= 0.5 if target == 2.0 else None,
             "n_compiles": c["n_compiles"], "backend_compile_s": c["backend_compile_s"],
             "trace_s": c["trace_s"], "lower_s": c["lower_s"],
-            "top_compiles": c["top_compiles"], "warm_cache_hits": w["cache_hits"],
+            "top_compiles": c["top_compiles"], "compiles_by_name": c["by_name"],
+            "warm_cache_hits": w["cache_hits"],
             "warm_n_compiles": w["n_compiles"], "not_cached": c["not_cached"],
             "recompiles_in_steady_calls": c["recompiles_in_steady_calls"],
             "import_s": c["import_s"], "setup_s": c["setup_s"],
