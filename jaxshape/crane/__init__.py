@@ -53,6 +53,12 @@ from .shapers import (
     insensitivity_band as insensitivity_band,
     rigid_body_command as rigid_body_command,
 )
+from ._impulse import EIDesign as EIDesign
+from ._compare import (
+    compare_shapers as compare_shapers,
+    ShaperComparison as ShaperComparison,
+    plot_shaper_comparison as plot_shaper_comparison,
+)
 from .design import (
     MultiPulseDesign as MultiPulseDesign,
     UncertaintySamples as UncertaintySamples,
