@@ -5,8 +5,9 @@ re-export (``from .x import name as name``). This file reads those re-exports st
 (by ``ast``, importing nothing, so JAX never runs during ``mkdocs build``) and
 
 - expands ``<!-- api-rest: jaxshape.crane -->`` in an API page into one ``:::`` entry for
-  every public name of that package the page does not list explicitly (a name another
-  engineer adds appears in the reference without an edit here);
+  every public name of that package the page does not list explicitly, under a "More"
+  heading (a name another engineer adds appears in the reference without an edit here);
+  ``<!-- api-list: jaxshape -->`` does the same without the heading;
 - expands ``<!-- api-module: jaxshape.mirror.electrostatics -->`` into the entry of a
   re-exported module, listing its public members that the package does not re-export
   itself (those are documented once, at the package level);
@@ -35,7 +36,7 @@ KNOWN_UNDOCUMENTED = {
     "jaxshape.report.registered",  # report/registry.py
 }
 
-_REST = re.compile(r"^<!--\s*api-rest:\s*([\w.]+)\s*-->\s*$", re.M)
+_REST = re.compile(r"^<!--\s*api-(rest|list):\s*([\w.]+)\s*-->\s*$", re.M)
 _MODULE = re.compile(r"^<!--\s*api-module:\s*([\w.]+)\s*-->\s*$", re.M)
 _ENTRY = re.compile(r"^:::\s*([\w.]+)", re.M)
 _PUBLIC = re.compile(r"^<!--\s*public:\s*([\w.]+)\s*-->", re.M)
@@ -230,11 +231,15 @@ def _fix_shadowed(markdown: str) -> str:
 
 
 def expand(markdown: str) -> str:
-    """Expand the ``<!-- api-... -->`` markers of one page (see the module docstring)."""
+    """Expand the ``<!-- api-... -->`` markers of one page (see the module docstring).
+
+    An ``api-rest`` marker with names to add becomes a "More" section, one with none
+    disappears; ``api-list`` gives the entries without a heading."""
     listed = set(_ENTRY.findall(markdown)) | {m for m in _MODULE.findall(markdown)}
 
     def rest(match):
-        pkg = match.group(1)
+        more_heading = match.group(1) == "rest"  # "list": the entries only
+        pkg = match.group(2)
         if pkg not in PACKAGES:
             raise ValueError(f"api-rest: {pkg!r} is not one of {PACKAGES}")
         out = []
@@ -245,7 +250,10 @@ def expand(markdown: str) -> str:
             if kind == "module" and target in PACKAGES:
                 continue  # a subpackage has its own page
             out.append(_module_entry(target) if kind == "module" else _entry(dotted))
-        return "\n".join(out)
+        if not out or not more_heading:
+            return "\n".join(out)
+        return ("## More\n\nPublic names added since this page was last arranged (generated "
+                "from the re-exports):\n\n" + "\n".join(out))
 
     markdown = _MODULE.sub(lambda m: _module_entry(m.group(1)), markdown)
     return _fix_shadowed(_REST.sub(rest, markdown))

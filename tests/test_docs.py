@@ -90,3 +90,16 @@ def test_mkdocs_config_and_pages_exist():
     assert "strict: true" in cfg and "docs/_hooks.py" in cfg
     for page in re.findall(r":\s*([\w/.-]+\.md)\s*$", cfg, re.M):
         assert (ROOT / "docs" / page).is_file(), f"nav page {page} is missing"
+
+
+@pytest.mark.slow
+def test_getting_started_code_runs():
+    """The Python blocks of docs/getting-started.md run as written (each in a fresh
+    namespace), so the page can be followed without reading the source."""
+    import re
+
+    md = (ROOT / "docs" / "getting-started.md").read_text()
+    blocks = re.findall(r"```python\n(.*?)```", md, re.S)
+    assert len(blocks) >= 2
+    for code in blocks:
+        exec(compile(code, "getting-started.md", "exec"), {})

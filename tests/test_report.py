@@ -59,3 +59,58 @@ def test_only_selects_names_modules_and_dash_suffixes_not_number_prefixes():
     assert names(["fig-9.1"]) == ["fig-9.1"]
     assert names(["table-6.2"]) == ["table-6.2", "table-6.2-rom"]
     assert names(["mirror_resonance"]) == ["fig-9.10"]
+
+
+def test_natural_sort_and_chapters():
+    from jaxshape.report.render import chapter_of, natural_key
+
+    names = ["fig-10.3", "fig-2.4", "fig-9.10", "fig-9.3", "table-6.2-rom", "table-6.2"]
+    assert sorted(names, key=natural_key) == ["fig-2.4", "fig-9.3", "fig-9.10", "fig-10.3",
+                                              "table-6.2", "table-6.2-rom"]
+    assert [chapter_of(n) for n in ("fig-3.8", "table-6.2-rom", "sec-10-opt", "fig-4.3-4.4",
+                                    "rom-convergence", "fig-12.1")] == [3, 6, 10, 4, None, None]
+
+
+def test_report_grouped_by_chapter_with_inline_figures(tmp_path):
+    """report.md: chapters in order with a verdict summary each, experiments in natural
+    order, each figure inline after its own experiment's rows, vector copies linked."""
+    rows = [compare("fig-10.3/a/x", "q", 1.0, 1.0),                 # exp fig-10.3
+            compare("fig-2.4/a/x", "q", 1.0, 2.0, reason="typo"),   # exp fig-2.4
+            compare("fig-2.4/b/y", "q", 3.0),
+            compare("catalogue/zv/t", "q", 1.0, HELD_OUT)]          # exp catalogue
+    status = [dict(name="fig-10.3", title="peak time", seconds=1, rows=1, error=None),
+              dict(name="fig-2.4", title="sway", seconds=1, rows=2, error=None),
+              dict(name="catalogue", title="shapers", seconds=1, rows=1, error=None,
+                   figures=["catalogue-sensitivity.png"])]
+    for f in ("fig-10.3.png", "fig-2.4.png", "fig-2.4.svg", "catalogue-sensitivity.png",
+              "stray.png"):
+        (tmp_path / f).write_bytes(b"x")
+    write_report(tmp_path, rows, status, {})
+    md = (tmp_path / "report.md").read_text()
+    # json keeps run order
+    assert [d["id"] for d in json.loads((tmp_path / "report.json").read_text())] == \
+        [r.id for r in rows]
+    pos = lambda s: md.index(s)  # noqa: E731
+    assert pos("## Chapter 2:") < pos("## Chapter 10:") < pos("## Other experiments")
+    # chapter summaries: chapter 2 has one reproduced-free differ and one computed row
+    ch2 = md[pos("## Chapter 2:"):pos("## Chapter 10:")]
+    assert "2 rows: 0 reproduced, 1 differ, 0 computed (held out), 1 computed" in ch2
+    assert "| `fig-2.4/a/x` |" in ch2 and "differs: typo" in ch2
+    # the figure sits after its rows, inside its chapter, with a caption and the SVG link
+    assert pos("| `fig-2.4/b/y` |") < pos("![sway](fig-2.4.png)") < pos("## Chapter 10:")
+    assert "*Figure `fig-2.4`: sway.* ([SVG](fig-2.4.svg))" in ch2
+    ch10 = md[pos("## Chapter 10:"):pos("## Other experiments")]
+    assert "![peak time](fig-10.3.png)" in ch10
+    other = md[pos("## Other experiments"):]
+    assert "![shapers](catalogue-sensitivity.png)" in other
+    assert pos("## Figures not attributed") < pos("![stray](stray.png)")
+    # summary table by chapter
+    assert "| [2. Mathematical Modeling of Quay-Side Container Cranes](#chapter-2) | 1 | 2 | 0 | 1 | 0 | 1 | 0 |" in md
+
+
+def test_failed_experiment_is_reported_in_its_chapter(tmp_path):
+    status = [dict(name="fig-6.7", title="tilt", seconds=0.1, rows=0, error="ValueError: x")]
+    write_report(tmp_path, [], status, {})
+    md = (tmp_path / "report.md").read_text()
+    assert "1 experiment(s) failed" in md and "**FAILED**: ValueError: x" in md
+    assert md.index("## Chapter 6:") < md.index("**FAILED**")
