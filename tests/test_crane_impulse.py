@@ -153,9 +153,16 @@ def test_existence_limit_is_reported():
     assert d.result != RESULTS.successful
     assert 0.4 < float(d.solved_zeta) < 0.47
     assert np.all(np.isnan(np.asarray(d.amplitudes)))
-    # traced: eqx.error_if
+    # traced (jit + vmap): throw=False marks the bad lane (NaN, failure code), the other
+    # lane keeps its exact values; throw=True raises through eqx.error_if
+    zs = jnp.array([0.1, 0.47])
+    dv = jax.jit(jax.vmap(lambda z: TwoHumpEI().design(z, throw=False)))(zs)
+    np.testing.assert_allclose(dv.amplitudes[0], TwoHumpEI().design(0.1).amplitudes, atol=1e-12)
+    assert np.all(np.isnan(np.asarray(dv.amplitudes[1])))
+    codes = np.asarray(dv.result._value)
+    assert codes[0] == RESULTS.successful._value and codes[1] != RESULTS.successful._value
     with pytest.raises(Exception, match="no solution with positive impulses"):
-        jax.jit(lambda z: TwoHumpEI().impulses(1.0, z))(0.47)
+        jax.jit(jax.vmap(lambda z: TwoHumpEI().impulses(1.0, z)))(zs)
 
 
 # ------------------------------------------------------------------ one convention
