@@ -114,3 +114,21 @@ def test_failed_experiment_is_reported_in_its_chapter(tmp_path):
     md = (tmp_path / "report.md").read_text()
     assert "1 experiment(s) failed" in md and "**FAILED**: ValueError: x" in md
     assert md.index("## Chapter 6:") < md.index("**FAILED**")
+
+
+@pytest.mark.slow
+def test_fig_6_7_and_10_2_experiments(tmp_path):
+    """The two figures added for issue 19 run and show what the text says: the ROM follows
+    the exact static curve (Fig. 6.7); the peak time grows with the step voltage and the
+    first-order solution tracks the numerical one better than the linear solution at high
+    voltage (Fig. 10.2)."""
+    rows, status = run_experiments(tmp_path, ["fig-6.7", "fig-10.2"], quick=True,
+                                   verbose=False)
+    assert [s["error"] for s in status] == [None, None]
+    by = {r.id: r for r in rows}
+    assert by["fig-6.7/rom/max_deviation_over_pull_in_angle"].value < 0.05
+    assert 0.1 < by["fig-6.7/exact/pull_in_angle_deg"].value < 1.0
+    assert by["fig-10.2/numerical/t_p_high_us"].value > by["fig-10.2/numerical/t_p_low_us"].value
+    assert by["fig-10.2/first-order/max_rel_error"].value \
+        < by["fig-10.2/linear/max_rel_error"].value
+    assert (tmp_path / "fig-6.7.png").exists() and (tmp_path / "fig-10.2.png").exists()
