@@ -224,6 +224,8 @@ def test_bad_options_raise_naming_the_argument():
         crane.residual_vibration(ZV(), 1.0, 1.0, 1.5)
     with pytest.raises(ValueError, match="omega"):
         crane.residual_vibration(ZV(), 1.0, -1.0)
+    with pytest.raises(ValueError, match="omega_design must be a scalar"):
+        crane.residual_vibration(ZV(), jnp.array([1.0, 2.0]), 1.0)
     with pytest.raises(ValueError, match="level"):
         crane.insensitivity_band(ZV(), 0.0)
     with pytest.raises(ValueError, match="r_max"):

@@ -531,6 +531,9 @@ def residual_vibration(shaper: AbstractImpulseShaper, omega_design: ArrayLike,
     who = "residual_vibration"
     zeta = _check_zeta(zeta, who)
     omega = _check(omega, "omega", lambda v: v >= 0, "finite and >= 0 [rad/s]", who)
+    if jnp.ndim(omega_design) != 0:
+        raise ValueError(f"{who}: omega_design must be a scalar design frequency [rad/s] (got "
+                         f"shape {jnp.shape(omega_design)}); vmap over it instead")
     A, t = shaper.impulses(omega_design, zeta if design_zeta is None else design_zeta)
     return _residual(A, t, omega, zeta)
 
