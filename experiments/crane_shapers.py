@@ -47,6 +47,8 @@ FIG_3_14_16 = {  # total time [s], sway after acceleration [m], residual [m]
     "fig-3.16": (28.0, 0.0154, 0.025),
 }
 NT, NH, NSAVE = 20, 8, 1200  # padded switch counts and output samples: one compilation
+_EXACT = sh.DoubleStep(method="exact")  # switching times that zero the linear model's residual
+_EXACT_FB = sh.DoubleStep(method="exact", frequency="four-bar")  # ... with omega_o of (2.15)
 
 _TABLE_REASON = (
     "(3.21)-(3.47) with the seed's errata and the stated hoist profile give these times; "
@@ -226,6 +228,7 @@ def table_3_1(ctx):
                                 note="hoist 0.75 m/s^2 to 1.5 m/s from t = 0, trolley from "
                                      "t = 2 s (times relative to the trolley start); "
                                      "a = 0.5 m/s^2, v = 3 m/s, kbar = 1.0 m"))
+        rows += _table_exact(ctx, p, lim, plan, key, ref, z)
         if key == "35-20":
             cp = sh.DoubleStep(printed_signs=True).command(p, 50.0, plan, lim, start=2.0)
             rows.append(compare("table-3.1/35-20/t_a1_printed_signs",
@@ -239,6 +242,66 @@ def table_3_1(ctx):
                                 reason="the text drops q^(-1/4); including it overshoots the "
                                        "printed value on the other side"))
             rows += _table_alternatives(p, lim, plan, a, b, z, np.asarray(ref))
+    return rows
+
+
+_TABLE_VERDICT = 0.005  # [s]: a set of times "explains" a printed row within this
+
+
+def _stage_sway(p, plan, zz, t0=2.0, a=0.5, coast=12.0):
+    """Four-bar sway after ONE DS acceleration stage (times zz relative to t0), trolley then
+    coasting: max |payload offset| [m] over `coast` s after t0 + t_a2 (what Table 3.1's
+    times are for: zero oscillation at the end of the acceleration stage)."""
+    prof = PiecewiseConstantAcceleration(
+        jnp.asarray([t0, t0 + zz[0], t0 + zz[2], t0 + zz[3]]), jnp.asarray([a, 0, a, 0.0]),
+        start_time=t0)
+    end = t0 + float(zz[3])
+    ts, x, _ = _run(p, prof, plan, end + coast)
+    return float(np.max(np.abs(x[ts >= end])))
+
+
+def _table_exact(ctx, p, lim, plan, key, ref, z):
+    """Table 3.1 row by the exact DS beside the approximate (3.45)-(3.47) and (for 35->20)
+    its printed-sign and WKB variants: per time its difference from the printed value
+    (verdict within 0.005 s), the max difference per set of times, and the four-bar sway
+    each set leaves after the acceleration stage."""
+    names = ("t_a1", "t_o", "t_c1", "t_a2")
+    held = isinstance(ref, str)
+    ze = np.asarray(_EXACT.command(p, 50.0, plan, lim, start=2.0).switching_times)
+    rows = []
+    why = ("the exact linear solution differs from the printed time by more than 0.005 s: "
+           "the printed row is not the linear model's exact DS")
+    for i, nm in enumerate(names):
+        r = ref if held else ref[i]
+        rows.append(compare(f"table-3.1/{key}/exact/{nm}",
+                            f"exact DS {nm} (zero residual of the linear model (3.21)-(3.22))",
+                            ze[i], r, unit="s",
+                            tolerance=None if held else _TABLE_VERDICT / abs(r), reason=why,
+                            note=("" if held else f"exact - printed = {ze[i] - r:+.4f} s; ")
+                            + f"approximate (3.45)-(3.47): {z[i]:.4f} s"))
+    sets = {"approximate": z[:4], "exact": ze[:4],
+            "exact-fourbar": np.asarray(_EXACT_FB.command(p, 50.0, plan, lim,
+                                                          start=2.0).switching_times)[:4]}
+    if key == "35-20":
+        for tag, kw in (("printed-signs", {"printed_signs": True}),
+                        ("wkb", {"wkb_amplitude": True})):
+            sets[tag] = np.asarray(sh.DoubleStep(**kw).command(
+                p, 50.0, plan, lim, start=2.0).switching_times)[:4]
+        sets["printed"] = np.asarray(ref)
+    for tag, zz in sets.items():
+        if not held and tag != "printed":
+            err = float(np.max(np.abs(zz - np.asarray(ref))))
+            rows.append(compare(
+                f"table-3.1/{key}/{tag}/max_abs_error_s",
+                f"max |t - printed| over t_a1..t_a2 ({tag} DS)", err, unit="s",
+                note=f"explains the printed row within {_TABLE_VERDICT} s: "
+                     f"{err <= _TABLE_VERDICT}; times " + ", ".join(f"{t:.4f}" for t in zz)))
+        sway = _stage_sway(p, plan, zz)
+        rows.append(compare(f"table-3.1/{key}/{tag}/fourbar_sway_after_stage_mm",
+                            f"four-bar sway after the acceleration stage with the {tag} times",
+                            1e3 * sway, unit="mm",
+                            note="trolley coasting at v_max for 12 s after t_a2"))
+        ctx.progress(f"{key} {tag}: {np.round(zz, 4).tolist()}, four-bar {1e3 * sway:.2f} mm")
     return rows
 
 
@@ -318,6 +381,13 @@ def _transfer(key):
     return p, plan, lim, c
 
 
+def _stage_profile(z, t0, T, a=0.5):
+    """The DS trolley profile of switching times z = (t_a1, t_o, t_c1, t_a2 | T | ...)."""
+    tp = jnp.asarray([t0, t0 + z[0], t0 + z[2], t0 + z[3], T, T + z[5], T + z[7], T + z[8]])
+    return PiecewiseConstantAcceleration(tp, jnp.asarray([a, 0, a, 0, -a, 0, -a, 0.0]),
+                                         start_time=t0)
+
+
 def _transfer_experiment(key):
     def run(ctx):
         p, plan, lim, c = _transfer(key)
@@ -326,32 +396,67 @@ def _transfer_experiment(key):
         ts, x, sol = _run(p, c.trolley, plan, te + 20.0, check=True)
         m = _metrics(ts, x, 2.0 + z[3], z[4], te)
         ref = FIG_3_14_16[key]
+        ce = _EXACT.command(p, 50.0, plan, lim, start=2.0)
+        ze = np.asarray(ce.switching_times)
+        tee = float(ce.end_time)
+        tse, xe, sole = _run(p, ce.trolley, plan, tee + 20.0, check=True)
+        me = _metrics(tse, xe, 2.0 + ze[3], ze[4], tee)
+        cf = _EXACT_FB.command(p, 50.0, plan, lim, start=2.0)
+        zf = np.asarray(cf.switching_times)
+        tef = float(cf.end_time)
+        tsf, xf, _ = _run(p, cf.trolley, plan, tef + 20.0, check=True)
+        mf = _metrics(tsf, xf, 2.0 + zf[3], zf[4], tef)
         plt = figure_style()
-        fig, ax = plt.subplots(2, 2, figsize=(10, 6.5))
-        ax[0, 0].plot(ts, np.asarray(c.trolley.acceleration(jnp.asarray(ts))), label="trolley")
-        ax[0, 0].plot(ts, np.asarray(plan.profile.acceleration(jnp.asarray(ts))), label="hoist")
-        ax[0, 0].set_ylabel("acceleration [m/s$^2$]")
-        ax[0, 1].plot(np.asarray(sol.payload_position[:, 0]),
-                      -np.asarray(sol.payload_position[:, 1]))
-        ax[0, 1].set_xlabel("payload x [m]")
-        ax[0, 1].set_ylabel("payload height below trolley [m]")
-        ax[1, 0].plot(ts, 1e3 * x)
-        ax[1, 0].axhline(1e3 * ref[2], ls=":", c="gray", label="text: residual")
-        ax[1, 0].axhline(-1e3 * ref[2], ls=":", c="gray")
-        ax[1, 0].set_ylabel("payload sway [mm]")
-        ax[1, 0].set_xlabel("time [s]")
-        ax[1, 0].legend()
-        ax[1, 1].plot(1e3 * np.asarray(sol.sway), 1e3 * np.asarray(sol.sway_rate), lw=0.8)
-        ax[1, 1].set_xlabel("sway angle phi [mrad]")
-        ax[1, 1].set_ylabel("sway rate [mrad/s]")
-        ax[0, 0].legend()
-        ax[0, 0].set_xlabel("time [s]")
+        fig, ax = plt.subplot_mosaic([["acc", "path"], ["sway", "phase"], ["res", "res"]],
+                                     figsize=(10, 9.5), layout="constrained")
+        tt = jnp.asarray(ts)
+        ax["acc"].plot(ts, np.asarray(c.trolley.acceleration(tt)), label="trolley (approx. DS)")
+        ax["acc"].plot(ts, np.asarray(ce.trolley.acceleration(tt)), "--",
+                       label="trolley (exact DS)")
+        ax["acc"].plot(ts, np.asarray(plan.profile.acceleration(tt)), label="hoist")
+        ax["acc"].set_ylabel("acceleration [m/s$^2$]")
+        ax["acc"].set_xlabel("time [s]")
+        ax["acc"].set_title("(a) trolley and hoist acceleration", fontsize=9)
+        ax["acc"].legend(loc="lower left", fontsize=7)
+        ax["path"].plot(np.asarray(sol.payload_position[:, 0]),
+                        -np.asarray(sol.payload_position[:, 1]))
+        ax["path"].set_xlabel("payload x [m]")
+        ax["path"].set_ylabel("payload CG height, trolley at 0 [m]")
+        ax["path"].set_title("(b) motion profile (approx. DS)", fontsize=9)
+        ax["sway"].plot(ts, 1e3 * x, label="approx. DS (3.45)-(3.47)")
+        ax["sway"].plot(tse, 1e3 * xe, "--", label="exact DS")
+        ax["sway"].set_ylabel("payload sway [mm]")
+        ax["sway"].set_xlabel("time [s]")
+        ax["sway"].set_title("(c) payload sway", fontsize=9)
+        ax["sway"].legend(loc="upper right", fontsize=7)
+        ax["phase"].plot(1e3 * np.asarray(sol.sway), 1e3 * np.asarray(sol.sway_rate), lw=0.8,
+                         label="approx. DS")
+        ax["phase"].plot(1e3 * np.asarray(sole.sway), 1e3 * np.asarray(sole.sway_rate), "--",
+                         lw=0.8, label="exact DS")
+        ax["phase"].set_xlabel("sway angle phi [mrad]")
+        ax["phase"].set_ylabel("sway rate [mrad/s]")
+        ax["phase"].set_title("(d) phase portrait", fontsize=9)
+        ax["phase"].legend(loc="upper right", fontsize=7)
+        for tt_, xx_, t_end, mm_, ls, lab in (
+                (ts, x, te, m, "-", "approx. DS"), (tse, xe, tee, me, "--", "exact DS (3.22)"),
+                (tsf, xf, tef, mf, "-.", "exact DS, four-bar omega_o")):
+            sel = tt_ >= t_end
+            ax["res"].plot(tt_[sel] - t_end, 1e3 * xx_[sel], ls,
+                           label=f"{lab} ({1e3 * mm_['residual']:.1f} mm)")
+        ax["res"].axhline(1e3 * ref[2], ls=":", c="gray",
+                          label=f"text: residual {1e3 * ref[2]:g} mm")
+        ax["res"].axhline(-1e3 * ref[2], ls=":", c="gray")
+        ax["res"].set_xlabel("time after the trolley stops [s]")
+        ax["res"].set_ylabel("residual sway [mm]")
+        ax["res"].set_title("(e) residual sway after the stop (four-bar)", fontsize=9)
+        ax["res"].legend(loc="upper center", fontsize=7, ncol=4, bbox_to_anchor=(0.5, -0.18))
         ctx.savefig(fig, f"{key}.png")
         why = ("our DS times differ from the dissertation's (see table-3.1/35-20); with the "
                "printed Table 3.1 times our four-bar gives 11.3 mm after acceleration, "
                "close to the text's 12.2 mm")
         ctx.progress(f"{key}: {te:.2f} s, after accel {1e3 * m['after']:.1f} mm, residual "
-                     f"{1e3 * m['residual']:.1f} mm")
+                     f"{1e3 * m['residual']:.1f} mm; exact DS {tee:.2f} s, after accel "
+                     f"{1e3 * me['after']:.1f} mm, residual {1e3 * me['residual']:.1f} mm")
         cw = sh.DoubleStep(wkb_amplitude=True).command(p, 50.0, plan, lim, start=2.0)
         zw = np.asarray(cw.switching_times)
         ts2, x2, _ = _run(p, cw.trolley, plan, float(cw.end_time) + 20.0)
@@ -362,10 +467,8 @@ def _transfer_experiment(key):
             # times for the acceleration stage (our deceleration stage and T).
             zp = z.copy()
             zp[:4] = TABLE_3_1["35-20"]
-            tp = jnp.asarray([2.0, 2.0 + zp[0], 2.0 + zp[2], 2.0 + zp[3], z[4], z[4] + z[5],
-                              z[4] + z[7], z[4] + z[8]])
-            prof = PiecewiseConstantAcceleration(tp, jnp.asarray([0.5, 0, 0.5, 0, -0.5, 0, -0.5,
-                                                                  0.0]), start_time=2.0)
+            prof = _stage_profile(zp, 2.0, z[4])
+            tp = np.asarray(prof.switch_times)
             ts3, x3, _ = _run(p, prof, plan, float(tp[-1]) + 20.0)
             m3 = _metrics(ts3, x3, float(tp[3]) + 0.5, float(tp[4]), float(tp[-1]))
             diag = [compare(f"{key}/DS-printed-times/sway_after_acceleration_m",
@@ -373,8 +476,49 @@ def _transfer_experiment(key):
                             "35->20 times", m3["after"], ref[1], unit="m", tolerance=0.3,
                             reason="see note",
                             note="the printed times are better on the four-bar than what "
-                                 "(3.45)-(3.47) give: the text's design used something unstated")]
-        return diag + [
+                                 "(3.45)-(3.47) give: the text's design used something unstated"),
+                    compare(f"{key}/DS-printed-times/residual_mm",
+                            "diagnosis: residual after the stop, printed Table 3.1 35->20 times "
+                            "for the acceleration stage, approx. DS deceleration stage",
+                            1e3 * m3["residual"], 1e3 * ref[2], unit="mm", tolerance=0.3,
+                            reason="the deceleration stage is the approximate DS's",
+                            note=f"transfer time {float(tp[-1]):.3f} s")]
+        exact_note = (f"exact DS (DoubleStep(method='exact')): switching times zero the "
+                      f"linear model's residual; four-bar residual {1e3 * me['residual']:.2f} mm"
+                      f" vs the text's {1e3 * ref[2]:g} mm: at most the text's = "
+                      f"{me['residual'] <= ref[2]}")
+        exact = [
+            compare(f"{key}/exact-ds/residual_mm", "exact DS: max residual sway after the stop",
+                    1e3 * me["residual"], 1e3 * ref[2], unit="mm", tolerance=0.3,
+                    reason=("smaller than the text's: the exact design cancels the linear "
+                            "model's residual, what is left is the four-bar's nonlinearity"
+                            if me["residual"] <= ref[2] else "larger than the text's"),
+                    note=exact_note),
+            compare(f"{key}/exact-ds/sway_after_acceleration_mm",
+                    "exact DS: max sway after the acceleration stage", 1e3 * me["after"],
+                    1e3 * ref[1], unit="mm", tolerance=0.3,
+                    reason=("smaller than the text's (see residual_mm)"
+                            if me["after"] <= ref[1] else "larger than the text's")),
+            compare(f"{key}/exact-ds/total_time", "exact DS: transfer time", tee, ref[0],
+                    unit="s", tolerance=0.02, reason="see note"),
+            compare(f"{key}/exact-ds/t_a1", "exact DS t_a1 (trolley-relative)", ze[0], unit="s"),
+            compare(f"{key}/exact-ds-fourbar/residual_mm",
+                    "exact DS with the four-bar's omega_o (2.15): max residual after the stop",
+                    1e3 * mf["residual"], 1e3 * ref[2], unit="mm", tolerance=0.3,
+                    reason=("smaller than the text's: (3.22)'s l ~ L drops the 2 k_4 term of "
+                            "(2.15) (omega_o 0.14 % low at 17.5 m), the rest is nonlinearity"
+                            if mf["residual"] <= ref[2] else "larger than the text's"),
+                    note=f"at most the text's = {mf['residual'] <= ref[2]}; transfer time "
+                         f"{tef:.3f} s; DoubleStep(method='exact', frequency='four-bar')"),
+            compare(f"{key}/exact-ds-fourbar/sway_after_acceleration_mm",
+                    "exact DS with the four-bar's omega_o: max sway after the accel. stage",
+                    1e3 * mf["after"], 1e3 * ref[1], unit="mm", tolerance=0.3,
+                    reason=("smaller than the text's" if mf["after"] <= ref[1]
+                            else "larger than the text's")),
+            compare(f"{key}/DS/residual_mm", "approx. DS: max residual sway after the stop",
+                    1e3 * m["residual"], 1e3 * ref[2], unit="mm", tolerance=0.3, reason=why),
+        ]
+        return diag + exact + [
             compare(f"{key}/DS-wkb/sway_after_acceleration_m",
                     "DS with the WKB amplitude factor: sway after the accel. stage", mw["after"],
                     unit="m"),

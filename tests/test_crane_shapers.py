@@ -301,3 +301,150 @@ def test_convolved_command_matches_linear_oscillator():
     ratio = float(run(shaped.trolley)) / float(run(base))
     assert_rel(ratio, float(sh.residual_vibration(sh.ZVD(), w_design, w_true)), 1e-6,
                "shaped / unshaped residual")
+
+
+# ------------------------------------------------------------------ exact double step (issue 20)
+def _np_profile(prof):
+    """(position, velocity, acceleration) of a PiecewiseConstantAcceleration in NumPy."""
+    ts = np.asarray(prof.switch_times, float)
+    lv = np.asarray(prof.levels, float)
+    da = lv - np.concatenate([[0.0], lv[:-1]])
+    x0, v0, t0 = (float(prof.initial_position), float(prof.initial_velocity),
+                  float(prof.start_time))
+
+    def ev(t):
+        d = np.maximum(t - ts, 0.0)
+        on = t >= ts
+        return (x0 + v0 * (t - t0) + 0.5 * np.sum(da * d**2), v0 + np.sum(da * d),
+                float(np.sum(da * on)))
+    return ev, ts
+
+
+def _scipy_linear(params, hoist, trolley, t_end):
+    """Independent integration (scipy DOP853, rtol 1e-12) of the linear variable-length
+    pendulum (3.21)-(3.22) with the corrected forcing (l - alpha R) f'' / D (seed erratum),
+    l = k3(L), from rest at t = 0; piece by piece between all switching times."""
+    from scipy.integrate import solve_ivp
+    d, w, R, kb, g = (float(params.trolley_spacing), float(params.spreader_spacing),
+                      float(params.cg_offset), float(params.radius_of_gyration),
+                      float(params.gravity))
+    al, c = (d - w) / w, 0.25 * (d - w) ** 2
+    hz, hts = _np_profile(hoist.profile)
+    fz, fts = _np_profile(trolley)
+
+    def rhs(t, y):
+        L, Ld, Ldd = hz(t)
+        l = np.sqrt(L * L - c)
+        ld = L * Ld / l
+        ldd = (Ld**2 + L * Ldd) / l - (L * Ld) ** 2 / l**3
+        D = l * l - 2 * al * R * l + al**2 * (kb**2 + R**2)
+        w2 = (g * (l + al**2 * R) - al * d * R * ldd / w) / D
+        mu = ld * (l - al * R) / D
+        return [y[1], -2 * mu * y[1] - w2 * y[0] - (l - al * R) / D * fz(t)[2]]
+
+    edges = np.unique(np.concatenate([[0.0, t_end], hts, fts]))
+    edges = edges[(edges >= 0) & (edges <= t_end)]
+    y = np.zeros(2)
+    out = {}
+    for a_, b_ in zip(edges[:-1], edges[1:]):
+        # the right-hand side is evaluated inside each piece only (one-sided at its ends)
+        e = 1e-12 * max(1.0, b_)
+
+        def inside(t, y, lo=a_ + e, hi=b_ - e):
+            return rhs(min(max(t, lo), hi), y)
+
+        sol = solve_ivp(inside, (a_, b_), y, method="DOP853", rtol=1e-12, atol=1e-14)
+        y = sol.y[:, -1]
+        out[float(b_)] = y.copy()
+    return out
+
+
+@pytest.fixture(scope="module")
+def exact_hoist(params, limits):
+    return sh.DoubleStep(method="exact").command(params, 50.0, _plan(params, 35.0, 20.0),
+                                                 limits, start=2.0)
+
+
+def test_exact_ds_zero_residual_on_linear_model(params, exact_hoist):
+    # The exact DS leaves the linear model at rest after each stage, to the solver's
+    # tolerance, on an independent scipy integration; the approximate (3.45)-(3.47) does not.
+    c = exact_hoist
+    z = np.asarray(c.switching_times)
+    te = float(c.end_time)
+    states = _scipy_linear(params, c.hoist, c.trolley, te)
+    L0 = float(params.cable_length_for_cg_depth(35.0))
+    l0 = np.sqrt(L0**2 - 0.25 * (2.825 - 1.4125) ** 2)
+    phi_L = 0.5 * (l0 - 2.5) / (9.81 * (l0 + 2.5))  # static deflection scale at a = 0.5
+    for t in (2.0 + z[3], te):  # end of the acceleration stage, end of the transfer
+        y = states[min(states, key=lambda s: abs(s - t))]
+        assert abs(y[0]) < 1e-9 * phi_L and abs(y[1]) < 1e-9 * phi_L, (t, y)
+    # t_o is the zero-velocity crossing of the coast (Fig. 3.11)
+    states_o = _scipy_linear(params, c.hoist, c.trolley.__class__(
+        c.trolley.switch_times[:2], c.trolley.levels[:2], start_time=2.0), 2.0 + z[1])
+    assert abs(states_o[max(states_o)][1]) < 1e-9 * phi_L
+    # the approximate design's residual on the same model is far from zero
+    approx = sh.DoubleStep().command(params, 50.0, c.hoist, sh.TrolleyLimits.of(params),
+                                     start=2.0)
+    za = np.asarray(approx.switching_times)
+    ya = _scipy_linear(params, approx.hoist, approx.trolley, 2.0 + za[3])[2.0 + za[3]]
+    assert np.hypot(*ya) > 1e-3 * phi_L
+    # (3.36), the distance and the stop are exact
+    assert abs(0.5 * (z[0] + z[3] - z[2]) - 3.0) < 1e-12
+    assert abs(float(c.trolley.position(te)) - 50.0) < 1e-9
+    # the exact times (scipy fsolve on the same model, rtol 1e-12, during development:
+    # 2.588398214, 3.664752894, 3.980205445, 7.391807231)
+    np.testing.assert_allclose(z[:4], [2.588398214, 3.664752894, 3.980205445, 7.391807231],
+                               atol=2e-9)
+
+
+def test_exact_ds_fixed_length_is_closed_form(params, limits, ds_fixed):
+    # mu = 0 and a constant forcing coefficient: the exact DS is the closed form, i.e. the
+    # approximate DS.
+    ce = sh.DoubleStep(method="exact").command(params, 50.0, ds_fixed.hoist, limits,
+                                               start=2.0)
+    np.testing.assert_allclose(np.asarray(ce.switching_times),
+                               np.asarray(ds_fixed.switching_times), rtol=0, atol=1e-11)
+
+
+def test_exact_ds_options_validated():
+    with pytest.raises(ValueError, match="method"):
+        sh.DoubleStep(method="bogus")
+    with pytest.raises(ValueError, match="printed_signs"):
+        sh.DoubleStep(method="exact", printed_signs=True)
+    with pytest.raises(ValueError, match="frequency"):
+        sh.DoubleStep(method="exact", frequency="nonlinear")
+    with pytest.raises(ValueError, match="needs method='exact'"):
+        sh.DoubleStep(frequency="four-bar")
+
+
+def test_exact_ds_fourbar_frequency_ratio(params):
+    # omega_o of (2.15) over omega_o of (3.22): the printed (2.15) closed form is exact for
+    # k1 = 1 (seed errata); (3.22) is g (l + R) / ((l - R)^2 + kbar^2) at k1 = 1.
+    from jaxshape.crane._exact_ds import frequency_ratio
+    L = 17.5
+    d, w, R, kb, g = 2.825, 1.4125, 2.5, 1.0, 9.81
+    k3 = np.sqrt(L * L - 0.25 * (d - w) ** 2)
+    G0 = kb**2 + (k3 - R) ** 2
+    w215 = np.sqrt(g * (k3**2 + d * w / 4 + k3 * R) / (k3 * G0))
+    w322 = np.sqrt(g * (k3 + R) / G0)
+    assert_rel(float(frequency_ratio(params, L)), w215 / w322, 1e-9, "omega ratio")
+
+
+@pytest.mark.slow
+def test_exact_ds_gradient_matches_finite_difference(params, limits):
+    # implicit gradient through the optimistix root solve and the diffrax transition maps
+    plan = _plan(params, 35.0, 20.0)
+
+    def times(kbar):
+        p = CraneParams.full_scale(radius_of_gyration=kbar)
+        z = sh.DoubleStep(method="exact").command(p, 50.0, plan, limits,
+                                                  start=2.0).switching_times
+        return z[0], z[4]
+
+    g = jax.grad(lambda k: times(k)[0])(jnp.asarray(1.0))
+    fd = central_difference(lambda k: float(times(jnp.asarray(k))[0]), 1.0, 1e-4)
+    assert abs(float(g)) > 1e-4
+    assert_rel(float(g), fd, 1e-5, "d t_a1 / d kbar (exact DS)")
+    gT = jax.grad(lambda k: times(k)[1])(jnp.asarray(1.0))
+    fdT = central_difference(lambda k: float(times(jnp.asarray(k))[1]), 1.0, 1e-4)
+    assert_rel(float(gT), fdT, 1e-5, "d T / d kbar (exact DS)")

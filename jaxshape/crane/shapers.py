@@ -17,6 +17,8 @@ Shapers
 - `DoubleStep` ((3.21)-(3.47)): two acceleration steps per stage; the four constraint
   equations (3.36), (3.45)-(3.47) per stage are solved for t_a1, t_o, t_c1, t_a2 with
   optimistix, acceleration and deceleration stage and the coast time T jointly.
+  ``DoubleStep(method="exact")``: the times that zero the linear model's residual exactly
+  (its time-varying solution by diffrax, `_exact_ds`).
 - The linear catalogue `ZV`, `ZVD`, `ZVDD`, `MZV`, `EI`, `TwoHumpEI`, `ThreeHumpEI`
   (impulse sequences from the published closed forms) applied to the minimum-time rigid-body
   command by `Convolved`.
@@ -739,6 +741,19 @@ class DoubleStep(AbstractShaper):
     ``wkb_amplitude=True`` (beyond the text): include the q^(-1/4) factor of the WKB
     solution (3.30) in the amplitude ratios, which the dissertation's design drops.
 
+    ``method``: ``"approximate"`` (default): the text's phase-plane constraints above.
+    ``"exact"`` (issue 20): the switching times that zero the state (phi, phidot) of the
+    linear model (3.21)-(3.22) itself at the end of each stage, with the seed's corrected
+    forcing (l - alpha R) f'' / [l^2 - 2 alpha R l + alpha^2 (kbar^2 + R^2)]; t_o is the
+    zero-velocity crossing of the coast. The linear time-varying ODE is integrated piece by
+    piece (diffrax Dopri8, fixed steps on every smooth piece, split at the hoist's switches)
+    as affine state maps, and the nine equations are one optimistix Newton solve (implicit
+    gradients). No WKB, no stationary-B or averaged-damping approximation. With
+    ``method="exact"`` ``frequency`` may be ``"four-bar"``: omega_o^2 of each stage scaled by
+    (omega_o of (2.15) / omega_o of (3.22))^2 at the stage's initial cable length (1.0014^2
+    at 17.5 m; (3.22)'s l ~ L drops the 2 k_4 term), which halves the four-bar residual of
+    Figs 3.14-3.16.
+
     switching_times = (t_a1, t_o, t_c1, t_a2 | T | d_a1, d_o, d_c1, d_a2), the first four and
     last four relative to their stage start (`start` and T), T absolute.
     """
@@ -746,11 +761,23 @@ class DoubleStep(AbstractShaper):
     frequency: str = eqx.field(static=True, default="linear")
     printed_signs: bool = eqx.field(static=True, default=False)
     wkb_amplitude: bool = eqx.field(static=True, default=False)
+    method: str = eqx.field(static=True, default="approximate")
 
     def __check_init__(self):
-        if self.frequency not in ("linear", "nonlinear"):
+        if self.frequency not in ("linear", "nonlinear", "four-bar"):
             raise ValueError(f"DoubleStep.frequency = {self.frequency!r}: 'linear' or "
-                             "'nonlinear'")
+                             "'nonlinear' (or 'four-bar' with method='exact')")
+        if self.frequency == "four-bar" and self.method != "exact":
+            raise ValueError("DoubleStep.frequency = 'four-bar' needs method='exact'")
+        if self.method not in ("approximate", "exact"):
+            raise ValueError(f"DoubleStep.method = {self.method!r}: 'approximate' "
+                             "((3.45)-(3.47)) or 'exact' (the linear model's own solution)")
+        if self.method == "exact" and (self.frequency == "nonlinear" or self.printed_signs
+                                       or self.wkb_amplitude):
+            raise ValueError("DoubleStep(method='exact') solves the linear model (3.21)-(3.22) "
+                             "itself: frequency must be 'linear' or 'four-bar', and "
+                             "printed_signs / wkb_amplitude False (they are variants of the "
+                             "approximation)")
 
     def _freq(self, params, L, acc, vel):
         """(omega_a, omega_c) functions for a stage whose cable length is about L."""
@@ -774,8 +801,15 @@ class DoubleStep(AbstractShaper):
         a, v = limits.max_acceleration, limits.max_velocity
         # the plan's cable range is a static field (validation only): strip it, or every
         # crane (full scale / scale model) would compile its own solve
-        z, result = _ds_core(self._flags(), self.frequency == "nonlinear", self.wkb_amplitude,
-                             _arrays(params), S, HoistPlan(hoist.profile), t0, a, v)
+        if self.method == "exact":
+            from ._exact_ds import exact_ds_core
+
+            z, result = exact_ds_core(_arrays(params), S, HoistPlan(hoist.profile), t0, a, v,
+                                      self.frequency == "four-bar")
+        else:
+            z, result = _ds_core(self._flags(), self.frequency == "nonlinear",
+                                 self.wkb_amplitude, _arrays(params), S,
+                                 HoistPlan(hoist.profile), t0, a, v)
         z1, T, z2 = z[:4], z[4], z[5:]
         order_ok = _ordered(z1) & _ordered(z2)
         coast_ok = T >= t0 + z1[3] - 1e-9
