@@ -508,6 +508,9 @@ class ThreeHumpEI(_ExtraInsensitive):
 CATALOGUE: dict[str, AbstractImpulseShaper] = {
     s.name: s for s in (ZV(), ZVD(), ZVDD(), MZV(), EI(), TwoHumpEI(), ThreeHumpEI())
 }
+"""The linear impulse shapers by name ("ZV", "ZVD", "ZVDD", "MZV", "EI", "2-hump EI",
+"3-hump EI"), each with its default options (EI family: tolerance 0.05): what
+`compare_shapers` compares by default."""
 
 
 def residual_vibration(shaper: AbstractImpulseShaper, omega_design: ArrayLike,
