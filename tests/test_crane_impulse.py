@@ -341,3 +341,40 @@ def test_compare_shapers_figure_and_bad_input():
         crane.compare_shapers(params, 20.0, candidates=[])
     with pytest.raises(TypeError, match="not an impulse shaper"):
         crane.compare_shapers(params, 20.0, candidates=[crane.DoubleStep()])
+
+
+# ------------------------------------------------------------------ property tests
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+_PROPS = settings(max_examples=25, deadline=None, derandomize=True)
+
+
+@_PROPS
+@given(w=st.floats(1e-3, 1e3), z=st.floats(0.0, 0.95),
+       cls=st.sampled_from([ZV, ZVD, ZVDD, MZV]))
+def test_property_closed_forms_valid_inputs(w, z, cls):
+    A, t = (np.asarray(x) for x in cls().impulses(w, z))
+    assert np.all(np.isfinite(t)) and np.all(A > 0) and abs(A.sum() - 1) < 1e-12
+    assert float(crane.residual_vibration(cls(), w, w, z)) < 1e-9  # zero at the design
+
+
+@_PROPS
+@given(z=st.floats(0.0, 0.3), v=st.floats(0.002, 0.05),
+       cls=st.sampled_from([EI, TwoHumpEI, ThreeHumpEI]))
+def test_property_ei_family_valid_inputs(z, v, cls):
+    # every (zeta <= 0.3, 0.2 % <= V <= 5 %) has a solution: finite, positive, unity gain,
+    # the residual at the design frequency at most the tolerance (at V = 10 % the 3-hump EI
+    # exists only to zeta = 0.24: the limit is reported, see test_existence_limit_is_reported)
+    s = cls(tolerance=v)
+    A, t = (np.asarray(x) for x in s.impulses(3.0, z))
+    assert np.all(A > 0) and abs(A.sum() - 1) < 1e-12 and np.all(np.diff(t) > 0)
+    assert float(V_np(A, t, 3.0, z)) <= v + 1e-10
+
+
+@_PROPS
+@given(bad=st.one_of(st.floats(max_value=0.0), st.just(math.inf), st.just(math.nan)),
+       cls=st.sampled_from([type(s) for s in crane.SHAPER_CATALOGUE.values()]))
+def test_property_bad_omega_raises(bad, cls):
+    with pytest.raises(ValueError, match="omega"):
+        cls().impulses(bad)

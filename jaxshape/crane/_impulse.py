@@ -243,8 +243,9 @@ _H_MAX, _H_MIN, _MAX_TRIES = 0.05, 1e-4, 200
 def _solve(spec, zeta, V, y0):
     """Natural-parameter continuation in zeta from the undamped closed form y0 (dense
     Newton at each step, `newton_solve(residual_first=True)`; the step doubles after a
-    success up to 0.05 and halves after a failure down to 1e-4), then one Newton solve at
-    zeta itself from the continued point: its implicit adjoint (optimistix implicit_jvp)
+    success up to 0.05 and halves after a failure down to min(1e-4, zeta / 16)), then one
+    Newton solve at zeta itself from the continued point: its implicit adjoint (optimistix
+    implicit_jvp)
     gives the gradients with respect to zeta and the tolerance (the loop carries none)."""
     fn = functools.partial(_system, spec=spec)
     zs, Vs = jax.lax.stop_gradient(zeta), jax.lax.stop_gradient(V)
@@ -257,9 +258,11 @@ def _solve(spec, zeta, V, y0):
         return (jnp.where(good, zt, z), jnp.where(good, jnp.minimum(2 * h, _H_MAX), h / 2),
                 jnp.where(good, yt, y), k + 1)
 
+    h_min = jnp.minimum(_H_MIN, zs / 16)  # a tiny zeta is one tiny step, not "too small"
+
     def cond(c):
         z, h, _, k = c
-        return (z < zs) & (h >= _H_MIN) & (k < _MAX_TRIES)
+        return (z < zs) & (h >= h_min) & (k < _MAX_TRIES)
 
     z, _, y, _ = jax.lax.while_loop(
         cond, body, (jnp.zeros_like(zs), jnp.minimum(_H_MAX, zs), jax.lax.stop_gradient(y0), 0))
