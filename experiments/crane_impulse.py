@@ -80,7 +80,9 @@ def damped_ei(ctx):
                                   "impulses merge")))
         ctx.progress(f"{s.name}: done")
     axes[0].set_ylabel("residual vibration [% of unshaped]")
-    axes[-1].legend(fontsize=7, loc="upper right")
+    handles, labels = axes[-1].get_legend_handles_labels()
+    fig.legend(handles, labels, loc="outside lower center", ncol=len(labels), fontsize=8,
+               frameon=False)
     ctx.savefig(fig, "damped-ei.png")
     return rows
 
