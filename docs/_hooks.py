@@ -32,7 +32,6 @@ API_DIR = ROOT / "docs" / "api"
 # Public names whose docstring is missing in a module another engineer owns. The strict
 # build tolerates exactly these; remove a name once it has a docstring.
 KNOWN_UNDOCUMENTED = {
-    "jaxshape.crane.SHAPER_CATALOGUE",  # crane/_impulse.py: CATALOGUE
     "jaxshape.report.registered",  # report/registry.py
 }
 

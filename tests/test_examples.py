@@ -27,7 +27,7 @@ def _load(name):
 def test_examples_use_only_public_names():
     import ast
 
-    for path in sorted(EXAMPLES.glob("*.py")):
+    for path in sorted(EXAMPLES.rglob("*.py")):
         tree = ast.parse(path.read_text())
         for node in ast.walk(tree):
             if isinstance(node, ast.ImportFrom) and node.module and "jaxshape" in node.module:
@@ -45,8 +45,9 @@ def test_examples_use_only_public_names():
 
 def test_every_example_has_a_docs_page_with_its_source():
     pages = {p.stem: p.read_text() for p in (ROOT / "docs").rglob("*.md")}
-    for path in sorted(EXAMPLES.glob("*.py")):
-        assert any(f'--8<-- "examples/{path.name}"' in md for md in pages.values()), path.name
+    for path in sorted(EXAMPLES.rglob("*.py")):
+        rel = path.relative_to(ROOT).as_posix()
+        assert any(f'--8<-- "{rel}"' in md for md in pages.values()), rel
 
 
 def test_crane_transfer(tmp_path):
