@@ -141,15 +141,17 @@ def _run_all(paths, quick) -> list[dict]:
 
 
 def _table(results) -> str:
-    head = f"{'benchmark':28s} {'jaxshape s':>11s} {'baseline s':>11s} {'ratio':>9s} " \
+    w = max([28] + [len(row["benchmark"]) for r in results if "error" not in r
+                    for row in _rows(r)])
+    head = f"{'benchmark':{w}s} {'jaxshape s':>11s} {'baseline s':>11s} {'ratio':>9s} " \
            f"{'compile s':>10s} {'target':>8s}  status"
     lines = ["", head, "-" * len(head)]
     for r in results:
         if "error" in r:
-            lines.append(f"{r['benchmark']:28s} FAILED: {r['error']}")
+            lines.append(f"{r['benchmark']:{w}s} FAILED: {r['error']}")
             continue
         for row in _rows(r):
-            lines.append(f"{row['benchmark']:28s} {_fmt(row.get('jaxshape_s')):>11s} "
+            lines.append(f"{row['benchmark']:{w}s} {_fmt(row.get('jaxshape_s')):>11s} "
                          f"{_fmt(row.get('baseline_s')):>11s} {_fmt(row.get('speedup')):>9s} "
                          f"{_fmt(row.get('compile_s')):>10s} {_fmt(row.get('target')):>8s}  "
                          f"{_met(row)}")
