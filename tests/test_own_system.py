@@ -40,7 +40,8 @@ def test_parallel_plate_example():
     assert _rel(*out["two_step_t1"]) < 1e-8           # vs Gauss-Legendre quadrature
     peak = out["two_step_peak/target"][0]
     assert 1 - 1e-6 < peak < 1 + 1e-6                 # reaches g/6, no overshoot
-    assert out["step_peak/target"][0] > 1.9           # the plain step overshoots ~2x
+    assert out["step_peak/target"][1] > 2.0           # the plain step overshoots 2.2x:
+    assert _rel(*out["step_peak/target"]) < 1e-4      # sampled peak vs closed form
     assert out["optimized_residual/move_energy"][0] < 1e-10
     assert out["optimized_peak/target"][0] < 1 + 1e-6
 
@@ -113,3 +114,78 @@ def test_duffing_example():
     sh = r["shooting"]
     assert np.all(sh.fold_sweep[np.argsort(sh.fold_frequency)] == [-1, 1])
     assert not np.all(sh.stable) and np.any(sh.stable)
+
+
+def test_parallel_plate_dynamic_pull_in_by_simulation():
+    """The energy criterion against the undamped simulation: just below V_dyn the step
+    response turns at the closed-form x* = g/2 (1 - sqrt(1 - (V/V_dyn)^2)) < g/2; just
+    above it passes the saddle g/2 and runs into the electrode."""
+    plate = pp.ParallelPlate()
+    g = plate.gap
+    vd = float(mirror.dynamic_pull_in(plate).voltage)
+    ts = jnp.linspace(0.0, 4e-4, 4001)        # ~2 rest periods
+    below = mirror.simulate_actuator(plate, mirror.VoltageCommand([0.99 * vd]), ts,
+                                     damped=False)
+    x_turn = 0.5 * g * (1 - np.sqrt(1 - 0.99**2))
+    assert float(jnp.max(below.x)) == pytest.approx(x_turn, rel=1e-5)
+    above = mirror.simulate_actuator(plate, mirror.VoltageCommand([1.01 * vd]), ts,
+                                     damped=False, throw=False)
+    xs = np.asarray(above.x[:, 0])
+    assert above.result != RESULTS.successful or np.nanmax(xs) > 0.9 * g
+
+
+def test_parallel_plate_damped_two_step_matches_optimized():
+    """Two independent designs through the damped simulation: the two-step energy balance
+    with the damping loss (Newton on the peak conditions) and the L-BFGS minimum of the
+    residual energy from a poor guess give the same command."""
+    plate = pp.ParallelPlate()
+    k, g, A = plate.k, plate.gap, plate.area
+    xt = g / 6
+    vt = np.sqrt(2 * k * xt * (g - xt) ** 2 / (pp.EPS0 * A))
+    two = mirror.two_step_command(plate, vt)               # damped=True: model's damping
+    t1 = float(two.command.switch_times[0])
+    opt = mirror.optimize_actuator_command(plate, vt, mirror.VoltageCommand(
+        [1.3 * vt, vt], [0.8 * t1]), steps=12)
+    np.testing.assert_allclose(opt.command.levels, two.command.levels, rtol=1e-6)
+    np.testing.assert_allclose(opt.command.switch_times, two.command.switch_times, rtol=1e-6)
+    assert abs(float(two.residual_energy)) < 1e-10 * 0.5 * k * xt**2
+    und = mirror.two_step_command(plate, vt, damped=False)
+    assert float(two.command.levels[0]) > float(und.command.levels[0])  # pays the loss
+
+
+def test_quality_factor_damping_default():
+    """damping_matrix() default: modal damping omega_i / Q from a quality_factor field
+    (2 DOF: C = M Phi diag(omega / Q) Phi^T M, so Phi^T C Phi = diag(omega / Q))."""
+
+    class TwoMass(mirror.AbstractElectrostaticActuator):
+        quality_factor: float = 20.0
+
+        def mass_matrix(self):
+            return jnp.diag(jnp.array([1e-9, 2e-9]))
+
+        def elastic_energy(self, x):
+            return 0.5 * (1.0 * x[0] ** 2 + 3.0 * (x[1] - x[0]) ** 2)
+
+        def capacitance(self, x):
+            return pp.EPS0 * 1e-8 / (2e-6 - x[1])
+
+    mdl = TwoMass()
+    m = np.diag([1e-9, 2e-9])
+    k = np.array([[4.0, -3.0], [-3.0, 3.0]])
+    import scipy.linalg
+    lam, phi = scipy.linalg.eigh(k, m)          # mass-normalised modes
+    modal = phi.T @ np.asarray(mdl.damping_matrix()) @ phi
+    np.testing.assert_allclose(modal, np.diag(np.sqrt(lam) / 20.0), rtol=1e-10,
+                               atol=1e-12 * np.max(np.abs(modal)))
+    assert np.all(np.asarray(_Plate().damping_matrix()) == 0)   # no Q: undamped
+    # several DOF: the electrode sees x[1] only, through k_eff = 1 / (K^-1)_22 = 0.75 N/m,
+    # so pull-in is the parallel plate's with k_eff, and so is the energy barrier
+    vp = np.sqrt(8 * 0.75 * (2e-6) ** 3 / (27 * pp.EPS0 * 1e-8))
+    pin = mirror.actuator_pull_in(mdl)
+    assert float(pin.voltage) == pytest.approx(vp, rel=1e-10)
+    np.testing.assert_allclose(pin.x, np.linalg.solve(k, [0.0, 1.0]) * 0.75 * 2e-6 / 3,
+                               rtol=1e-10)
+    assert float(mirror.dynamic_pull_in(mdl).ratio) == pytest.approx(np.sqrt(27 / 32),
+                                                                      rel=1e-10)
+    fr = mirror.actuator_frequencies(mdl, jnp.array([0.0]))
+    np.testing.assert_allclose(fr.omega[0], np.sqrt(lam), rtol=1e-10)

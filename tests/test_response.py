@@ -90,15 +90,32 @@ def test_hb_fold_gradient(hb_curve):
     assert float(fold_w(0.05)) == pytest.approx(w, rel=1e-12)
 
 
-def test_shooting_fold_convergence(hb_curve):
-    """Shooting folds from fold_point on the public shooting residual: converge at the
-    order of Tsit5 in the steps per period; a Floquet multiplier is +1 there."""
+def _hb_fold_guess(hb_curve):
     j = int(np.argmax(hb_curve.fold_frequency))
     k = int(np.argmin(np.abs(hb_curve.frequency - hb_curve.fold_frequency[j])
                       + 10 * ~(hb_curve.amplitude > 0.8)))
     c = hb_curve.state[k]
-    y0 = jnp.asarray(c[:2] + c[2:4])
-    w0 = jnp.asarray(hb_curve.fold_frequency[j])
+    return jnp.asarray(c[:2] + c[2:4]), jnp.asarray(hb_curve.fold_frequency[j])
+
+
+def test_shooting_fold_is_a_floquet_fold(hb_curve):
+    """fold_point on the public shooting residual, from the HB fold: one Floquet
+    multiplier is +1 there (independent: numerics.floquet_multipliers), and the curve's
+    located shooting fold is the same point."""
+    y0, w0 = _hb_fold_guess(hb_curve)
+    fp = numerics.fold_point(numerics.Shooting(num_steps=64).residual, y0, w0, Duffing())
+    assert fp.result == numerics.RESULTS.successful
+    w = float(fp.parameter)
+    mu = numerics.floquet_multipliers(lambda t, y, a: Duffing().vector_field(t, y, a),
+                                      fp.x, 2 * np.pi / w, w, num_steps=64)
+    assert np.min(np.abs(np.asarray(mu) - 1.0)) < 1e-8
+    assert abs(w / float(w0) - 1) < 5e-3                      # first-order HB error
+
+
+@pytest.mark.slow
+def test_shooting_fold_convergence(hb_curve):
+    """Shooting folds converge at the order of Tsit5 in the steps per period."""
+    y0, w0 = _hb_fold_guess(hb_curve)
     ws = []
     for n in (16, 32, 64):
         fp = numerics.fold_point(numerics.Shooting(num_steps=n).residual, y0, w0, Duffing())
@@ -106,10 +123,6 @@ def test_shooting_fold_convergence(hb_curve):
         ws.append(float(fp.parameter))
     d1, d2 = abs(ws[0] - ws[1]), abs(ws[1] - ws[2])
     assert d1 / d2 > 16, ws                           # 5th-order method: ~32
-    mu = numerics.floquet_multipliers(lambda t, y, a: Duffing().vector_field(t, y, a),
-                                      fp.x, 2 * np.pi / ws[-1], ws[-1], num_steps=64)
-    assert np.min(np.abs(np.asarray(mu) - 1.0)) < 1e-8
-    assert abs(ws[-1] / hb_curve.fold_frequency[j] - 1) < 5e-3   # first-order HB error
 
 
 def test_plain_function_wrapper(hb_curve):

@@ -37,7 +37,8 @@ def hb_folds(d):
 
 
 def sweep(d, omegas, periods=150, steps=64):
-    """`periods` periods at each frequency in turn; first harmonic of the last one."""
+    """`periods` periods at each frequency of each row of `omegas` in turn (rows in
+    parallel, vmap); first-harmonic amplitude over the last period."""
     def one(y, W):
         T = 2 * jnp.pi / W
         ts = T * (periods - 1 + jnp.arange(steps) / steps)
@@ -47,7 +48,7 @@ def sweep(d, omegas, periods=150, steps=64):
                                   max_steps=periods * steps + 1)
         amp = 2 * jnp.abs(jnp.mean(sol.ys[:-1, 0] * jnp.exp(-1j * W * ts)))
         return sol.ys[-1], amp
-    return np.asarray(jax.jit(lambda w: jax.lax.scan(one, jnp.zeros(2), w)[1])(omegas))
+    return np.asarray(jax.vmap(lambda w: jax.lax.scan(one, jnp.zeros(2), w)[1])(omegas))
 
 
 def jumps(omegas, amps):  # [W_k, W_k+1] around the largest amplitude jump of a sweep
@@ -60,8 +61,8 @@ def run(d=Duffing(), dw=0.005, periods=150):
     sh = numerics.frequency_response(d, (0.6, 1.6), method=numerics.Shooting())
     w_cf, a_cf = hb_folds(d)
     up = np.arange(0.95, 1.25, dw)
-    bracket_up = jumps(up, sweep(d, up, periods))
-    bracket_down = jumps(up[::-1], sweep(d, up[::-1], periods))
+    a_up, a_down = sweep(d, np.stack([up, up[::-1]]), periods)  # both sweeps at once
+    bracket_up, bracket_down = jumps(up, a_up), jumps(up[::-1], a_down)
     i = np.argsort(sh.fold_frequency)
     return dict(hb_fold_W=(np.sort(hb.fold_frequency), w_cf),
                 hb_fold_A=(hb.fold_amplitude[np.argsort(hb.fold_frequency)], a_cf),

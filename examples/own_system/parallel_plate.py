@@ -65,7 +65,9 @@ def run(plate=ParallelPlate(), steps=12):
     step = mirror.simulate_actuator(plate, mirror.VoltageCommand([vt, vt], [t1]), ts,
                                     damped=False)
     out["two_step_peak/target"] = (float(jnp.max(sim.x) / xt), 1.0)
-    out["step_peak/target"] = (float(jnp.max(step.x) / xt), 2.0)  # ~2: plain step
+    # a plain step overshoots to the turning point x(g - x) = eps A V^2 / (k g) of Pi = 0
+    x_turn = 0.5 * g * (1 - np.sqrt(1 - 4 * EPS0 * A * vt**2 / (k * g**3)))
+    out["step_peak/target"] = (float(jnp.max(step.x) / xt), x_turn / xt)
     # Gradient-optimized (optax L-BFGS through the DAMPED simulation) from a poor guess
     init = mirror.VoltageCommand([1.3 * vt, vt], [0.8 * t1])
     opt = mirror.optimize_actuator_command(plate, vt, init, steps=steps)

@@ -225,6 +225,14 @@ def _newton_fixed(fn, x, iters):
     return jax.lax.fori_loop(0, iters, body, x)
 
 
+def _value_and_jacfwd(fn, z):
+    """fn(z) and its Jacobian from one forward-mode pass (jvp on the basis, vmapped)."""
+    def col(e):
+        return jax.jvp(fn, (z,), (e,))
+    f, jac = jax.vmap(col, out_axes=(None, 1))(jnp.eye(z.shape[0], dtype=z.dtype))
+    return f, jac
+
+
 def _raise(result, what, throw):
     if throw and not result.is_traced() and bool(result != RESULTS.successful):
         raise RuntimeError(f"mirror.{what}: {RESULTS[result]} (pass throw=False to get "
@@ -498,7 +506,7 @@ def _vector_field(t, yhat, args):
     return dur * jnp.concatenate([v, acc]) / scale
 
 
-def _segment(model, y0, volt, ta, tb, scale, minv, cd, sigmas, rtol):
+def _segment(model, y0, volt, ta, tb, scale, minv, cd, sigmas, rtol, adjoint=None):
     dur = tb - ta
     sol = diffrax.diffeqsolve(
         diffrax.ODETerm(_vector_field), diffrax.Tsit5(), 0.0, 1.0, 0.02, y0 / scale,
@@ -506,6 +514,7 @@ def _segment(model, y0, volt, ta, tb, scale, minv, cd, sigmas, rtol):
         saveat=diffrax.SaveAt(t1=True, ts=sigmas) if sigmas is not None
         else diffrax.SaveAt(t1=True),
         stepsize_controller=diffrax.PIDController(rtol=rtol, atol=rtol),
+        adjoint=diffrax.RecursiveCheckpointAdjoint() if adjoint is None else adjoint,
         max_steps=100_000, throw=False)
     ok = sol.result == diffrax.RESULTS.successful
     if sigmas is None:
@@ -695,15 +704,26 @@ class ActuatorCommand(eqx.Module):
 
 def _residual_energy(model, command, target, damped, rtol):
     """Energy of the vibration about the target equilibrium at the last switch [J]."""
-    n = _n(model)
-    t_end = command.switch_times[-1] if command.switch_times.shape[0] else jnp.asarray(0.0)
-    y0 = jnp.concatenate([_rest(model), jnp.zeros(n)])
-    sol = _simulate(model, command, t_end[None], y0, damped, rtol)
-    x, v = sol.x[-1], sol.v[-1]
+    m = _mass(model)
+    n = m.shape[0]
+    minv = jnp.linalg.inv(m)
+    cd = _damping(model) if damped else jnp.zeros((n, n))
+    scale = jax.lax.stop_gradient(_state_scale(model)[0])
+    y = jnp.concatenate([_rest(model), jnp.zeros(n)])
+    ok = jnp.asarray(True)
+    bounds = jnp.concatenate([jnp.zeros(1), command.switch_times])
+    # only the levels before the last switch move the state that the energy measures
+    for i in range(command.levels.shape[0] - 1):
+        y, _, oki = _segment(model, y, command.levels[i], bounds[i], bounds[i + 1], scale,
+                             minv, cd, None, rtol)
+        ok = ok & oki
+    x, v = y[:n], y[n:]
+    res = RESULTS.where(ok & jnp.all(jnp.isfinite(y)), RESULTS.successful,
+                        RESULTS.nonlinear_divergence)
     s = command.levels[-1] ** 2
     pot = (_energy(model, x) - 0.5 * s * _cap(model, x)
            - _energy(model, target) + 0.5 * s * _cap(model, target))
-    return 0.5 * v @ _mass(model) @ v + pot, sol.result
+    return 0.5 * v @ m @ v + pot, res
 
 
 @eqx.filter_jit
@@ -766,11 +786,12 @@ def _two_step_jit(model, hold, rtol, damped):
 
     def conditions(z):
         ye, _, _ = _segment(m, y0, jnp.sqrt(z[0] * s0), 0.0, z[1] / w0, scale, minv,
-                            cd, None, rtol)
+                            cd, None, rtol, diffrax.ForwardMode())
         return jnp.stack([dn @ ye[n:] / (length * w0), dn @ (ye[:n] - xt) / length])
 
     def newton2(_, z):
-        return z - jnp.linalg.solve(jax.jacrev(conditions)(z), conditions(z))
+        f, jac = _value_and_jacfwd(conditions, z)
+        return z - jnp.linalg.solve(jac, f)
 
     z = jax.lax.fori_loop(0, 6, newton2, jnp.stack([jnp.asarray(1.0), t1 * w0]))
     s1, t1 = z[0] * s0, z[1] / w0

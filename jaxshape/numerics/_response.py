@@ -46,7 +46,7 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Float
 
-from . import (RESULTS, ShootingResidual, continuation, flow, fold_point, newton_solve,
+from . import (RESULTS, ShootingResidual, continuation, flow, fold_point,
                require_x64)
 
 
@@ -226,15 +226,6 @@ def _amplitudes(method, states, omegas, oscillator):
     return jax.vmap(lambda c, w: method.amplitude(c, w, oscillator))(states, omegas)
 
 
-def _hb_start(hb, oscillator, omega):
-    y0 = jnp.asarray(oscillator.rest_state(), float)
-    n = y0.shape[0]
-    c0 = jnp.concatenate([y0, jnp.zeros(2 * n)])
-    c, res = newton_solve(lambda c, a: hb.residual(c, a[0], a[1]), c0, (omega, oscillator),
-                          rtol=1e-12, atol=1e-12, max_steps=64)
-    return c, res
-
-
 def frequency_response(oscillator: AbstractForcedOscillator, omega_span, *,
                        method: HarmonicBalance | Shooting = HarmonicBalance(),
                        ds: float = 0.02, steps: int = 2000, y_scale=None,
@@ -243,12 +234,14 @@ def frequency_response(oscillator: AbstractForcedOscillator, omega_span, *,
     to ``omega_span[1]`` [rad/s], by pseudo-arclength continuation in omega.
 
     ``method``: `HarmonicBalance` (first order, one harmonic) or `Shooting` (periodic
-    orbits and Floquet multipliers); the shooting run starts from the harmonic-balance
-    solution at ``omega_span[0]``. ``ds``: initial arclength step in scaled variables
+    orbits and Floquet multipliers). The first point is solved by Newton at
+    ``omega_span[0]`` from ``rest_state()``: start the span away from resonance. ``ds``: initial arclength step in scaled variables
     (state / ``y_scale``, omega / omega_span[0]); ``y_scale`` (n,) typical magnitudes
-    of the state (default ones). Every fold is refined by `jaxshape.numerics.fold_point`
-    on the method's residual (quadratic convergence; differentiable by the implicit
-    function theorem if called by the user on ``method.residual``). ``throw=True``: a
+    of the state (default ones). Folds are located by the continuation (sign change of
+    the tangent's omega-component, regula falsi on the curve) and, for harmonic
+    balance, refined by `jaxshape.numerics.fold_point` on the HB residual. For
+    gradients of a fold, call `fold_point` on ``method.residual`` (either method)
+    from the returned fold: implicit differentiation. ``throw=True``: a
     failed continuation raises (else ``result`` says so and the partial curve is kept).
     """
     require_x64("numerics.frequency_response")
@@ -274,19 +267,15 @@ def frequency_response(oscillator: AbstractForcedOscillator, omega_span, *,
     ys = jnp.ones(n) if y_scale is None else jnp.asarray(y_scale, float)
     if ys.shape != (n,) or not bool(jnp.all(ys > 0)):
         raise ValueError(f"y_scale: expected {n} positive numbers, got {y_scale!r}")
-    hb = method if isinstance(method, HarmonicBalance) else HarmonicBalance()
-    c_start, res = _hb_start(hb, oscillator, jnp.asarray(w0))
-    if not bool(res == RESULTS.successful):
-        raise RuntimeError(f"numerics.frequency_response: no harmonic-balance solution "
-                           f"found at omega = {w0:.6g} rad/s from rest_state()")
+    # The first point: Newton at omega_span[0] from rest_state() (continuation's first
+    # correction; start the span away from resonance, where the response is near linear).
     if isinstance(method, HarmonicBalance):
         residual = _HBResidual(method)
-        x0, scale_x, name = c_start, jnp.tile(ys, 3), "harmonic balance"
-        kind = "equilibrium"
+        x0 = jnp.concatenate([y0, jnp.zeros(2 * n)])
+        scale_x, name, kind = jnp.tile(ys, 3), "harmonic balance", "equilibrium"
     else:
         residual = _shooting(method.num_steps)
-        x0 = c_start[:n] + c_start[n:2 * n]          # y(0) of the HB solution
-        scale_x, name, kind = ys, "shooting", "periodic"
+        x0, scale_x, name, kind = y0, ys, "shooting", "periodic"
     scale = jnp.concatenate([scale_x, jnp.asarray([w0])])
     branch = continuation(residual, x0, w0, oscillator, ds=ds, steps=steps,
                           p_min=min(w0, w1), p_max=max(w0, w1),
@@ -294,9 +283,15 @@ def frequency_response(oscillator: AbstractForcedOscillator, omega_span, *,
                           refine_folds=False, throw=throw)
     folds = []
     for q in branch.of_kind("fold"):
-        fp = fold_point(residual, jnp.asarray(q.x), jnp.asarray(q.p), oscillator)
-        ok = bool(fp.result == RESULTS.successful) and \
-            abs(float(fp.parameter) - q.p) <= 1e-2 * abs(q.p)
+        ok = False
+        if kind == "equilibrium":
+            # HB: refine as one extended system (cheap; quadratic convergence). Shooting
+            # folds are kept as located by continuation (the tangent's omega-component
+            # zero to 1e-10, omega itself to far below that): an extended shooting system
+            # would cost a second-order forward pass through the flow to compile.
+            fp = fold_point(residual, jnp.asarray(q.x), jnp.asarray(q.p), oscillator)
+            ok = bool(fp.result == RESULTS.successful) and \
+                abs(float(fp.parameter) - q.p) <= 1e-2 * abs(q.p)
         folds.append((np.asarray(fp.x) if ok else q.x, float(fp.parameter) if ok else q.p,
                       q.index))
     ws = np.asarray(branch.p)
