@@ -212,6 +212,10 @@ def main(quick: bool = False, only=None, with_off: bool = False, timeout: float 
             "top_compiles": c["top_compiles"], "compiles_by_name": c["by_name"],
             "warm_cache_hits": w["cache_hits"],
             "warm_n_compiles": w["n_compiles"], "not_cached": c["not_cached"],
+            # what a warm first call still pays: tracing and lowering (the cache key is
+            # the lowered program), loading or compiling the executables
+            "warm_trace_s": w["trace_s"], "warm_lower_s": w["lower_s"],
+            "warm_backend_s": w["backend_compile_s"],
             "recompiles_in_steady_calls": c["recompiles_in_steady_calls"],
             "import_s": c["import_s"], "setup_s": c["setup_s"],
         }
