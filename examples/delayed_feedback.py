@@ -63,23 +63,27 @@ def main(quick: bool = False, out_dir: Path | str = ".") -> dict:
     # 3. The closed loop on the nonlinear double-pendulum crane model, from a 3 degree sway
     # with the trolley at rest. The chart's K is the LOOP gain; DelayedFeedback's ``gain``
     # is khat / k3, and the crane model multiplies it by c4 (see DelayedFeedback), so pass
-    # K / c4. switch_on = 0: the feedback acts from the start; the history before t = 0 is
-    # the initial state.
+    # K / c4. switch_on = 0: the feedback acts from the start (the history before t = 0 is
+    # the initial state), ramped in over one sway period (``ramp``) so that the trolley
+    # motion starts smoothly and the trolley comes back to its target (here: where it is).
     model = crane.DoublePendulum()
     phi0 = math.radians(3.0)
     y0 = model.initial_state(params, L, sway=phi0)
-    feedback = crane.DelayedFeedback(gain=K / c4, delay=gamma * T, switch_on=0.0)
-    t_end = (4.0 if quick else 8.0) * T
+    ramp = T
+    feedback = crane.DelayedFeedback(gain=K / c4, delay=gamma * T, switch_on=0.0, ramp=ramp)
+    t_end = (5.0 if quick else 9.0) * T
     sol = crane.simulate_feedback(model, params, 0.0, L, feedback, (0.0, t_end), y0=y0)
     ts, phi = np.asarray(sol.ts), np.asarray(sol.sway)
-    envelope = phi0 * np.exp(z.real * omega_o * ts)
-    # measured decay: sway amplitude over the last period against the first
-    first = np.max(np.abs(phi[ts <= T]))
+    x_trolley = np.asarray(sol.trolley_position)
+    # measured decay once the feedback is fully on: the sway amplitude over the first period
+    # after the ramp against the last period
+    first = np.max(np.abs(phi[(ts >= ramp) & (ts <= ramp + T)]))
     last = np.max(np.abs(phi[ts >= t_end - T]))
-    rate = math.log(first / last) / (t_end - T)
-    print(f"closed loop: sway {math.degrees(first):.3f} deg -> {math.degrees(last):.4f} deg "
-          f"in {t_end:.1f} s; measured decay rate {rate:.4f} 1/s; peak trolley travel "
-          f"{np.max(np.abs(np.asarray(sol.trolley_position))):.3f} m")
+    rate = math.log(first / last) / (t_end - T - ramp)
+    envelope = first * np.exp(z.real * omega_o * (ts - ramp))
+    print(f"closed loop: sway {math.degrees(first):.3f} deg after the ramp -> "
+          f"{math.degrees(last):.4f} deg at {t_end:.1f} s; measured decay rate {rate:.4f} 1/s; "
+          f"trolley travel peak {np.max(np.abs(x_trolley)):.3f} m, final {x_trolley[-1]:+.4f} m")
 
     import matplotlib
 
@@ -99,8 +103,11 @@ def main(quick: bool = False, out_dir: Path | str = ".") -> dict:
     ax0.set_title(r"stability chart ($\sigma < 0$: stable; black: $\sigma = 0$)")
     ax0.legend(loc="upper right")
     ax1.plot(ts, np.degrees(phi), label="sway, closed loop (DoublePendulum)")
-    ax1.plot(ts, np.degrees(envelope), "k--", lw=1, label="rightmost-root envelope")
-    ax1.plot(ts, -np.degrees(envelope), "k--", lw=1)
+    after = ts >= ramp
+    ax1.plot(ts[after], np.degrees(envelope[after]), "k--", lw=1,
+             label="rightmost-root envelope")
+    ax1.plot(ts[after], -np.degrees(envelope[after]), "k--", lw=1)
+    ax1.axvspan(0.0, ramp, color="gray", alpha=0.15, label="feedback ramping in")
     ax1.set_xlabel("time [s]")
     ax1.set_ylabel("sway angle [deg]")
     ax1.set_title("delayed feedback from a 3 deg sway")
@@ -111,7 +118,8 @@ def main(quick: bool = False, out_dir: Path | str = ".") -> dict:
     plt.close(fig)
     print(f"wrote {path}")
     return dict(K=K, gamma=gamma, sigma=z.real, omega_o=omega_o, predicted_rate=-z.real * omega_o,
-                measured_rate=rate, stable_fraction=float(np.mean(sigma < 0)))
+                measured_rate=rate, stable_fraction=float(np.mean(sigma < 0)),
+                final_trolley=float(x_trolley[-1]), final_sway=float(last))
 
 
 if __name__ == "__main__":

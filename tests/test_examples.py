@@ -65,9 +65,11 @@ def test_delayed_feedback(tmp_path):
     r = _load("delayed_feedback").main(quick=True, out_dir=tmp_path)
     assert (tmp_path / "delayed_feedback.png").stat().st_size > 10_000
     assert r["sigma"] < -0.1 and 0.05 < r["stable_fraction"] < 0.9
-    # the nonlinear closed loop decays at (about) the linear root's rate; the first period
-    # carries the switch-on transient, so 25 %
+    # once the feedback is on, the nonlinear closed loop decays at (about) the linear
+    # root's rate (a 3 degree sway is nearly linear; the amplitudes are peaks of a
+    # two-root response, so 25 %), and the trolley comes back to where it started
     assert r["measured_rate"] == pytest.approx(r["predicted_rate"], rel=0.25)
+    assert abs(r["final_trolley"]) < 0.02
 
 
 def test_own_mirror_statics_and_frequencies(tmp_path):

@@ -83,7 +83,7 @@ def test_report_grouped_by_chapter_with_inline_figures(tmp_path):
               dict(name="catalogue", title="shapers", seconds=1, rows=1, error=None,
                    figures=["catalogue-sensitivity.png"])]
     for f in ("fig-10.3.png", "fig-2.4.png", "fig-2.4.svg", "catalogue-sensitivity.png",
-              "stray.png"):
+              "stray.png", "fig-10.1.png", "fig-2.4-detail.png"):
         (tmp_path / f).write_bytes(b"x")
     write_report(tmp_path, rows, status, {})
     md = (tmp_path / "report.md").read_text()
@@ -103,7 +103,12 @@ def test_report_grouped_by_chapter_with_inline_figures(tmp_path):
     assert "![peak time](fig-10.3.png)" in ch10
     other = md[pos("## Other experiments"):]
     assert "![shapers](catalogue-sensitivity.png)" in other
-    assert pos("## Figures not attributed") < pos("![stray](stray.png)")
+    assert pos("### Other figures") < pos("![stray](stray.png)")
+    # an unclaimed figure goes to the end of its own chapter; a dash-suffixed one to the
+    # experiment it extends
+    assert pos("### fig-10.3") < pos("### Other figures of this chapter") \
+        < pos("![fig-10.1](fig-10.1.png)") < pos("## Other experiments")
+    assert pos("![sway](fig-2.4.png)") < pos("![sway](fig-2.4-detail.png)") < pos("## Chapter 10:")
     # summary table by chapter
     assert "| [2. Mathematical Modeling of Quay-Side Container Cranes](#chapter-2) | 1 | 2 | 0 | 1 | 0 | 1 | 0 |" in md
 

@@ -8,14 +8,14 @@ import jax
 
 jax.config.update("jax_enable_x64", True)
 
-import jax.numpy as jnp  # noqa: E402
-import numpy as np  # noqa: E402
+import jax.numpy as jnp
+import numpy as np
 
-from jaxshape import numerics  # noqa: E402
+from jaxshape import numerics
 
 
 class Duffing(numerics.AbstractForcedOscillator):
-    w0: float = 1.0; zeta: float = 0.02; k3: float = 0.4; F: float = 0.05  # noqa: E702
+    w0: float = 1.0; zeta: float = 0.02; k3: float = 0.4; F: float = 0.05
 
     def vector_field(self, t, y, W):
         x, v = y
@@ -56,7 +56,8 @@ def jumps(omegas, amps):  # [W_k, W_k+1] around the largest amplitude jump of a 
     return np.sort(omegas[k:k + 2])
 
 
-def run(d=Duffing(), dw=0.005, periods=150):
+def run(d=None, dw=0.005, periods=150):
+    d = Duffing() if d is None else d
     hb = numerics.frequency_response(d, (0.6, 1.6), method=numerics.HarmonicBalance())
     sh = numerics.frequency_response(d, (0.6, 1.6), method=numerics.Shooting())
     w_cf, a_cf = hb_folds(d)
@@ -64,10 +65,11 @@ def run(d=Duffing(), dw=0.005, periods=150):
     a_up, a_down = sweep(d, np.stack([up, up[::-1]]), periods)  # both sweeps at once
     bracket_up, bracket_down = jumps(up, a_up), jumps(up[::-1], a_down)
     i = np.argsort(sh.fold_frequency)
-    return dict(hb_fold_W=(np.sort(hb.fold_frequency), w_cf),
-                hb_fold_A=(hb.fold_amplitude[np.argsort(hb.fold_frequency)], a_cf),
-                shooting_fold_W=sh.fold_frequency[i], shooting_fold_A=sh.fold_amplitude[i],
-                sweep_down_jump=bracket_down, sweep_up_jump=bracket_up, hb=hb, shooting=sh)
+    return {"hb_fold_W": (np.sort(hb.fold_frequency), w_cf),
+            "hb_fold_A": (hb.fold_amplitude[np.argsort(hb.fold_frequency)], a_cf),
+            "shooting_fold_W": sh.fold_frequency[i], "shooting_fold_A": sh.fold_amplitude[i],
+            "sweep_down_jump": bracket_down, "sweep_up_jump": bracket_up, "hb": hb,
+            "shooting": sh}
 
 
 if __name__ == "__main__":

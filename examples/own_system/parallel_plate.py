@@ -7,17 +7,17 @@ import jax
 
 jax.config.update("jax_enable_x64", True)
 
-import jax.numpy as jnp  # noqa: E402
-import numpy as np  # noqa: E402
+import jax.numpy as jnp
+import numpy as np
 
-from jaxshape import mirror  # noqa: E402
+from jaxshape import mirror
 
 EPS0 = 8.854187817e-12  # F/m
 
 
 class ParallelPlate(mirror.AbstractElectrostaticActuator):  # SI units; Q ~ 32
-    k: float = 1.0; m: float = 1e-9; c: float = 1e-6  # noqa: E702  N/m, kg, N s/m
-    gap: float = 2e-6; area: float = 1e-8  # noqa: E702  m, m^2
+    k: float = 1.0; m: float = 1e-9; c: float = 1e-6  # N/m, kg, N s/m
+    gap: float = 2e-6; area: float = 1e-8  # m, m^2
 
     def mass_matrix(self):
         return jnp.array([[self.m]])
@@ -32,7 +32,8 @@ class ParallelPlate(mirror.AbstractElectrostaticActuator):  # SI units; Q ~ 32
         return EPS0 * self.area / (self.gap - x[0])
 
 
-def run(plate=ParallelPlate(), steps=12):
+def run(plate=None, steps=12):
+    plate = ParallelPlate() if plate is None else plate
     k, g, A, m = plate.k, plate.gap, plate.area, plate.m
     out = {}
     pin = mirror.actuator_pull_in(plate)

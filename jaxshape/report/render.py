@@ -128,7 +128,9 @@ def _assign_figures(figures: list[str], status: list[dict], per_exp: list[list[R
     An experiment's own list (``status[i]["figures"]``, the names it saved through
     `Context.savefig`) wins; otherwise a figure belongs to the experiment of the same name,
     else to the one whose row ids start with the figure's name (fig-3.14.png and rows
-    ``fig-3.14/...``), else to the one whose name starts with it.
+    ``fig-3.14/...``), else to the one whose name extends it or that it extends after a
+    dash (fig-4.3-4.4.png and experiment fig-4.3). The rest are placed at the end of
+    their chapter (by the figure's own number) or of the report.
     """
     by_exp: dict[int, list[str]] = {}
     claimed = set()
@@ -145,17 +147,18 @@ def _assign_figures(figures: list[str], status: list[dict], per_exp: list[list[R
         if idx is None:
             idx = next((i for i, rs in enumerate(per_exp[:len(status)])
                         if any(_artifact(r.id) == stem for r in rs)), None)
-        if idx is None:
+        if idx is None:  # dash-aware: fig-4.3-4.4 -> fig-4.3, never fig-9.1 -> fig-9.10
             idx = next((i for i, s in enumerate(status)
-                        if str(s.get("name", "")).startswith(stem)
+                        if str(s.get("name", "")).startswith(stem + "-")
                         or stem.startswith(str(s.get("name", "\0")) + "-")), None)
         if idx is None:
             rest.append(f)
         else:
             by_exp.setdefault(idx, []).append(f)
+    stem_key = lambda f: natural_key(Path(f).stem)  # noqa: E731  fig-2.4 < fig-2.4-detail
     for v in by_exp.values():
-        v.sort(key=natural_key)
-    return by_exp, sorted(rest, key=natural_key)
+        v.sort(key=stem_key)
+    return by_exp, sorted(rest, key=stem_key)
 
 
 def _figure_lines(out_dir: Path, name: str, caption: str) -> list[str]:
@@ -198,6 +201,12 @@ def write_report(out_dir: Path, rows: list[Row], status: list[dict], meta: dict)
         chapters.setdefault(ch, []).append(i)
     for v in chapters.values():
         v.sort(key=lambda i: natural_key(entries[i][1]))
+    # figures no experiment claims go to the end of their own chapter (fig-6.1 -> 6)
+    loose_by_ch: dict[object, list[str]] = {}
+    for f in loose:
+        ch = chapter_of(Path(f).stem)
+        loose_by_ch.setdefault(ch, []).append(f)
+        chapters.setdefault(ch, [])
     order = sorted((c for c in chapters if c is not _OTHER)) \
         + ([_OTHER] if _OTHER in chapters else [])
 
@@ -243,8 +252,9 @@ def write_report(out_dir: Path, rows: list[Row], status: list[dict], meta: dict)
                 lines += _ROW_HEAD + [_row_line(r) for r in per_exp[i]] + [""]
             for f in fig_of.get(i, []):
                 lines += _figure_lines(out_dir, f, title or Path(f).stem)
-    if loose:
-        lines += ["## Figures not attributed to an experiment", ""]
-        for f in loose:
-            lines += _figure_lines(out_dir, f, Path(f).stem)
+        if loose_by_ch.get(ch):
+            lines += ["### Other figures of this chapter" if ch is not _OTHER
+                      else "### Other figures", ""]
+            for f in loose_by_ch[ch]:
+                lines += _figure_lines(out_dir, f, Path(f).stem)
     (out_dir / "report.md").write_text("\n".join(lines) + "\n")
