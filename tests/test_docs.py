@@ -17,7 +17,8 @@ ROOT = Path(__file__).resolve().parents[1]
 
 
 def _hooks():
-    spec = importlib.util.spec_from_file_location("jaxshape_docs_hooks", ROOT / "docs" / "_hooks.py")
+    spec = importlib.util.spec_from_file_location("jaxshape_docs_hooks",
+                                                  ROOT / "docs" / "_hooks.py")
     mod = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(mod)
     return mod

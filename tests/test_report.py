@@ -110,7 +110,8 @@ def test_report_grouped_by_chapter_with_inline_figures(tmp_path):
         < pos("![fig-10.1](fig-10.1.png)") < pos("## Other experiments")
     assert pos("![sway](fig-2.4.png)") < pos("![sway](fig-2.4-detail.png)") < pos("## Chapter 10:")
     # summary table by chapter
-    assert "| [2. Mathematical Modeling of Quay-Side Container Cranes](#chapter-2) | 1 | 2 | 0 | 1 | 0 | 1 | 0 |" in md
+    assert ("| [2. Mathematical Modeling of Quay-Side Container Cranes](#chapter-2) "
+            "| 1 | 2 | 0 | 1 | 0 | 1 | 0 |") in md
 
 
 def test_failed_experiment_is_reported_in_its_chapter(tmp_path):

@@ -80,7 +80,8 @@ def _row_line(r: Row) -> str:
             f"{_fmt(r.value)} | {rd} | {tol} | {r.verdict} | {note} |")
 
 
-_ROW_HEAD = ["| id | quantity | unit | dissertation | jaxshape | rel. diff | tol. | verdict | note |",
+_ROW_HEAD = ["| id | quantity | unit | dissertation | jaxshape | rel. diff | tol. | verdict "
+             "| note |",
              "|---|---|---|---|---|---|---|---|---|"]
 
 
@@ -217,7 +218,8 @@ def write_report(out_dir: Path, rows: list[Row], status: list[dict], meta: dict)
     lines += ["", f"**{_summary(rows)}.**" + (f" **{n_fail} experiment(s) failed.**"
                                             if n_fail else ""), ""]
     lines += ["## Summary by chapter", "",
-              "| chapter | experiments | rows | reproduced | differ | held out | computed | failed |",
+              "| chapter | experiments | rows | reproduced | differ | held out | computed "
+              "| failed |",
               "|---|---|---|---|---|---|---|---|"]
     for ch in order:
         idx = chapters[ch]
