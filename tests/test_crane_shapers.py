@@ -448,3 +448,48 @@ def test_exact_ds_gradient_matches_finite_difference(params, limits):
     gT = jax.grad(lambda k: times(k)[1])(jnp.asarray(1.0))
     fdT = central_difference(lambda k: float(times(jnp.asarray(k))[1]), 1.0, 1e-4)
     assert_rel(float(gT), fdT, 1e-5, "d T / d kbar (exact DS)")
+
+
+# ------------------------------------------------------------------ robust DS solves (issue 17)
+def _random_plans(params, n, seed):
+    rng = np.random.default_rng(seed)
+    d0, d1 = rng.uniform(10.0, 45.0, n), rng.uniform(10.0, 45.0, n)  # CG depths [m]
+    L0 = np.asarray(params.cable_length_for_cg_depth(d0))
+    L1 = np.asarray(params.cable_length_for_cg_depth(d1))
+    return tuple(jnp.asarray(x) for x in (L0, L1, rng.uniform(30.0, 120.0, n),
+                                          rng.uniform(0.0, 4.0, n), rng.uniform(0.2, 0.75, n),
+                                          rng.uniform(0.5, 2.0, n)))
+
+
+def _check_random_plans(params, limits, n, seed, max_fail):
+    # Random transfers (hoist starting during the acceleration stage, CG depth 10-45 m,
+    # hoist 0.2-0.75 m/s^2, 0.5-2 m/s, S 30-120 m): every lane marked successful is a
+    # realisable DS profile that covers S and stops; failures are marked (never a wrong
+    # value marked successful). Measured failure rate (seed 1, 200 plans): 15 % with plain
+    # Newton from the fixed-length guess, 11 % with the hoist-amplitude continuation.
+    def one(L0, L1, S, hs, ha, hv):
+        plan = sh.HoistPlan.move(params, L0, L1, start=hs, max_acceleration=ha,
+                                 max_velocity=hv)
+        c = sh.DoubleStep().command(params, S, plan, limits, throw=False)
+        te = c.end_time
+        return (c.switching_times, c.result._value, c.trolley.position(te + 1.0),
+                c.trolley.velocity(te))
+
+    L0, L1, S, hs, ha, hv = _random_plans(params, n, seed)
+    z, rc, pos, vel = (np.asarray(x) for x in jax.jit(jax.vmap(one))(L0, L1, S, hs, ha, hv))
+    ok = rc == 0
+    assert np.all(np.isfinite(z[ok]))
+    for zz in (z[ok, :4], z[ok, 5:]):
+        assert np.all(zz[:, 0] > 0) and np.all(zz[:, 2] >= zz[:, 0]) and np.all(zz[:, 3] > zz[:, 2])
+    np.testing.assert_allclose(pos[ok], np.asarray(S)[ok], rtol=0, atol=1e-8)
+    assert np.max(np.abs(vel[ok])) < 1e-10
+    assert np.mean(~ok) <= max_fail, f"{np.sum(~ok)} of {n} DS solves failed"
+
+
+def test_ds_random_plans(params, limits):
+    _check_random_plans(params, limits, 40, 1, 0.2)
+
+
+@pytest.mark.slow
+def test_ds_random_plans_200(params, limits):
+    _check_random_plans(params, limits, 200, 1, 0.12)
