@@ -31,9 +31,7 @@ PACKAGES = ("jaxshape", "jaxshape.crane", "jaxshape.mirror", "jaxshape.numerics"
 API_DIR = ROOT / "docs" / "api"
 # Public names whose docstring is missing in a module another engineer owns. The strict
 # build tolerates exactly these; remove a name once it has a docstring.
-KNOWN_UNDOCUMENTED = {
-    "jaxshape.report.registered",  # report/registry.py
-}
+KNOWN_UNDOCUMENTED: set[str] = set()
 
 _REST = re.compile(r"^<!--\s*api-(rest|list):\s*([\w.]+)\s*-->\s*$", re.M)
 _MODULE = re.compile(r"^<!--\s*api-module:\s*([\w.]+)\s*-->\s*$", re.M)

@@ -49,6 +49,9 @@ def experiment(name: str, *, title: str = ""):
 
 
 def registered() -> dict[str, Experiment]:
+    """The registered experiments, ``{artifact id: Experiment}`` (a copy); experiments
+    register themselves with `experiment` when their module is imported
+    (`load_experiments` imports the ``experiments/`` folder)."""
     return dict(_REGISTRY)
 
 
@@ -69,6 +72,8 @@ class Context:
         path = self.out_dir / name
         path.parent.mkdir(parents=True, exist_ok=True)
         fig.savefig(path, dpi=130, bbox_inches="tight")
+        # a vector copy beside the bitmap, for papers (report.md links it)
+        fig.savefig(path.with_suffix(".svg"), bbox_inches="tight")
         plt.close(fig)
         self.figures.append(name)
         self.progress(f"wrote {name}")
@@ -155,6 +160,7 @@ def run_experiments(
         if verbose:
             print(f"[{i}/{len(exps)}] {e.name}: {e.title}", flush=True)
         t0 = time.perf_counter()
+        n_fig = len(ctx.figures)
         try:
             new = e.fn(ctx)
             err = None
@@ -167,5 +173,5 @@ def run_experiments(
         dt = time.perf_counter() - t0
         rows.extend(new)
         status.append(dict(name=e.name, title=e.title, seconds=round(dt, 2),
-                           rows=len(new), error=err))
+                           rows=len(new), error=err, figures=ctx.figures[n_fig:]))
     return rows, status
