@@ -10,10 +10,11 @@ from jaxshape.crane import design as D
 
 
 def _small():
-    """Scale model, 1.5 m cable hoisted to 1.2 m, 5 m transfer: short simulations."""
+    """Scale model, 1.5 m cable hoisted to 1.2 m (trapezoidal, 0.5 m/s^2 to 0.2 m/s), 5 m
+    transfer: short simulations."""
     p = crane.CraneParams.scale_model()
     lim = crane.TrolleyLimits.of(p)
-    plan = crane.HoistPlan.move(p, 1.5, 1.2, max_acceleration=0.5, max_velocity=1.0)
+    plan = crane.HoistPlan.move(p, 1.5, 1.2, max_acceleration=0.5, max_velocity=0.2)
     return p, lim, plan
 
 
@@ -72,8 +73,8 @@ def test_smooth_max_bounds_and_gradient_vs_finite_differences():
 def test_robust_objective_gradient_vs_finite_differences():
     p, lim, plan = _small()
     smp = crane.uncertainty_samples(p, [-0.1, 0.0, 0.1])
-    d0 = crane.robust_initial_design(p, 5.0, plan, lim, start=0.0, samples=smp, steps=50)
-    kw = dict(start=0.0, settle=1.0, window=4.0, tolerance=0.002, n=24, rtol=1e-10,
+    d0 = crane.robust_initial_design(p, 5.0, plan, lim, start=0.5, samples=smp, steps=50)
+    kw = dict(start=0.5, settle=1.0, window=4.0, tolerance=0.002, n=24, rtol=1e-10,
               temperature=1e-3)
 
     def J(d):
@@ -105,7 +106,7 @@ def test_residual_after_stop_matches_independent_simulations():
     for e, r_s in zip(errs, r):
         s = 1 + e
         pl = crane.HoistPlan.move(p, 1.5 * s, 1.2 * s, max_acceleration=0.5 * s,
-                                  max_velocity=1.0 * s)
+                                  max_velocity=0.2 * s)
         ts = jnp.linspace(stop + 1.0, stop + 5.0, 4001)
         sol = crane.simulate(crane.FourBar(), p, trolley, pl.profile, (0.0, stop + 5.0),
                              saveat=ts, rtol=1e-10, atol=1e-10, check_limits=False)
@@ -123,9 +124,9 @@ def test_robust_worst_case_no_worse_than_nominal_design():
     p, lim, plan = _small()
     smp = crane.uncertainty_samples(p, np.linspace(-0.1, 0.1, 5))
     kw = dict(settle=1.0, window=5.0)
-    res = crane.optimize_robust(p, 5.0, plan, lim, smp, start=0.0, tolerance=0.004, steps=40,
+    res = crane.optimize_robust(p, 5.0, plan, lim, smp, start=0.5, tolerance=0.004, steps=40,
                                 **kw)
-    ds = crane.DoubleStep().command(p, 5.0, plan, lim, start=0.0)
+    ds = crane.DoubleStep().command(p, 5.0, plan, lim, start=0.5)
     r_ds, _ = crane.residual_after_stop(p, ds.trolley, plan, smp, **kw)
     r_rob, _ = crane.residual_after_stop(p, res["profile"], plan, smp, **kw)
     assert np.max(r_rob) == pytest.approx(res["worst_residual"], rel=1e-6)

@@ -448,6 +448,7 @@ class MultiPulseDesign(eqx.Module):
 
     @property
     def pulses(self) -> int:
+        """K, the number of pulses per stage."""
         return int(self.acc_widths.shape[0])
 
     def profile(self, distance, limits: TrolleyLimits, start=0.0):
@@ -499,6 +500,7 @@ class UncertaintySamples(eqx.Module):
 
     @property
     def size(self) -> int:
+        """N, the number of samples."""
         return int(self.cable_errors.shape[0])
 
 
@@ -559,8 +561,11 @@ def _window_offsets(trolley, hoist_prof, samples, settle, window, n, rtol, adjoi
     ts = stop + settle + jnp.linspace(0.0, 1.0, n) * window
 
     def one(p, e, o):
+        # from t = -1 s (at rest: nothing moves before the profiles' first switch): a switch
+        # at the initial time t0 = 0 made the JVP through simulate non-finite (lineax
+        # refused it) when a triangular hoist move was sampled
         sol = simulate(FourBar(), p, trolley, _perturbed_hoist(hoist_prof, e, o),
-                       (0.0, ts[-1]), saveat=ts, rtol=rtol, atol=rtol, check_limits=False,
+                       (-1.0, ts[-1]), saveat=ts, rtol=rtol, atol=rtol, check_limits=False,
                        throw=False, adjoint=adjoint)
         # a failed solve (NaN) must not read as a small residual
         x = sol.payload_offset[:, 0]
@@ -663,9 +668,10 @@ def _robust_step(design, state, lr, data, n, rtol, temperature):
     # a failed solve (inf / NaN cost) must not move the design: keep the iterate
     ok = jnp.isfinite(val) & jnp.all(jnp.stack([jnp.all(jnp.isfinite(u))
                                                 for u in jax.tree_util.tree_leaves(upd)]))
-    new = jax.tree_util.tree_map(lambda d, u: jnp.where(ok, d - lr * u, d), design, upd)
+    upd = jax.tree_util.tree_map(lambda u: jnp.where(ok, u, 0.0), upd)
+    new = jax.tree_util.tree_map(lambda d, u: d - lr * u, design, upd)
     state = jax.tree_util.tree_map(lambda a, b: jnp.where(ok, a, b), new_state, state)
-    return new, state, val, aux
+    return new, state, val, aux, upd
 
 
 def robust_objective(design, params: CraneParams, distance, hoist: HoistPlan,
@@ -793,7 +799,7 @@ def robust_initial_design(params: CraneParams, distance, hoist: HoistPlan,
 def optimize_robust(params: CraneParams, distance, hoist: HoistPlan, limits: TrolleyLimits,
                     samples: UncertaintySamples, *, start=0.0, tolerance=0.05, settle=5.0,
                     window=None, init=None, steps=80, learning_rate=0.05, penalty=100.0,
-                    margin=0.1, temperature=1e-3, n=48, rtol=1e-8, verify_n=600,
+                    margin=0.1, temperature=None, n=48, rtol=1e-8, verify_n=600,
                     progress=None):
     """The fastest command whose worst-case residual over ``samples`` meets the criterion.
 
@@ -808,7 +814,8 @@ def optimize_robust(params: CraneParams, distance, hoist: HoistPlan, limits: Tro
        `smooth_max` (log-sum-exp, an upper bound of the sampled max |x|) of the payload
        offsets over all samples and ``n`` window times (vmapped four-bar simulations,
        reverse mode through diffrax): the move time in the objective and the worst case
-       as a penalised constraint, with a ``margin`` for the coarse design grid.
+       as a penalised constraint, with a ``margin`` for the coarse design grid;
+       ``temperature`` [m] of the log-sum-exp defaults to tolerance / 50.
     3. Every iterate with R <= tolerance is a candidate; the candidates are checked
        from the fastest on by `residual_after_stop` (``verify_n`` window times, tighter
        rtol) and the first that meets the criterion at every sample is returned.
@@ -827,7 +834,10 @@ def optimize_robust(params: CraneParams, distance, hoist: HoistPlan, limits: Tro
     learning_rate = _check_pos(fn, "learning_rate", learning_rate)
     penalty = _check_pos(fn, "penalty", penalty)
     margin = _check_pos(fn, "margin", margin, zero_ok=True, upper=1.0)
-    temperature = _check_pos(fn, "temperature", temperature)
+    # the log-sum-exp overestimates the max by at most temperature log(2 N n): scaled with
+    # the tolerance (1 mm for 50 mm), so the bound stays a few % of it on any crane
+    temperature = _check_pos(fn, "temperature", tolerance / 50 if temperature is None
+                             else temperature)
     rtol = _check_pos(fn, "rtol", rtol, upper=1e-2)
     steps = _check_int(fn, "steps", steps, 1)
     n = _check_int(fn, "n", n, 2)
@@ -844,18 +854,47 @@ def optimize_robust(params: CraneParams, distance, hoist: HoistPlan, limits: Tro
                         (1 - margin) * tolerance, penalty)
     state = _ADAM.init(init)
     design, history, cands = init, [], []
+    prev = None  # (design, Adam direction, rate) of the last update, to redo it shorter
+    tightened = False
     for k in range(steps):
         # cosine decay from learning_rate to 5 % of it (optax's schedule, evaluated here so
         # that the rate is a traced argument: one compilation for any rate and step count)
         lr = jnp.asarray(optax.cosine_decay_schedule(learning_rate, steps, alpha=0.05)(k))
-        new, state, val, (R, stop, _) = _robust_step(design, state, lr, data, n, rtol,
-                                                     temperature)
+        out = None
+        for retry in range(5):
+            try:
+                out = _robust_step(design, state, lr, data, n, rtol, temperature)
+                break
+            except (eqx.EquinoxRuntimeError, jax.errors.JaxRuntimeError):
+                # a simulation of this iterate failed inside the solver (its derivative met
+                # a non-finite value; seen at rtol 1e-8 on the 1:10 scale model, not at
+                # 1e-10): first tighten rtol 100x, then redo the previous update with half
+                # its rate (Adam's state does not depend on the rate)
+                if rtol > 1e-11 and not tightened:
+                    rtol, tightened = rtol / 100, True
+                    if progress is not None:
+                        progress(f"robust step {k}: simulation failed; rtol -> {rtol:g}")
+                    continue
+                if prev is None or retry == 4:
+                    if progress is not None:
+                        progress(f"robust step {k}: simulation failed; stopping here")
+                    break
+                d_prev, u_prev, lr_prev = prev
+                prev = (d_prev, u_prev, lr_prev / 2)
+                half = lr_prev / 2
+                design = jax.tree_util.tree_map(lambda d, u, h=half: d - h * u, d_prev, u_prev)
+        if out is None:
+            break
+        new, state, val, (R, stop, _), upd = out
+        prev = (design, upd, lr)
         R, stop = float(R), float(stop)
         history.append(dict(step=k, loss=float(val), smooth_max_m=R, stop_time=stop))
         cands.append((R > tolerance, stop if R <= tolerance else R, k, design))
         if progress is not None and (k % 10 == 0 or k == steps - 1):
             progress(f"robust step {k}: R = {1e3 * R:.1f} mm, t_stop = {stop:.3f} s")
         design = new
+    if not cands:  # the very first simulation failed: report the start design
+        cands = [(True, np.inf, 0, init)]
     cands.sort(key=lambda c: (c[0], c[1], c[2]))
     r0, t0_ = residual_after_stop(params, init.profile(distance, limits, start), hoist,
                                   samples, settle=settle, window=window, n=verify_n)
@@ -1140,7 +1179,8 @@ def cli_main(argv=None) -> int:
     ap.add_argument("--method", choices=("levenberg-marquardt", "adam", "robust"),
                     default=None, help="default: robust with --robust, else "
                     "levenberg-marquardt (adam with --levels)")
-    ap.add_argument("--time-weight", type=float, default=0.02)
+    ap.add_argument("--time-weight", type=float, default=0.02,
+                    help="weight of the transfer time in the levenberg-marquardt / adam cost")
     ap.add_argument("--save", default=None, metavar="FILE",
                     help="write the design as JSON (default OUT/design.json)")
     ap.add_argument("--load", default=None, metavar="FILE",
@@ -1182,10 +1222,11 @@ def cli_main(argv=None) -> int:
     if len(vals) < 2 or not all(np.isfinite(vals)):
         raise ValueError(f"--hoist {hoist_spec!r}: expected START:END[:...] lengths in m")
     lo = float(params.min_cable_length) if length_is == "cable" else \
-        float(params.cg_depth(params.min_cable_length)) if hasattr(params, "cg_depth") else 0.0
+        float(params.cg_depth(params.min_cable_length))
     if any(v <= lo for v in vals):
-        raise ValueError(f"--hoist {hoist_spec!r}: every {length_is.replace('-', ' ')} must be "
-                         f"> {lo:.4g} m (the shortest the geometry allows)")
+        what = "cable length" if length_is == "cable" else "CG depth"
+        raise ValueError(f"--hoist {hoist_spec!r}: every {what} must be > {lo:.4g} m (the "
+                         "shortest the geometry allows)")
     L = vals if length_is == "cable" else [float(params.cable_length_for_cg_depth(v))
                                            for v in vals]
     hoist = HoistPlan.moves(params, L[0], L[1:], max_acceleration=hacc, max_velocity=hvel)
