@@ -300,7 +300,7 @@ def fig_3_8(ctx):
         ctx.progress(f"tuning (K, tau) for the sway after 4.5 s from K = {k0:.3f}, "
                      f"tau = {d0 / T_design:.3f} T")
         tr = tune_feedback(model, p, cmd.trolley, L_true,
-                           DelayedFeedback(gain=k0, delay=d0, switch_on=t3), t3 + 4.5,
+                           DelayedFeedback(gain=k0, delay=d0, switch_on=t3, ramp=0.0), t3 + 4.5,
                            t3 + 4.5 + T_design, steps=6 if ctx.quick else 25,
                            delay_bounds=(0.1 * T_design, 0.6 * T_design))
         tuned.append(tr)
@@ -444,7 +444,7 @@ def _operator_run(ctx, fraction, seed, controlled, design="max-damping"):
             K_loop, gam, _ = _robust_design(p, L_mid)
         fb = DelayedFeedback.with_loop_delay(
             K_loop / c4, gam * T, sensor_delay=0.015, servo_bandwidth=30.0,
-            quantization=2 * math.pi / 10000)
+            quantization=2 * math.pi / 10000, ramp=0.0)  # the former default, kept
         sol = simulate_feedback(model, p, sess.trolley, sess.hoist, fb, (0.0, sess.duration),
                                 steps_per_delay=48)
         ts, x = np.asarray(sol.ts), _offset_x(model, p, sol)

@@ -7,7 +7,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from jaxshape.crane import CraneParams, DoublePendulum, simulate
+from jaxshape.crane import CraneParams, DoublePendulum, PiecewiseConstantAcceleration, simulate
 from jaxshape.crane.feedback import (DelayedFeedback, FeedbackSolution, characteristic,
                                      check_gain, linear_coefficients, pocket_optima,
                                      rightmost_root, simulate_feedback, stability_boundaries,
@@ -161,7 +161,7 @@ def crane():
 def test_closed_loop_decays_at_root_rate(crane):
     p, L, w, c4 = crane
     K, g = 0.25, 0.25  # loop gain c4 K_lit = 0.25
-    fb = DelayedFeedback(gain=K / c4, delay=g * 2 * np.pi / w, steps_per_delay=16)
+    fb = DelayedFeedback(gain=K / c4, delay=g * 2 * np.pi / w, steps_per_delay=16, ramp=0.0)
     model = DoublePendulum()
     y0 = model.initial_state(p, L, 0.0, sway=0.01)
     sol = simulate_feedback(model, p, 0.0, L, fb, (0.0, 40.0), y0=y0, steps_per_delay=16)
@@ -283,3 +283,53 @@ def test_tune_feedback_bad_arguments(crane):
         tune_feedback(model, p, 0.0, L, fb, 4 * T, 3 * T)
     with pytest.raises(ValueError, match="must exceed the largest delay"):
         tune_feedback(model, p, 0.0, L, fb, 3 * T, 4 * T, delay_bounds=(0.1, 2.5 * T))
+
+
+# ------------------------------------------------------------------ defaults (issue 19)
+def _transfer_with_feedback(crane, **fb_kw):
+    """An unshaped 1.5 m transfer ending at 4 s, delayed feedback from the stop on."""
+    p, L, w, c4 = crane
+    trolley = PiecewiseConstantAcceleration([0.0, 1.0, 3.0, 4.0], [0.5, 0.0, -0.5, 0.0])
+    fb = DelayedFeedback(gain=0.25 / c4, delay=0.25 * 2 * np.pi / w, switch_on=4.0, **fb_kw)
+    return simulate_feedback(DoublePendulum(), p, trolley, L, fb, (0.0, 34.0))
+
+
+def test_default_feedback_reaches_and_holds_target(crane):
+    """Issue 19: with the former default ramp = 0 the trolley never stopped. The default
+    (ramp = four delays) keeps the trolley at f_o + khat r sin(phi(t - tau)) exactly, so it
+    comes to rest at the operator's target as the sway decays."""
+    with pytest.warns(RuntimeWarning, match="trolley acceleration peaks at 0.58"):
+        sol = _transfer_with_feedback(crane)  # this gain asks 0.59 m/s^2 of a 0.5 drive
+    ts, f, v = (np.asarray(x) for x in (sol.ts, sol.trolley_position, sol.trolley_velocity))
+    late = ts >= 24.0  # the last 10 s of the 30 s after switch-on
+    assert np.max(np.abs(f[late] - 1.5)) < 1e-3, np.max(np.abs(f[late] - 1.5))
+    assert np.max(np.abs(v[late])) < 1e-3
+    assert np.max(np.abs(np.asarray(sol.sway)[late])) < 1e-3  # and the sway is gone
+    # the former default, explicitly: the feedback leaves a velocity offset
+    old = _transfer_with_feedback(crane, ramp=0.0)  # (within the limit: no warning)
+    assert abs(float(old.trolley_velocity[-1])) > 1e-3
+    assert abs(float(old.trolley_position[-1]) - 1.5) > 0.02
+
+
+def test_feedback_reports_drive_limits_and_gain_convention(crane):
+    p0, L, w, c4 = crane
+    p = CraneParams.scale_model(max_trolley_acceleration=0.05)
+    model = DoublePendulum()
+    y0 = model.initial_state(p, L, 0.0, sway=0.05)
+    fb = DelayedFeedback(gain=0.25 / c4, delay=0.25 * 2 * np.pi / w)
+    with pytest.warns(RuntimeWarning, match=r"trolley acceleration peaks at 0\.\d+ m/s\^2, "
+                      r"beyond CraneParams.max_trolley_acceleration = 0.05"):
+        sol = simulate_feedback(model, p, 0.0, L, fb, (0.0, 20.0), y0=y0)
+    acc = np.asarray(sol.trolley_acceleration)
+    assert float(sol.peak_trolley_acceleration) == np.max(np.abs(acc)) > 0.05
+    # the gain convention in the result: gain = K = khat / k3, loop_gain = c4 K
+    assert float(sol.gain) == fb.gain
+    assert abs(float(sol.loop_gain) - 0.25) < 1e-12
+    with pytest.raises(ValueError, match="trolley acceleration peaks at"):
+        simulate_feedback(model, p, 0.0, L, fb, (0.0, 20.0), y0=y0, limits="raise")
+    import warnings
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        simulate_feedback(model, p, 0.0, L, fb, (0.0, 20.0), y0=y0, limits="ignore")
+        # within the limits: no warning by default
+        simulate_feedback(model, p0, 0.0, L, fb, (0.0, 20.0), y0=y0)

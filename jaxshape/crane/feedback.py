@@ -43,7 +43,7 @@ import numpy as np
 from jaxtyping import Array, Float
 
 from ..numerics import require_x64, sweep
-from ..numerics._x64 import concrete_values
+from ..numerics._x64 import concrete_values, is_tracer
 
 __all__ = [
     "characteristic", "rightmost_root", "stability_chart", "StabilityChart",
@@ -130,18 +130,91 @@ def _rightmost(K, gamma, nu, n_chain=12, iters=60):
     return _rightmost_c(n_chain, iters, K, gamma, nu)
 
 
-def rightmost_root(K, gamma, nu, *, n_chain: int = 12, iters: int = 60):
+# One module-level jit (n_chain, iters static): an eager call is one dispatch, not the
+# op-by-op dispatch of the Newton loop (issue 18: 161 ms -> ~0.1 ms per eager call).
+_rightmost_jit = jax.jit(_rightmost_c, static_argnums=(0, 1))
+
+# Limits of the static options (beyond them a call would only compile and run longer).
+MAX_CHAIN_GUESSES = 1000
+MAX_NEWTON_ITERATIONS = 10_000
+
+
+def _static_int(name, v, lo, hi, where):
+    if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or not lo <= v <= hi:
+        raise ValueError(f"{where}: {name} = {v!r} must be an integer in [{lo}, {hi}]")
+    return int(v)
+
+
+def _finite_number(name, v, where, *, lo=None, strict=False, hi=None):
+    """Eager check of a concrete scalar option (name and range in the message); returns
+    it as a Python float when it is one (traced values pass through unchecked)."""
+    if isinstance(v, bool):
+        raise TypeError(f"{where}: {name} must be a number, got the bool {v!r}")
+    c = concrete_values(v)
+    if c is None:
+        return v
+    ok = np.all(np.isfinite(c))
+    if lo is not None:
+        ok = ok and bool(np.all(c > lo) if strict else np.all(c >= lo))
+    if hi is not None:
+        ok = ok and bool(np.all(c <= hi))
+    if not ok:
+        rng = "" if lo is None else (f" > {lo}" if strict else f" >= {lo}")
+        rng += "" if hi is None else f" and <= {hi}"
+        raise ValueError(f"{where}: {name} = {c.tolist() if np.ndim(c) else float(c)} must "
+                         f"be finite{rng}")
+    return float(v) if isinstance(v, (int, np.integer)) else v
+
+
+def _root_checks(K, gamma, nu):
+    """Traced predicates of `rightmost_root`'s arguments (bad = True)."""
+    out = []
+    if is_tracer(K):
+        out.append(~jnp.isfinite(K))
+    if is_tracer(gamma):
+        out.append(~(jnp.isfinite(gamma) & (gamma >= 0)))
+    if is_tracer(nu):
+        out.append(~jnp.isfinite(nu))
+    return out
+
+
+_ROOT_MESSAGE = ("crane.rightmost_root: invalid argument: K and nu must be finite, "
+                 "gamma = tau / T finite and >= 0")
+
+
+def rightmost_root(K, gamma, nu, *, n_chain: int = 12, iters: int = 60, throw: bool = True):
     """Rightmost characteristic root of (3.11) as complex z = s / omega_o = sigma + i lambda.
 
     K = khat / k_3 (nondimensional gain), gamma = tau_d / T, nu = mu / omega_o. Returns the
     root with Im z >= 0 (roots come in conjugate pairs). Re z < 0 is asymptotic stability; the
     decay rate in 1/s is -Re(z) omega_o. Scalar in, scalar out: `jax.vmap` for grids;
     `jax.grad` of Re/Im gives the implicit derivative. NaN if no guess converged.
-    ``n_chain`` (static): neutral-chain guesses; ``iters`` (static): Newton iterations.
+    ``n_chain`` (static, 1-1000): neutral-chain guesses; ``iters`` (static, 1-10000):
+    Newton iterations. K, nu finite, gamma >= 0 finite: otherwise a ValueError (eager), an
+    `equinox.error_if` error (traced, ``throw=True``) or NaN (traced, ``throw=False``).
     """
     require_x64("crane.rightmost_root")
+    where = "crane.rightmost_root"
+    n_chain = _static_int("n_chain", n_chain, 1, MAX_CHAIN_GUESSES, where)
+    iters = _static_int("iters", iters, 1, MAX_NEWTON_ITERATIONS, where)
+    K = _finite_number("K", K, where)
+    gamma = _finite_number("gamma", gamma, where, lo=0.0)
+    nu = _finite_number("nu", nu, where)
+    if type(K) is float and type(gamma) is float and type(nu) is float:
+        # eager scalars: one dispatch of the module-level jit (strongly typed like the
+        # traced path below, so both share one compilation)
+        return _rightmost_jit(n_chain, iters, np.float64(K), np.float64(gamma),
+                              np.float64(nu))
     K, gamma, nu = (jnp.asarray(x, dtype=float) for x in (K, gamma, nu))
-    return _rightmost(K, gamma, nu, int(n_chain), int(iters))
+    z = _rightmost(K, gamma, nu, n_chain, iters)
+    bads = _root_checks(K, gamma, nu)
+    if bads:
+        bad = jax.lax.stop_gradient(jnp.any(jnp.stack(bads)))
+        if throw:
+            z = eqx.error_if(z, bad, _ROOT_MESSAGE)
+        else:
+            z = jnp.where(bad, jnp.nan + 1j * jnp.nan, z)
+    return z
 
 
 class StabilityChart(eqx.Module):
@@ -174,22 +247,62 @@ def _chart_core(nu, K_grid, gamma_grid, chunk, n_chain, mesh=None):
 
 
 def stability_chart(nu, K_grid, gamma_grid, *, chunk: int | None = None,
-                    n_chain: int = 12, mesh=None) -> StabilityChart:
+                    n_chain: int = 12, mesh=None, throw: bool = True) -> StabilityChart:
     """Rightmost root of (3.11) over a (gamma, K) grid (vmapped through `numerics.sweep`).
+
+    ``K_grid`` (nK,) finite, ``gamma_grid`` (ng,) finite and >= 0, ``nu`` finite; at most
+    `MAX_CHART_CELLS` cells. Traced invalid grid values raise through `equinox.error_if`
+    (``throw=True``) or give NaN cells (``throw=False``).
 
     ``chunk`` bounds memory; ``mesh`` (a `jax.sharding.Mesh`, e.g.
     `jaxshape.numerics.batch_mesh()`) shards the batch over devices and hosts
     (`numerics.sweep`); the numbers do not depend on it.
     """
     require_x64("crane.stability_chart")
+    where = "crane.stability_chart"
+    n_chain = _static_int("n_chain", n_chain, 1, MAX_CHAIN_GUESSES, where)
+    if chunk is not None:
+        chunk = _static_int("chunk", chunk, 1, 2**31 - 1, where)
+    _finite_number("nu", nu, where)
     nu = jnp.asarray(nu, dtype=float)
     K_grid = jnp.asarray(K_grid, dtype=float)
     gamma_grid = jnp.asarray(gamma_grid, dtype=float)
+    for name, grid in (("K_grid", K_grid), ("gamma_grid", gamma_grid)):
+        if grid.ndim != 1 or grid.shape[0] < 1:
+            raise ValueError(f"{where}: {name} must be a non-empty 1-D array, got shape "
+                             f"{grid.shape}")
+    size = K_grid.shape[0] * gamma_grid.shape[0]
+    if size > MAX_CHART_CELLS:
+        raise ValueError(f"{where}: the grid has {K_grid.shape[0]} x {gamma_grid.shape[0]} = "
+                         f"{size} cells, over the budget of {MAX_CHART_CELLS}; split it")
+    k = concrete_values(K_grid)
+    if k is not None and not np.all(np.isfinite(k)):
+        raise ValueError(f"{where}: K_grid must be finite")
     g = concrete_values(gamma_grid)
-    if g is not None and np.any(g < 0):
-        raise ValueError(f"gamma_grid must be >= 0 (delay / period), min is {g.min()}")
-    sigma, lam = _chart_core(nu, K_grid, gamma_grid, chunk, int(n_chain), mesh)
+    if g is not None and not (np.all(np.isfinite(g)) and np.all(g >= 0)):
+        raise ValueError(f"{where}: gamma_grid must be finite and >= 0 (delay / period), "
+                         f"min is {np.nanmin(g) if np.any(np.isfinite(g)) else g[0]}")
+    sigma, lam = _chart_core(nu, K_grid, gamma_grid, chunk, n_chain, mesh)
+    bads = []
+    if is_tracer(nu):
+        bads.append(jnp.broadcast_to(~jnp.isfinite(nu), sigma.shape))
+    if is_tracer(K_grid):
+        bads.append(jnp.broadcast_to(~jnp.isfinite(K_grid)[None, :], sigma.shape))
+    if is_tracer(gamma_grid):
+        bads.append(jnp.broadcast_to(~(jnp.isfinite(gamma_grid) & (gamma_grid >= 0))[:, None],
+                                     sigma.shape))
+    if bads:
+        bad = jax.lax.stop_gradient(jnp.any(jnp.stack(bads), axis=0))
+        if throw:
+            sigma = eqx.error_if(sigma, bad, "crane.stability_chart: invalid grid: nu and "
+                                 "K_grid must be finite, gamma_grid finite and >= 0")
+        else:
+            sigma, lam = jnp.where(bad, jnp.nan, sigma), jnp.where(bad, jnp.nan, lam)
     return StabilityChart(nu=nu, K=K_grid, gamma=gamma_grid, sigma=sigma, lam=lam)
+
+
+# Largest (gamma, K) grid `stability_chart` accepts (~ 2 min on the 2-core machine).
+MAX_CHART_CELLS = 50_000_000
 
 
 def stability_boundaries(nu, lam, j_max: int = 3):
@@ -220,7 +333,16 @@ def linear_coefficients(params, cable_length):
     From the `DoublePendulum` model itself (phi'' = -omega_o^2 phi - (c4 / k3) fddot + ...,
     linearised by `jax.jacfwd` at rest), so the closed loop and its analysis share one model.
     """
-    return _linear_coefficients(_as_array_tree(params), jnp.asarray(cable_length, dtype=float))
+    from .params import check_cable_length, traced_checks
+
+    check_cable_length(params, cable_length)
+    w, b = _linear_coefficients(_as_array_tree(params), jnp.asarray(cable_length, dtype=float))
+    checks = traced_checks(params, cable_length)
+    if checks:
+        bads = jnp.stack([jnp.asarray(x) for x, _ in checks])
+        w = eqx.branched_error_if(w, jax.lax.stop_gradient(jnp.any(bads)), jnp.argmax(bads),
+                                  ["crane.linear_coefficients: " + m for _, m in checks])
+    return w, b
 
 
 @eqx.filter_jit
@@ -245,16 +367,27 @@ class DelayedFeedback(eqx.Module):
 
     - ``gain`` K [1]: K = khat / k_3 of (3.11), k_3 = sqrt(L^2 - (d - w)^2 / 4) at the current
       cable length (so K is the nondimensional gain of the stability chart when L changes).
-      NOTE (erratum, beyond the seed's list): (2.15) gives the feedback term
-      c_4 (khat / k_3) phi''(t - tau), so the loop gain of the crane model is c_4 K, not K
-      (c_4 = 1 only for the simple pendulum). `effective_gain` returns c_4 K.
-    - ``delay`` tau_d [s] > 0 (it is the whole loop delay: measurement, sampling and drive
-      lags are folded into it, see `sensor_delay`).
-    - ``switch_on`` [s]: the controller acts from this time (end of a shaped maneuver).
-    - ``ramp`` [s] >= 0: r(t) rises from 0 to 1 over [switch_on, switch_on + ramp] (C^2,
-      quintic); the trolley position, velocity and acceleration stay continuous at switch-on.
-      ramp = 0 switches the feedback ACCELERATION on abruptly (then position and velocity are
-      continuous, and the trolley keeps the velocity it had when the sway has decayed).
+      **Gain convention:** ``gain`` is K = khat / k_3, NOT the loop gain of the stability
+      chart. (2.15) gives the feedback term c_4 (khat / k_3) phi''(t - tau), so the loop gain
+      of the crane model is c_4 K (erratum, beyond the seed's list; c_4 = 1 only for the
+      simple pendulum): to put the loop at a chart point K_chart pass
+      ``gain = K_chart / c_4``. `effective_gain` returns c_4 K; `FeedbackSolution` reports
+      both (``gain`` and ``loop_gain``).
+    - ``delay`` tau_d [s], finite and > 0 (it is the whole loop delay: measurement, sampling
+      and drive lags are folded into it, see `sensor_delay`).
+    - ``switch_on`` [s], finite: the controller acts from this time (end of a shaped
+      maneuver).
+    - ``ramp`` [s], finite and >= 0, or None (default): r(t) rises from 0 to 1 over
+      [switch_on, switch_on + ramp] (C^2, quintic); the trolley position, velocity and
+      acceleration stay continuous at switch-on, the trolley position is exactly
+      f_o + khat r sin(phi(t - tau)) afterwards, so the trolley reaches and holds the
+      operator's target as the sway decays. None: four loop delays (ramp = 4 ``delay``,
+      about one sway period at the first pocket's delays tau ~ 0.25 T; the ramp's own
+      acceleration demand falls as 1 / ramp^2).
+      ramp = 0 switches the feedback ACCELERATION on abruptly (position and velocity
+      continuous): with the exact drive (servo_bandwidth = 0) the feedback then leaves a
+      constant velocity offset, the trolley keeps moving after the sway has decayed and
+      never reaches its target (the former default; pass it explicitly to reproduce that).
     - ``servo_bandwidth`` omega_s [rad/s] >= 0: 0 (default) applies the command exactly
       (the trolley position IS f_o + khat r sin(phi(t - tau)): a neutral delay equation). > 0:
       the trolley drive tracks the command through a critically damped servo,
@@ -266,9 +399,14 @@ class DelayedFeedback(eqx.Module):
     - ``sensor_delay`` [s] >= 0: measurement delay, included in ``delay`` (the controller's
       programmed delay is delay - sensor_delay).
 
-    - ``steps_per_delay`` (static int >= 2): RK4 steps per delay interval of the delay solver
-      (h = delay / steps_per_delay) when the controller is passed to
+    - ``steps_per_delay`` (static int in [2, 100000]): RK4 steps per delay interval of the
+      delay solver (h = delay / steps_per_delay) when the controller is passed to
       ``crane.simulate(..., controller=...)``.
+
+    Drive limits: the feedback adds to the operator's motion; `simulate_feedback` reports
+    (warns, or raises with ``limits="raise"``) when the closed-loop trolley velocity or
+    acceleration exceeds ``CraneParams.max_trolley_velocity`` /
+    ``max_trolley_acceleration``, with the peak demand (it does not saturate the drive).
 
     Use with ``jaxshape.crane.simulate(model, params, trolley, hoist, t_span,
     controller=DelayedFeedback(...))`` or `simulate_feedback` (same solve: the neutral delay
@@ -278,26 +416,33 @@ class DelayedFeedback(eqx.Module):
     gain: float | Array
     delay: float | Array
     switch_on: float | Array = 0.0
-    ramp: float | Array = 0.0
+    ramp: float | Array | None = None
     quantization: float | Array = 0.0
     sensor_delay: float | Array = 0.0
     servo_bandwidth: float | Array = 0.0
     steps_per_delay: int = eqx.field(static=True, default=24)
 
     def __check_init__(self):
-        if not isinstance(self.steps_per_delay, (int, np.integer)) or self.steps_per_delay < 2:
+        if (isinstance(self.steps_per_delay, bool)
+                or not isinstance(self.steps_per_delay, (int, np.integer))
+                or not 2 <= self.steps_per_delay <= 100_000):
             raise ValueError(f"DelayedFeedback.steps_per_delay = {self.steps_per_delay!r} must "
-                             "be an integer >= 2")
+                             "be an integer in [2, 100000]")
         d = concrete_values(jnp.asarray(self.delay))
-        if d is not None and not np.all(d > 0):
-            raise ValueError(f"DelayedFeedback.delay = {d} s is invalid: it must be > 0")
-        g = concrete_values(jnp.asarray(self.gain))
-        if g is not None and not np.all(np.isfinite(g)):
-            raise ValueError(f"DelayedFeedback.gain = {g} must be finite")
-        for name in ("ramp", "quantization", "sensor_delay", "servo_bandwidth"):
+        if d is not None and not np.all(np.isfinite(d) & (d > 0)):
+            raise ValueError(f"DelayedFeedback.delay = {d} s is invalid: it must be finite "
+                             "and > 0")
+        for name in ("gain", "switch_on"):
             v = concrete_values(jnp.asarray(getattr(self, name)))
-            if v is not None and not np.all(v >= 0):
-                raise ValueError(f"DelayedFeedback.{name} = {v} must be >= 0")
+            if v is not None and not np.all(np.isfinite(v)):
+                raise ValueError(f"DelayedFeedback.{name} = {v} must be finite")
+        for name in ("ramp", "quantization", "sensor_delay", "servo_bandwidth"):
+            x = getattr(self, name)
+            if x is None:
+                continue
+            v = concrete_values(jnp.asarray(x))
+            if v is not None and not np.all(np.isfinite(v) & (v >= 0)):
+                raise ValueError(f"DelayedFeedback.{name} = {v} must be finite and >= 0")
         q = concrete_values(jnp.asarray(self.quantization))
         w = concrete_values(jnp.asarray(self.servo_bandwidth))
         if q is not None and w is not None and np.any((q > 0) & ~(w > 0)):
@@ -341,10 +486,15 @@ class DelayedFeedback(eqx.Module):
         return cls(gain=gain, delay=delay, sensor_delay=sensor_delay,
                    servo_bandwidth=servo_bandwidth, **kw)
 
+    @property
+    def ramp_time(self):
+        """The ramp duration [s] in use: ``ramp``, or 4 ``delay`` when ``ramp`` is None."""
+        return 4.0 * self.delay if self.ramp is None else self.ramp
+
     def envelope(self, t, L_of_t):
         """g(t) = khat(t) r(t) = K k_3(L(t)) r(t) [m] (a scalar function of t)."""
         def g(s):
-            ramp = jnp.asarray(self.ramp, dtype=float)
+            ramp = jnp.asarray(self.ramp_time, dtype=float)
             x = (s - self.switch_on) / jnp.where(ramp > 0, ramp, 1.0)
             r = jnp.where(ramp > 0, _smoothstep(x), 1.0)
             return self.gain * L_of_t(s) * r
@@ -357,6 +507,11 @@ class FeedbackSolution(eqx.Module):
     ``ts`` [s]; ``ys`` model states; ``sway`` [rad]; ``trolley_position`` [m] (operator +
     feedback), ``trolley_velocity`` [m/s], ``trolley_acceleration`` [m/s^2];
     ``feedback_position`` [m] (the feedback part); ``cable_length`` [m]; ``result``.
+    ``gain``: K = khat / k_3 as passed in `DelayedFeedback.gain`; ``loop_gain``: c_4 K, the
+    gain of (3.11) the model sees at the switch-on cable length (the stability chart's K;
+    see the gain convention of `DelayedFeedback`). ``peak_trolley_velocity`` [m/s] and
+    ``peak_trolley_acceleration`` [m/s^2]: the largest closed-loop |velocity| and
+    |acceleration| on the grid (compare with the drive limits of `CraneParams`).
     """
 
     ts: Array
@@ -368,6 +523,10 @@ class FeedbackSolution(eqx.Module):
     feedback_position: Array
     cable_length: Array
     result: Any
+    gain: Array | None = None
+    loop_gain: Array | None = None
+    peak_trolley_velocity: Array | None = None
+    peak_trolley_acceleration: Array | None = None
 
 
 def _closed_loop_field(t, Y, Yd, dYd, args):
@@ -441,6 +600,7 @@ class _HermiteHistory(eqx.Module):
 def simulate_feedback(model, params, trolley, hoist, feedback: DelayedFeedback, t_span, *,
                       y0=None, steps_per_delay: int = 24, rtol: float = 1e-10,
                       atol: float = 1e-10, check_limits: bool = True,
+                      limits: str = "warn", max_steps: int | None = None,
                       throw: bool = True) -> FeedbackSolution:
     """Simulate a crane model with the operator profile ``trolley`` plus delayed feedback.
 
@@ -452,29 +612,56 @@ def simulate_feedback(model, params, trolley, hoist, feedback: DelayedFeedback, 
     state, constant). Returns the two parts concatenated on the open-loop output grid and the
     delay grid. `jax.vmap` over feedback gains works (the delay fixes the grid: keep it fixed
     in a batch).
+
+    ``feedback.gain`` is K = khat / k_3 (the loop gain is c_4 K: see `DelayedFeedback`);
+    the result carries both. ``limits``: what to do when the closed-loop trolley motion
+    exceeds ``params.max_trolley_velocity`` / ``max_trolley_acceleration`` (concrete
+    results only): "warn" (default, a RuntimeWarning with the peak demand and the limit),
+    "raise" (ValueError) or "ignore"; the drive is never saturated. ``max_steps``: budget of
+    delay-solver steps plus open-loop output times (default
+    `jaxshape.numerics.delay.MAX_DELAY_STEPS`); a longer grid is refused up front with its
+    size in the message.
     """
-    from ..numerics.delay import solve_delay
+    from ..numerics.delay import MAX_DELAY_STEPS, solve_delay
     from .profiles import as_profile
     from .simulate import simulate
 
     require_x64("crane.simulate_feedback")
+    where = "crane.simulate_feedback"
+    if not isinstance(feedback, DelayedFeedback):
+        raise TypeError(f"{where}: feedback must be a DelayedFeedback, got "
+                        f"{type(feedback).__name__}")
+    steps_per_delay = _static_int("steps_per_delay", steps_per_delay, 2, 100_000, where)
+    max_steps = MAX_DELAY_STEPS if max_steps is None else _static_int(
+        "max_steps", max_steps, 1, 2**40, where)
+    if limits not in ("warn", "raise", "ignore"):
+        raise ValueError(f"{where}: limits = {limits!r} must be 'warn', 'raise' or 'ignore'")
+    _finite_number("rtol", rtol, where, lo=0.0, strict=True)
+    _finite_number("atol", atol, where, lo=0.0, strict=True)
     trolley = as_profile(0.0 if trolley is None else trolley)
     hoist = as_profile(hoist)
+    if len(t_span) != 2:
+        raise ValueError(f"{where}: t_span must be (t0, t1), got {t_span!r}")
     t0, t1 = (float(t) for t in t_span)
+    if not (math.isfinite(t0) and math.isfinite(t1) and t1 > t0):
+        raise ValueError(f"{where}: t_span = ({t0}, {t1}) must be finite with t1 > t0")
     tau = concrete_values(jnp.asarray(feedback.delay))
     ton = concrete_values(jnp.asarray(feedback.switch_on))
     if tau is None or ton is None:
         raise ValueError("simulate_feedback: feedback.delay and feedback.switch_on must be "
                          "concrete (they fix the time grid); vmap over the gain instead")
     tau, ton = float(tau), float(ton)
+    _check_grid_budget(tau, ton, t0, t1, steps_per_delay, max_steps, where)
     gain = concrete_values(jnp.asarray(feedback.gain))
-    if gain is not None and gain.ndim == 0 and float(gain) != 0.0:
+    L_on = hoist.evaluate(jnp.asarray(max(ton, t0)))[0]
+    w_on, b_on = linear_coefficients(params, L_on)
+    loop_gain = b_on * params.vertical_cable_projection(L_on) * feedback.gain
+    lg = concrete_values(loop_gain)
+    if gain is not None and gain.ndim == 0 and float(gain) != 0.0 and lg is not None:
         # warn (with the growth rate) when the linearised loop (3.11) at the switch-on cable
         # length lies outside every pocket: loop gain c4 K, gamma = tau / T, nu = c / (2 omega_o)
-        L_on = float(hoist.evaluate(jnp.asarray(max(ton, t0)))[0])
-        w, b = linear_coefficients(params, L_on)
-        K_loop = float(b * params.vertical_cable_projection(L_on)) * float(gain)
-        check_gain(K_loop, tau * float(w) / TWO_PI, float(params.damping) / (2 * float(w)))
+        check_gain(float(lg), tau * float(w_on) / TWO_PI,
+                   float(params.damping) / (2 * float(w_on)))
     n = model.state_size
     h = tau / steps_per_delay
     if ton > t0 + 1e-12:
@@ -489,12 +676,20 @@ def simulate_feedback(model, params, trolley, hoist, feedback: DelayedFeedback, 
                       rtol=rtol, atol=atol, check_limits=check_limits, throw=throw)
         yb = ol.ys[n_ol:]
 
-        def deriv(t, y):
-            _, _, a = trolley.evaluate(t)
-            L, Lv, La = hoist.evaluate(t)
+        def deriv(t, ref, y):
+            _, _, a = trolley.evaluate(t, ref)
+            L, Lv, La = hoist.evaluate(t, ref)
             return model.rhs(y, a, L, Lv, La, params)
 
-        dyb = jax.vmap(deriv)(jnp.asarray(ts_ol[n_ol:]), yb)
+        # The derivative at the switch-on node is its LEFT limit (the history ends there; the
+        # solver takes it as phi'(t0-)): a maneuver that stops exactly at switch-on has a
+        # jump there, and its right limit made the history's last cubic wrong by O(1) in
+        # slope, an O(h) velocity error that the neutral loop never corrects (the trolley
+        # drifted by ~1 mm/s at 24 steps per delay, first order in h).
+        th = np.asarray(ts_ol[n_ol:])
+        refs = th.copy()
+        refs[-1] = th[-1] - 0.25 * h
+        dyb = jax.vmap(deriv)(jnp.asarray(th), jnp.asarray(refs), yb)
         z = jnp.zeros((yb.shape[0], 2))
         hist = _HermiteHistory(t0=jnp.asarray(ton - tau), dt=jnp.asarray(0.5 * h),
                                ys=jnp.concatenate([yb, z], axis=1),
@@ -510,7 +705,8 @@ def simulate_feedback(model, params, trolley, hoist, feedback: DelayedFeedback, 
     # stage_loop: the crane vector fields are expensive to compile (the four-bar's
     # saddle-point solve), trace them once
     sol = solve_delay(_closed_loop_field, ton if ton > t0 else t0, t1, hist, tau, args,
-                      steps_per_delay=steps_per_delay, stage_loop=True, throw=throw)
+                      steps_per_delay=steps_per_delay, stage_loop=True, max_steps=max_steps,
+                      throw=throw)
     ts, ys = sol.ts, sol.ys[:, :n]
     p, pd = sol.ys[:, n], sol.ys[:, n + 1]
     pdd = sol.dys_right[:, n + 1]
@@ -528,9 +724,49 @@ def simulate_feedback(model, params, trolley, hoist, feedback: DelayedFeedback, 
         return model.sway(y, L, params), f, v, a, L
 
     sway, f, v, a, L = jax.vmap(outs)(ts, ys)
-    return FeedbackSolution(ts=ts, ys=ys, sway=sway, trolley_position=f + p,
-                            trolley_velocity=v + pd, trolley_acceleration=a + pdd,
-                            feedback_position=p, cable_length=L, result=sol.result)
+    vel, acc = v + pd, a + pdd
+    out = FeedbackSolution(ts=ts, ys=ys, sway=sway, trolley_position=f + p,
+                           trolley_velocity=vel, trolley_acceleration=acc,
+                           feedback_position=p, cable_length=L, result=sol.result,
+                           gain=jnp.asarray(feedback.gain, dtype=float), loop_gain=loop_gain,
+                           peak_trolley_velocity=jnp.max(jnp.abs(vel)),
+                           peak_trolley_acceleration=jnp.max(jnp.abs(acc)))
+    if limits != "ignore":
+        _check_drive_limits(out, params, limits)
+    return out
+
+
+def _check_grid_budget(tau, ton, t0, t1, steps_per_delay, max_steps, where):
+    """Refuse, before anything is allocated, a closed-loop grid (delay-solver steps +
+    open-loop output times) beyond ``max_steps``, with its size in the message."""
+    n_steps = int(np.ceil((t1 - max(ton, t0)) / tau - 1e-12)) * steps_per_delay
+    n_ol = (int(np.ceil((ton - tau - t0) / (0.5 * tau / steps_per_delay))) + 2 * steps_per_delay
+            if ton > t0 + 1e-12 else 0)
+    if n_steps + n_ol > max_steps:
+        raise ValueError(
+            f"{where}: the delay grid needs {n_steps} solver steps + {n_ol} open-loop output "
+            f"times = {n_steps + n_ol} (delay {tau:.6g} s, steps_per_delay {steps_per_delay}, "
+            f"window {t1 - t0:.6g} s), over the budget max_steps = {max_steps}; use a longer "
+            "delay, fewer steps per delay, a shorter window or a larger max_steps")
+
+
+def _check_drive_limits(out, params, limits):
+    """Warn or raise when the (concrete) closed loop exceeds the trolley drive limits."""
+    for what, peak, name, unit in (
+            ("velocity", out.peak_trolley_velocity, "max_trolley_velocity", "m/s"),
+            ("acceleration", out.peak_trolley_acceleration, "max_trolley_acceleration",
+             "m/s^2")):
+        pk, lim = concrete_values(peak), concrete_values(jnp.asarray(getattr(params, name)))
+        if pk is None or lim is None or np.ndim(pk) or np.ndim(lim):
+            continue
+        if np.isfinite(lim) and pk > float(lim) * (1 + 1e-9):
+            msg = (f"crane.simulate_feedback: the closed-loop trolley {what} peaks at "
+                   f"{float(pk):.6g} {unit}, beyond CraneParams.{name} = {float(lim):.6g} "
+                   f"{unit} (the drive is not saturated: lower the gain, ramp it in, or "
+                   "raise the limit)")
+            if limits == "raise":
+                raise ValueError(msg)
+            warnings.warn(msg, RuntimeWarning, stacklevel=3)
 
 
 def simulate_controlled(controller, model, params, trolley, hoist, t_span, *, y0=None,
@@ -560,6 +796,12 @@ def simulate_controlled(controller, model, params, trolley, hoist, t_span, *, y0
     t0, t1 = (float(t) for t in t_span)
     if not t1 > t0:
         raise ValueError(f"simulate: t_span = ({t0}, {t1}) must satisfy t_span[1] > t_span[0]")
+    tau = concrete_values(jnp.asarray(controller.delay))
+    ton = concrete_values(jnp.asarray(controller.switch_on))
+    if tau is not None and ton is not None and np.ndim(tau) == 0 and np.ndim(ton) == 0:
+        from ..numerics.delay import MAX_DELAY_STEPS
+        _check_grid_budget(float(tau), float(ton), t0, t1, controller.steps_per_delay,
+                           MAX_DELAY_STEPS, "crane.simulate")
     if check_limits:
         check_profiles(params, trolley, hoist, t0, t1)
     return simulate_feedback(model, params, trolley, hoist, controller, (t0, t1), y0=y0,
@@ -573,6 +815,11 @@ def check_gain(K, gamma, nu, *, warn: bool = True):
     Returns the growth rate sigma = Re z [units of omega_o]. |K| >= 1 is outside every
     pocket for any delay (the neutral chain, module docstring).
     """
+    where = "crane.check_gain"
+    for name, v in (("K", K), ("gamma", gamma), ("nu", nu)):
+        if concrete_values(v) is None:
+            raise ValueError(f"{where}: {name} must be concrete (it warns from Python); "
+                             "use rightmost_root under jit/vmap")
     z = complex(rightmost_root(K, gamma, nu))
     sigma = z.real
     if warn and not sigma < 0:
@@ -632,6 +879,13 @@ def max_damping(nu, K0, gamma0, *, steps: int = 300, lr: float = 0.02,
     the best iterate is returned. Start inside the pocket you want.
     """
     require_x64("crane.max_damping")
+    where = "crane.max_damping"
+    steps = _static_int("steps", steps, 1, 100_000, where)
+    n_chain = _static_int("n_chain", n_chain, 1, MAX_CHAIN_GUESSES, where)
+    _finite_number("lr", lr, where, lo=0.0, strict=True)
+    _finite_number("nu", nu, where)
+    _finite_number("K0", K0, where)
+    _finite_number("gamma0", gamma0, where, lo=0.0)
     x0 = jnp.array([K0, gamma0], dtype=float)
     best, path = _ascent(jnp.asarray(nu, float), x0, jnp.asarray(lr, float), int(steps),
                          int(n_chain))
@@ -658,6 +912,13 @@ def pocket_optima(chart: StabilityChart, *, min_cells: int = 4, steps: int = 300
     """
     from scipy import ndimage
 
+    where = "crane.pocket_optima"
+    if not isinstance(chart, StabilityChart):
+        raise TypeError(f"{where}: chart must be a StabilityChart, got {type(chart).__name__}")
+    min_cells = _static_int("min_cells", min_cells, 1, 2**31 - 1, where)
+    steps = _static_int("steps", steps, 1, 100_000, where)
+    if lr is not None:
+        _finite_number("lr", lr, where, lo=0.0, strict=True)
     sig = np.asarray(chart.sigma)
     K = np.asarray(chart.K)
     g = np.asarray(chart.gamma)
@@ -707,6 +968,16 @@ def trace_pocket_boundary(nu, K0, gamma0, *, ds: float = 0.01, max_points: int =
     numpy array of (K, gamma).
     """
     require_x64("crane.trace_pocket_boundary")
+    where = "crane.trace_pocket_boundary"
+    _finite_number("ds", ds, where, lo=0.0, strict=True)
+    max_points = _static_int("max_points", max_points, 1, 1_000_000, where)
+    n_chain = _static_int("n_chain", n_chain, 1, MAX_CHAIN_GUESSES, where)
+    if direction not in (1, -1):
+        raise ValueError(f"{where}: direction = {direction!r} must be +1 or -1")
+    if gamma_max is not None:
+        _finite_number("gamma_max", gamma_max, where, lo=0.0, strict=True)
+    for name, v in (("nu", nu), ("K0", K0), ("gamma0", gamma0)):
+        _finite_number(name, v, where)
     nu = jnp.asarray(nu, float)
 
     def sig(x):
@@ -816,13 +1087,25 @@ def tune_feedback(model, params, trolley, hoist, feedback: DelayedFeedback, t_me
     from .simulate import simulate
 
     require_x64("crane.tune_feedback")
+    where = "crane.tune_feedback"
+    if not isinstance(feedback, DelayedFeedback):
+        raise TypeError(f"{where}: feedback must be a DelayedFeedback, got "
+                        f"{type(feedback).__name__}")
+    steps = _static_int("steps", steps, 1, 100_000, where)
+    steps_per_delay = _static_int("steps_per_delay", steps_per_delay, 2, 100_000, where)
+    n_samples = _static_int("n_samples", n_samples, 1, 10_000_000, where)
+    _finite_number("lr", lr, where, lo=0.0, strict=True)
+    _finite_number("pnorm", pnorm, where, lo=1.0)
+    _finite_number("t_measure", t_measure, where)
+    _finite_number("t_end", t_end, where)
     trolley = as_profile(0.0 if trolley is None else trolley)
     hoist = as_profile(hoist)
     d0 = float(concrete_values(jnp.asarray(feedback.delay)))
     ton = float(concrete_values(jnp.asarray(feedback.switch_on)))
     lo, hi = delay_bounds if delay_bounds is not None else (0.3 * d0, 2.0 * d0)
-    if not 0 < lo < hi:
-        raise ValueError(f"tune_feedback: delay_bounds = {(lo, hi)} must satisfy 0 < lo < hi")
+    if not 0 < lo < hi < math.inf:
+        raise ValueError(f"tune_feedback: delay_bounds = {(lo, hi)} must satisfy "
+                         "0 < lo < hi < inf")
     if not ton < t_measure < t_end:
         raise ValueError(f"tune_feedback: need switch_on < t_measure < t_end, got {ton}, "
                          f"{t_measure}, {t_end}")
@@ -834,23 +1117,31 @@ def tune_feedback(model, params, trolley, hoist, feedback: DelayedFeedback, t_me
     # derivatives): independent of the tuned parameters, so computed once
     dt = min(0.02, (hi - lo) / 50)
     m = int(np.ceil(hi / dt))
+    from ..numerics.delay import MAX_DELAY_STEPS
+    n_int = int(np.ceil((t_end - ton) / lo)) + 1
+    if n_int * steps_per_delay + m > MAX_DELAY_STEPS:
+        raise ValueError(f"{where}: the delay grid needs {n_int} x {steps_per_delay} steps + "
+                         f"{m} history samples, over the budget of {MAX_DELAY_STEPS} "
+                         "(raise the lower delay bound or shorten the window)")
     ts_h = ton - hi + (hi / m) * np.arange(m + 1)
     ts_ol = np.concatenate([[0.0], ts_h]) if ts_h[0] > 0 else ts_h
     ol = simulate(model, params, trolley, hoist, (0.0, ton), y0=y0, saveat=ts_ol, rtol=1e-10,
                   atol=1e-10)
     yb = ol.ys[-(m + 1):]
 
-    def deriv(t, y):
-        _, _, a = trolley.evaluate(t)
-        L, Lv, La = hoist.evaluate(t)
+    def deriv(t, ref, y):
+        _, _, a = trolley.evaluate(t, ref)
+        L, Lv, La = hoist.evaluate(t, ref)
         return model.rhs(y, a, L, Lv, La, params)
 
-    dyb = jax.vmap(deriv)(jnp.asarray(ts_h), yb)
+    # left limit at the switch-on node (see `simulate_feedback`)
+    refs = np.array(ts_h, dtype=float)
+    refs[-1] = ts_h[-1] - 0.25 * (hi / m)
+    dyb = jax.vmap(deriv)(jnp.asarray(ts_h), jnp.asarray(refs), yb)
     z = jnp.zeros((yb.shape[0], 2))
     hist = _HermiteHistory(t0=jnp.asarray(ton - hi), dt=jnp.asarray(hi / m),
                            ys=jnp.concatenate([yb, z], axis=1),
                            dys=jnp.concatenate([dyb, z], axis=1))
-    n_int = int(np.ceil((t_end - ton) / lo)) + 1
     t_samples = jnp.linspace(t_measure, t_end, int(n_samples))
     args = _as_array_tree((model, params, trolley, hoist, feedback))
     fb0 = args[4]

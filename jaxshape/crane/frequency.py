@@ -27,12 +27,14 @@ import diffrax
 import equinox as eqx
 import jax
 import jax.numpy as jnp
+import numpy as np
 import optimistix as optx
 from jaxtyping import Array, ArrayLike
 
-from ..numerics import require_x64
+from ..numerics import RESULTS, require_x64
+from ..numerics._x64 import concrete_values, is_tracer
 from .models import DoublePendulum
-from .params import CraneParams
+from .params import CraneParams, apply_guard, check_cable_length, float_leaves, traced_checks
 
 
 class FrequencyCoefficients(eqx.Module):
@@ -41,7 +43,9 @@ class FrequencyCoefficients(eqx.Module):
     Units (xi = fddot / k3 is in 1/s^2): c1 [1], c2 [1], c3 [1/s^2], c4 [1];
     `k3` = sqrt(L^2 - (d - w)^2 / 4) [m]. `c1_velocity` and `unmodelled` (autodiff only):
     the phi phidot^2 coefficient (equal to c1 if (2.15) has the right structure) and the
-    largest coefficient of a monomial (2.15) omits (zero up to rounding).
+    largest coefficient of a monomial (2.15) omits (zero up to rounding). `result`: a
+    `jaxshape.numerics.RESULTS` code, ``invalid_input`` (with NaN values) for a traced
+    invalid input under ``throw=False``.
     """
 
     omega_o: Array
@@ -52,6 +56,7 @@ class FrequencyCoefficients(eqx.Module):
     k3: Array
     c1_velocity: Array | None = None
     unmodelled: Array | None = None
+    result: RESULTS = eqx.field(default_factory=lambda: RESULTS.successful)
 
 
 def _residual(params: CraneParams, L):
@@ -83,7 +88,6 @@ def _taylor_derivatives(f, x, n):
     return level(n)(x)
 
 
-@eqx.filter_jit
 def _coefficients_core(params, L):
     E, k3 = _residual(params, L)
     z = 0.0 * L
@@ -120,16 +124,29 @@ def _coefficients_core(params, L):
                                  c1_velocity=c1v, unmodelled=unmodelled)
 
 
-def frequency_coefficients(params: CraneParams, cable_length: ArrayLike) -> FrequencyCoefficients:
+# One module-level jax.jit (CraneParams is a pytree of floats): an eager call is one
+# dispatch, no per-call tree conversion (issue 18).
+_coefficients_jit = jax.jit(_coefficients_core)
+
+
+def frequency_coefficients(params: CraneParams, cable_length: ArrayLike, *,
+                           throw: bool = True) -> FrequencyCoefficients:
     """omega_o, c1..c4 of (2.15) by Taylor expansion of the autodiff equation of motion.
 
-    ``cable_length`` is L of (2.1) [m] (the cable, not the CG depth). Differentiable in
-    every field of ``params`` and in L; vmap over L works.
+    ``cable_length`` is L of (2.1) [m] (the cable, not the CG depth), L > |d - w| / 2.
+    Differentiable in every field of ``params`` and in L; vmap over L works. Invalid input
+    raises a ValueError naming it (eager) or an `equinox.error_if` error (traced, under
+    jit/vmap/grad); with ``throw=False`` a traced invalid input gives NaN coefficients and
+    ``result = RESULTS.invalid_input`` for that lane only.
     """
     require_x64("crane.frequency_coefficients")
-    params.check_cable_length(cable_length)
-    p = jax.tree_util.tree_map(lambda x: jnp.asarray(x, dtype=float), params)
-    return _coefficients_core(p, jnp.asarray(cable_length, dtype=float))
+    if not isinstance(params, CraneParams):
+        raise TypeError(f"frequency_coefficients: params must be a CraneParams, got "
+                        f"{type(params).__name__}")
+    check_cable_length(params, cable_length)
+    checks = traced_checks(params, cable_length)
+    out = _coefficients_jit(float_leaves(params), float_leaves(cable_length))
+    return apply_guard(out, checks, throw, RESULTS, "crane.frequency_coefficients: ")
 
 
 def k_constants(params: CraneParams, cable_length: ArrayLike) -> dict[str, Array]:
@@ -254,13 +271,28 @@ def measured_frequency(params: CraneParams, cable_length: ArrayLike, xi: ArrayLi
     vmap over xi or L works.
     """
     require_x64("crane.measured_frequency")
-    params.check_cable_length(cable_length)
+    check_cable_length(params, cable_length)
+    for name, v in (("rtol", rtol), ("atol", atol)):
+        c = concrete_values(v)
+        if c is not None and not (np.ndim(c) == 0 and np.isfinite(c) and c > 0):
+            raise ValueError(f"measured_frequency: {name} = {v!r} must be a finite number > 0")
+    cx = concrete_values(xi)
+    if cx is not None and not np.all(np.isfinite(cx)):
+        raise ValueError(f"measured_frequency: xi = {cx} must be finite")
     model = DoublePendulum() if model is None else model
     p = jax.tree_util.tree_map(lambda x: jnp.asarray(x, dtype=float), params)
     L = jnp.asarray(cable_length, dtype=float)
     # The linear period only brackets the root; computed outside so that the (large)
     # coefficient graph is compiled once, not again inside this solve.
-    T_lin = 2.0 * jnp.pi / _coefficients_core(p, L).omega_o
+    T_lin = 2.0 * jnp.pi / _coefficients_jit(p, L).omega_o
     omega, phi_min, _ = _measured_core(model, p, L, jnp.asarray(xi, dtype=float), T_lin,
                                        jnp.asarray(rtol), jnp.asarray(atol))
+    checks = traced_checks(params, cable_length)
+    if is_tracer(xi):
+        checks.append((jnp.any(~jnp.isfinite(jnp.asarray(xi))), "xi must be finite"))
+    if checks:
+        bads = jnp.stack([jnp.asarray(b) for b, _ in checks])
+        omega = eqx.branched_error_if(omega, jax.lax.stop_gradient(jnp.any(bads)),
+                                      jnp.argmax(bads),
+                                      ["crane.measured_frequency: " + m for _, m in checks])
     return omega, phi_min

@@ -16,10 +16,11 @@ another value by keyword when it matters.
 import math
 
 import equinox as eqx
+import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ..numerics._x64 import concrete_values
+from ..numerics._x64 import concrete_values, is_tracer
 
 
 def _check(name: str, value, ok, valid: str) -> None:
@@ -151,14 +152,131 @@ class CraneParams(eqx.Module):
         return jnp.sqrt(k3**2 + 0.25 * (self.trolley_spacing - self.spreader_spacing)**2)
 
     def check_cable_length(self, cable_length, what: str = "cable_length") -> None:
-        """Raise a clear error if a concrete cable length is too short for the geometry."""
-        v = concrete_values(cable_length)
-        lo = concrete_values(self.min_cable_length)
-        if v is None or lo is None:
+        """Raise a clear error if a concrete cable length is too short for the geometry.
+
+        Traced values are not checked here: the solvers check them with `equinox.error_if`
+        (`traced_checks`)."""
+        check_cable_length(self, cable_length, what)
+
+
+def check_cable_length(params: CraneParams, cable_length, what: str = "cable_length") -> None:
+    """`CraneParams.check_cable_length` as a plain function (cheaper on an eager hot path
+    than a bound method of an equinox Module)."""
+    d, w = params.trolley_spacing, params.spreader_spacing
+    if type(cable_length) is float and type(d) is float and type(w) is float:
+        # the common scalar case in plain Python (no NumPy: a few us per eager call)
+        if math.isfinite(cable_length) and cable_length > 0.5 * abs(d - w):
             return
-        if not np.all(np.isfinite(v)) or not np.all(v > lo):
-            bad = np.min(v) if np.size(v) else v
-            raise ValueError(
-                f"{what} = {bad!r} m is too short for this geometry: it must exceed "
-                f"|d - w| / 2 = {float(lo):.6g} m, otherwise l of (2.9) is imaginary"
-            )
+    v = concrete_values(cable_length)
+    if v is None:
+        return
+    d, w = concrete_values(d), concrete_values(w)
+    if d is None or w is None:
+        return
+    lo = 0.5 * np.abs(d - w)  # numpy, not jnp: no eager dispatch on the hot path
+    if not np.all(np.isfinite(v)) or not np.all(v > lo):
+        bad = np.min(v) if np.size(v) else v
+        raise ValueError(
+            f"{what} = {float(bad):.6g} m is too short for this geometry: it must exceed "
+            f"|d - w| / 2 = {float(np.max(lo)):.6g} m, otherwise l of (2.9) is imaginary"
+        )
+
+
+# ------------------------------------------------------------------ traced invariants
+# The invariants of `CraneParams.__check_init__` as traced predicates (bad = True), with
+# messages naming the field and its valid range, for `equinox.error_if` under jit/vmap/grad
+# (the eager checks above skip tracers).
+_FIELD_RULES = (
+    ("trolley_spacing", "pos", "must be a finite length > 0 m"),
+    ("spreader_spacing", "pos", "must be a finite length > 0 m"),
+    ("radius_of_gyration", "pos", "must be a finite length > 0 m"),
+    ("cg_offset", "nonneg", "must be a finite length >= 0 m"),
+    ("payload_mass", "pos", "must be a finite mass > 0 kg"),
+    ("gravity", "pos", "must be finite and > 0 m/s^2"),
+    ("damping", "nonneg", "must be finite and >= 0 1/s"),
+    ("max_trolley_velocity", "limit", "must be > 0 (inf: no limit)"),
+    ("max_trolley_acceleration", "limit", "must be > 0 (inf: no limit)"),
+    ("max_hoist_velocity", "limit", "must be > 0 (inf: no limit)"),
+    ("max_hoist_acceleration", "limit", "must be > 0 (inf: no limit)"),
+)
+
+
+def _bad(kind, v):
+    v = jnp.asarray(v)
+    if kind == "pos":
+        return ~(jnp.isfinite(v) & (v > 0))
+    if kind == "nonneg":
+        return ~(jnp.isfinite(v) & (v >= 0))
+    return ~(v > 0)  # limit: > 0, inf allowed, NaN rejected
+
+
+def traced_checks(params: "CraneParams", cable_length=None,
+                  what: str = "cable_length") -> list:
+    """[(bad, message), ...]: the `CraneParams` invariants (and, if given, the cable length
+    > |d - w| / 2 and finite) as JAX predicates, for `apply_guard`. Only fields that are tracers are
+    checked (concrete ones were checked at construction)."""
+    out = []
+    for name, kind, valid in _FIELD_RULES:
+        v = getattr(params, name)
+        if isinstance(v, jax.core.Tracer):
+            out.append((jnp.any(_bad(kind, v)), f"CraneParams.{name} is invalid: {valid}"))
+    if cable_length is not None and is_tracer(cable_length, params.trolley_spacing,
+                                              params.spreader_spacing):
+        lo = 0.5 * jnp.abs(jnp.asarray(params.trolley_spacing)
+                           - jnp.asarray(params.spreader_spacing))
+        L = jnp.asarray(cable_length)
+        out.append((jnp.any(~(jnp.isfinite(L) & (L > lo))),
+                    f"{what} is too short for this geometry or not finite: it must exceed "
+                    "|d - w| / 2 (trolley_spacing, spreader_spacing) [m], otherwise l of "
+                    "(2.9) is imaginary"))
+    return out
+
+
+def apply_guard(out, checks, throw: bool, results, prefix: str = ""):
+    """Traced checks on a result with a ``result`` field: with ``throw`` an
+    `equinox.branched_error_if` naming the first failing check; without, NaN floating
+    outputs and ``results.invalid_input`` where the input is invalid (per lane under vmap),
+    the other lanes untouched. ``out.result`` is an item of the enumeration ``results``."""
+    if not checks:
+        return out
+    bads = jnp.stack([jnp.asarray(b) for b, _ in checks])
+    valid = jax.lax.stop_gradient(~jnp.any(bads))
+    if throw:
+        return eqx.branched_error_if(out, ~valid, jnp.argmax(bads),
+                                     [prefix + m for _, m in checks])
+    res = out.result
+    out = nan_where_invalid(out, valid)
+    return eqx.tree_at(lambda o: o.result, out,
+                       results.where(valid, res, results.invalid_input))
+
+
+def _float_leaf(x):
+    if isinstance(x, float):
+        return x
+    if isinstance(x, (bool, np.bool_)):
+        raise TypeError(f"expected a number, got the bool {x!r}")
+    if isinstance(x, (int, np.integer)):
+        return float(x)
+    if isinstance(x, (jax.Array, np.ndarray)) and jnp.issubdtype(x.dtype, jnp.floating):
+        return x
+    return jnp.asarray(x, dtype=float)
+
+
+def float_leaves(tree):
+    """``tree`` with every leaf a float or a floating array (ints converted), for a
+    module-level `jax.jit`: floats and float arrays pass untouched (no eager dispatch)."""
+    if isinstance(tree, (float, jax.Array, np.ndarray, int)):
+        return _float_leaf(tree)
+    return jax.tree_util.tree_map(_float_leaf, tree)
+
+
+def nan_where_invalid(tree, valid):
+    """Floating leaves of ``tree`` replaced by NaN where ``valid`` is False (None: as is)."""
+    if valid is None:
+        return tree
+
+    def f(x):
+        if eqx.is_inexact_array(x):
+            return jnp.where(valid, x, jnp.nan)
+        return x
+    return jax.tree_util.tree_map(f, tree)

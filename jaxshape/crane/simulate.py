@@ -23,10 +23,21 @@ import numpy as np
 from jaxtyping import Array
 
 from ..numerics import require_x64
-from ..numerics._x64 import concrete_values
+from ..numerics._x64 import concrete_values, is_tracer
 from .models import AbstractCraneModel
-from .params import CraneParams
+from .params import CraneParams, nan_where_invalid, traced_checks
 from .profiles import AbstractProfile, as_profile
+
+
+class RESULTS(diffrax.RESULTS):  # pyright: ignore[reportGeneralTypeIssues]
+    """Result codes of `simulate`: diffrax's, plus ``invalid_input`` (a traced input outside
+    its valid range; the lane's outputs are NaN)."""
+
+    invalid_input = (
+        "An input is outside its valid range (a CraneParams field, a cable shorter than "
+        "|d - w| / 2 or a non-finite profile value, t_span[1] <= t_span[0], or output times "
+        "outside t_span): the outputs of this lane are NaN."
+    )
 
 
 class CraneSolution(eqx.Module):
@@ -38,7 +49,8 @@ class CraneSolution(eqx.Module):
     - `payload_position` (n, 2) [m]: absolute CG position (f + x, depth below the trolley).
     - `payload_offset` (n, 2) [m]: CG position relative to the trolley midpoint O.
     - `constraint_residual` (n, 2) [m]: cable length errors |AB| - L, |DC| - L.
-    - `result`: `diffrax.RESULTS`; `num_steps`: accepted + rejected steps.
+    - `result`: `jaxshape.crane.RESULTS` (diffrax's codes plus ``invalid_input``);
+      `num_steps`: accepted + rejected steps.
     """
 
     ts: Array
@@ -55,9 +67,11 @@ class CraneSolution(eqx.Module):
 
 
 def _as_array_tree(tree):
+    # Python numbers -> float64 NumPy scalars: dynamic (traced) under filter_jit like a
+    # jnp array of the same dtype (one compilation), without an eager device dispatch each
     return jax.tree_util.tree_map(
-        lambda x: jnp.asarray(x, dtype=float) if isinstance(x, (float, int)) and not isinstance(x, bool) else x,
-        tree)
+        lambda x: np.asarray(x, dtype=np.float64)
+        if isinstance(x, (float, int)) and not isinstance(x, bool) else x, tree)
 
 
 def segment_breakpoints(trolley: AbstractProfile, hoist: AbstractProfile, t0, t1) -> Array:
@@ -68,7 +82,7 @@ def segment_breakpoints(trolley: AbstractProfile, hoist: AbstractProfile, t0, t1
 
 
 def _segment_field(s, y, args):
-    model, params, trolley, hoist, b = args
+    model, params, trolley, hoist, b, valid = args
     K = b.shape[0] - 1
     k = jnp.clip(jnp.floor(s), 0, K - 1).astype(int)
     lo, hi = b[k], b[k + 1]
@@ -77,17 +91,34 @@ def _segment_field(s, y, args):
     ref = 0.5 * (lo + hi)
     _, _, acc = trolley.evaluate(t, ref)
     L, Ld, Ldd = hoist.evaluate(t, ref)
-    return h * model.rhs(y, acc, L, Ld, Ldd, params)
+    dy = h * model.rhs(y, acc, L, Ld, Ldd, params)
+    if valid is not None:
+        # an invalid lane (traced inputs) stands still: no NaN steps, no max_steps spent
+        dy = jnp.where(valid, dy, 0.0)
+    return dy
 
 
 @eqx.filter_jit
-def _simulate_core(model, params, trolley, hoist, t0, t1, y0, ts, rtol, atol, solver,
-                   max_steps, adjoint, dt0, fixed, final_only=False):
+def _simulate_core(model, params, trolley, hoist, t0, t1, y0, ts, rtol, atol, dt0, valid,
+                   solver, max_steps, adjoint, fixed, final_only=False):
+    if valid is not None:
+        # traced inputs (`simulate` computed ``valid`` per lane): an invalid lane runs on safe
+        # stand-ins (default geometry, a unit span, rest) and its outputs become NaN; valid
+        # lanes keep exactly their own values (where selects)
+        safe = CraneParams()
+        params = jax.tree_util.tree_map(lambda x, d: jnp.where(valid, x, d), params, safe)
+        t1 = jnp.where(valid, t1, t0 + 1.0)
+        ts = jnp.where(valid, ts, t0)
     b = segment_breakpoints(trolley, hoist, t0, t1)
     K = b.shape[0] - 1
     if y0 is None:
         L0, Ld0, _ = hoist.evaluate(t0, t0)
+        if valid is not None:
+            L0 = jnp.where(valid, L0, 1.0 + params.min_cable_length)
+            Ld0 = jnp.where(valid, Ld0, 0.0)
         y0 = model.initial_state(params, L0, Ld0)
+    elif valid is not None:
+        y0 = jnp.where(valid, y0, 0.0)
     s_out = jnp.interp(ts, b, jnp.arange(K + 1, dtype=b.dtype))
     if fixed:
         # Constant steps dt0 that still step exactly onto the segment boundaries (jump_ts):
@@ -106,7 +137,7 @@ def _simulate_core(model, params, trolley, hoist, t0, t1, y0, ts, rtol, atol, so
     saveat = diffrax.SaveAt(t1=True) if final_only else diffrax.SaveAt(ts=s_out)
     sol = diffrax.diffeqsolve(
         diffrax.ODETerm(_segment_field), solver, 0.0, float(K), dt0, y0,
-        args=(model, params, trolley, hoist, b), saveat=saveat,
+        args=(model, params, trolley, hoist, b, valid), saveat=saveat,
         stepsize_controller=controller, max_steps=max_steps, adjoint=adjoint, throw=False)
     ys = sol.ys
 
@@ -120,14 +151,21 @@ def _simulate_core(model, params, trolley, hoist, t0, t1, y0, ts, rtol, atol, so
                 off + jnp.stack([f, 0.0 * f]), off, model.constraint_residual(y, L, params))
 
     sway, rate, f, L, pos, off, res = jax.vmap(outputs)(ts, s_out, ys)
-    return CraneSolution(ts=ts, ys=ys, sway=sway, sway_rate=rate, trolley_position=f,
-                         cable_length=L, payload_position=pos, payload_offset=off,
-                         constraint_residual=res, result=sol.result,
-                         num_steps=sol.stats["num_steps"])
+    result = RESULTS.promote(sol.result)
+    out = CraneSolution(ts=ts, ys=ys, sway=sway, sway_rate=rate, trolley_position=f,
+                        cable_length=L, payload_position=pos, payload_offset=off,
+                        constraint_residual=res, result=result,
+                        num_steps=sol.stats["num_steps"])
+    if valid is not None:
+        out = nan_where_invalid(out, valid)
+        out = eqx.tree_at(lambda o: o.result, out,
+                          RESULTS.where(valid, result, RESULTS.invalid_input))
+    return out
 
 
 # Inputs to `_simulate_core` that can carry a gradient, in order.
-_DIFF_ARGS = ("params", "trolley", "hoist", "t0", "t1", "y0", "ts", "rtol", "atol", "dt0")
+_DIFF_ARGS = ("params", "trolley", "hoist", "t0", "t1", "y0", "ts", "rtol", "atol", "dt0",
+              "valid")
 # Reverse mode through `simulate` (default adjoint): when at most this many scalar inputs
 # are perturbed, the VJP is assembled from forward sensitivities (one `diffrax.ForwardMode`
 # solve with all tangent directions vmapped, computed with the primal solve); above it,
@@ -210,28 +248,48 @@ def _simulate_grad_bwd(residuals, grad_obj, perturbed, diff, model, solver, max_
 
 
 @eqx.filter_jit
-def _profile_samples(profile, ts, refs):
-    return jax.vmap(profile.evaluate)(ts, refs)
+def _profile_extrema(profiles, ts, refs_lo, refs_hi):
+    """[[min x, max x, max |v|, max |a|], ...] of each profile on the sample grid, both
+    one-sided at every sample (one compiled call for all profiles: eager `simulate` pays one
+    dispatch for its limit checks)."""
+    rows = []
+    for profile in profiles:
+        lo = jax.vmap(profile.evaluate)(ts, refs_lo)
+        hi = jax.vmap(profile.evaluate)(ts, refs_hi)
+        x, v, a = (jnp.concatenate([u, w]) for u, w in zip(lo, hi))
+        rows.append(jnp.stack([jnp.min(x), jnp.max(x), jnp.max(jnp.abs(v)),
+                               jnp.max(jnp.abs(a))]))
+    return jnp.stack(rows)
 
 
-def _extrema(profile, t0, t1, n=2001):
-    leaves = jax.tree_util.tree_leaves(eqx.filter(profile, eqx.is_array))
-    if any(concrete_values(x) is None for x in leaves):
-        return None
+def _extrema_all(profiles, t0, t1, n=2001):
+    """Extrema of concrete profiles on a 2001-point grid plus every breakpoint (exact for
+    the velocity and acceleration of piecewise-constant accelerations); None entries for
+    profiles with traced arrays."""
+    conc = [all(concrete_values(x) is not None
+                for x in jax.tree_util.tree_leaves(eqx.filter(p, eqx.is_array)))
+            for p in profiles]
+    todo = [p for p, c in zip(profiles, conc) if c]
+    if not todo:
+        return [None] * len(profiles)
     t0, t1 = float(t0), float(t1)
-    bps = np.asarray(profile.breakpoints, float).ravel()
+    bps = np.concatenate([np.asarray(p.breakpoints, float).ravel() for p in todo])
     ts = np.unique(np.concatenate([np.linspace(t0, t1, n), bps[(bps >= t0) & (bps <= t1)]]))
     eps = 1e-9 * max(1.0, t1 - t0)
+    # concrete profiles inside someone's jit (a captured constant trolley): evaluate now
+    with jax.ensure_compile_time_eval():
+        ex = np.asarray(_profile_extrema(tuple(todo), ts, np.clip(ts - eps, t0, t1),
+                                         np.clip(ts + eps, t0, t1)))
+    rows = iter(ex)
     out = []
-    for refs in (np.clip(ts - eps, t0, t1), np.clip(ts + eps, t0, t1)):
-        out.append([np.asarray(z) for z in _profile_samples(profile, jnp.asarray(ts),
-                                                           jnp.asarray(refs))])
-    x = np.concatenate([out[0][0], out[1][0]])
-    v = np.concatenate([out[0][1], out[1][1]])
-    a = np.concatenate([out[0][2], out[1][2]])
-    return dict(min_position=float(x.min()), max_position=float(x.max()),
-                max_abs_velocity=float(np.abs(v).max()),
-                max_abs_acceleration=float(np.abs(a).max()))
+    for c in conc:
+        if not c:
+            out.append(None)
+            continue
+        r = next(rows)
+        out.append(dict(min_position=float(r[0]), max_position=float(r[1]),
+                        max_abs_velocity=float(r[2]), max_abs_acceleration=float(r[3])))
+    return out
 
 
 def check_profiles(params: CraneParams, trolley: AbstractProfile, hoist: AbstractProfile,
@@ -243,7 +301,8 @@ def check_profiles(params: CraneParams, trolley: AbstractProfile, hoist: Abstrac
         "max_trolley_velocity", "max_trolley_acceleration", "max_hoist_velocity",
         "max_hoist_acceleration")}
     rtol = 1e-9
-    ex = _extrema(trolley, t0, t1)
+    ex_trolley, ex_hoist = _extrema_all((trolley, hoist), t0, t1)
+    ex = ex_trolley
     if ex is not None:
         for key, lim in (("max_abs_velocity", "max_trolley_velocity"),
                          ("max_abs_acceleration", "max_trolley_acceleration")):
@@ -253,7 +312,7 @@ def check_profiles(params: CraneParams, trolley: AbstractProfile, hoist: Abstrac
                 raise ValueError(
                     f"trolley profile exceeds the drive limit: |trolley {what}| reaches "
                     f"{ex[key]:.6g} but CraneParams.{lim} = {float(lv):.6g}")
-    ex = _extrema(hoist, t0, t1)
+    ex = ex_hoist
     if ex is not None:
         params.check_cable_length(ex["min_position"], "hoist profile: cable length")
         for key, lim in (("max_abs_velocity", "max_hoist_velocity"),
@@ -323,40 +382,66 @@ def simulate(
         return simulate_controlled(controller, model, params, trolley, hoist, t_span, y0=y0,
                                    saveat=saveat, rtol=rtol, atol=atol,
                                    check_limits=check_limits, throw=throw)
+    _check_options(rtol=rtol, atol=atol, max_steps=max_steps,
+                   steps_per_segment=steps_per_segment, saveat=saveat, dt0=dt0)
+    if not isinstance(params, CraneParams):
+        raise TypeError(f"simulate: params must be a CraneParams, got {type(params).__name__}")
     trolley = as_profile(0.0 if trolley is None else trolley)
     hoist = as_profile(hoist)
-    t0, t1 = (jnp.asarray(t, dtype=float) for t in t_span)
+    if len(t_span) != 2:
+        raise ValueError(f"simulate: t_span must be (t0, t1), got {t_span!r}")
+    # concrete times as NumPy float64 (no eager device dispatch; same compiled solve)
+    t0, t1 = (jnp.asarray(t, dtype=float) if is_tracer(t) else np.asarray(t, dtype=np.float64)
+              for t in t_span)
     c0, c1 = concrete_values(t0), concrete_values(t1)
-    if c0 is not None and c1 is not None and not np.all(c1 > c0):
-        raise ValueError(f"simulate: t_span = ({c0}, {c1}) must satisfy t_span[1] > t_span[0]")
+    if c0 is not None and c1 is not None and not (np.all(np.isfinite(c0))
+                                                  and np.all(np.isfinite(c1))
+                                                  and np.all(c1 > c0)):
+        raise ValueError(f"simulate: t_span = ({c0}, {c1}) must be finite with "
+                         "t_span[1] > t_span[0]")
     if check_limits and c0 is not None and c1 is not None and np.ndim(c0) == 0:
         check_profiles(params, trolley, hoist, c0, c1)
     if saveat is None:
-        ts = jnp.reshape(t1, (1,))
+        ts = jnp.reshape(t1, (1,)) if is_tracer(t1) else np.reshape(t1, (1,))
     elif isinstance(saveat, int) and not isinstance(saveat, bool):
         ts = jnp.linspace(t0, t1, saveat)
     else:
         ts = jnp.asarray(saveat, dtype=float)
         cts = concrete_values(ts)
-        if cts is not None and (np.any(cts < c0 - 1e-12) or np.any(cts > c1 + 1e-12)
-                                or np.any(np.diff(cts) < 0)):
+        if cts is not None and (ts.ndim != 1 or not np.all(np.isfinite(cts))):
+            raise ValueError(f"simulate: saveat must be a 1-D array of finite times, got "
+                             f"shape {ts.shape}")
+        if cts is not None and c0 is not None and c1 is not None and (
+                np.any(cts < c0 - 1e-12) or np.any(cts > c1 + 1e-12)
+                or np.any(np.diff(cts) < 0)):
             raise ValueError("simulate: saveat times must be non-decreasing and inside t_span")
     if y0 is not None:
         y0 = jnp.asarray(y0, dtype=float)
         if y0.shape != (model.state_size,):
             raise ValueError(f"simulate: y0 has shape {y0.shape}, {type(model).__name__} "
                              f"needs ({model.state_size},)")
+        cy = concrete_values(y0)
+        if cy is not None and not np.all(np.isfinite(cy)):
+            raise ValueError(f"simulate: y0 = {cy.tolist()} must be finite")
     solver = diffrax.Dopri8() if solver is None else solver
     # adjoint None: `_simulate_grad` (reverse mode by forward sensitivities for few
     # perturbed inputs, else diffrax's RecursiveCheckpointAdjoint with one checkpoint per
     # step: the state is tiny, and log(max_steps) checkpoints would recompute the forward
     # solve many times during backpropagation).
-    diff = (_as_array_tree(params), _as_array_tree(trolley), _as_array_tree(hoist), t0, t1,
-            y0, ts, jnp.asarray(rtol, float), jnp.asarray(atol, float),
+    diff = [_as_array_tree(params), _as_array_tree(trolley), _as_array_tree(hoist), t0, t1,
+            y0, ts, _float64(rtol), _float64(atol),
             None if steps_per_segment is None
-            else jnp.asarray(1.0 / steps_per_segment) if dt0 is None else dt0)
+            else jnp.asarray(1.0 / steps_per_segment) if dt0 is None else dt0, None]
     fixed, final_only = steps_per_segment is not None, saveat is None
     traced = any(isinstance(x, jax.core.Tracer) for x in jax.tree_util.tree_leaves(diff))
+    checks = _traced_input_checks(*diff[:9]) if traced else []
+    valid = None
+    if checks:
+        # traced inputs (jit/vmap/grad): the eager checks above could not look at them
+        bads = jnp.stack([jnp.asarray(b) for b, _ in checks])
+        valid = jax.lax.stop_gradient(~jnp.any(bads))
+        diff[10] = valid
+    diff = tuple(diff)
     if adjoint is None and traced:
         # not wrapped in a jit of its own: jit would instantiate every input's tangent and
         # hide which inputs are perturbed (the choice of gradient path)
@@ -372,14 +457,91 @@ def simulate(
     if throw:
         res = sol.result
         if concrete_values(res._value) is not None:
-            bad = np.asarray(res._value) != diffrax.RESULTS.successful._value
+            bad = np.asarray(res._value) != RESULTS.successful._value
             if np.any(bad):
-                raise RuntimeError(f"crane.simulate failed: {diffrax.RESULTS[res]} "
+                raise RuntimeError(f"crane.simulate failed: {RESULTS[res]} "
                                    "(pass throw=False to get the result code instead)")
         else:
+            if checks:
+                # the invalid input named first, then the solver's own failure
+                sol = eqx.branched_error_if(sol, ~valid, jnp.argmax(bads),
+                                            ["crane.simulate: " + m for _, m in checks])
             # stop_gradient: the code comes out of a custom_vjp, whose integer outputs
             # still carry (zero) tangents that error_if's unvmap_max cannot differentiate
-            bad = jax.lax.stop_gradient(res._value) != diffrax.RESULTS.successful._value
+            bad = jax.lax.stop_gradient(res._value) != RESULTS.successful._value
             sol = eqx.error_if(sol, bad, "crane.simulate failed (pass throw=False to get "
                                "the diffrax result code instead)")
     return sol
+
+
+def _float64(x):
+    return jnp.asarray(x, dtype=float) if is_tracer(x) else np.asarray(x, dtype=np.float64)
+
+
+def _check_options(*, rtol, atol, max_steps, steps_per_segment, saveat, dt0):
+    """Eager checks of `simulate`'s numerical options (names and ranges in the message)."""
+    for name, v in (("rtol", rtol), ("atol", atol)):
+        c = concrete_values(v)
+        if c is not None and not (np.ndim(c) == 0 and np.isfinite(c) and c > 0):
+            raise ValueError(f"simulate: {name} = {v!r} must be a finite number > 0")
+    if isinstance(max_steps, bool) or not isinstance(max_steps, (int, np.integer)) \
+            or max_steps < 1:
+        raise ValueError(f"simulate: max_steps = {max_steps!r} must be an integer >= 1")
+    if steps_per_segment is not None and (
+            isinstance(steps_per_segment, bool)
+            or not isinstance(steps_per_segment, (int, np.integer)) or steps_per_segment < 1
+            or steps_per_segment > MAX_FIXED_STEPS_PER_SEGMENT):
+        raise ValueError(f"simulate: steps_per_segment = {steps_per_segment!r} must be an "
+                         f"integer in [1, {MAX_FIXED_STEPS_PER_SEGMENT}] (or None: adaptive)")
+    if isinstance(saveat, (int, np.integer)) and not isinstance(saveat, bool) and not (
+            1 <= saveat <= MAX_OUTPUT_TIMES):
+        raise ValueError(f"simulate: saveat = {saveat} output times must be in "
+                         f"[1, {MAX_OUTPUT_TIMES}]")
+    if isinstance(saveat, bool):
+        raise ValueError("simulate: saveat must be None, an int or an array of times, "
+                         "got a bool")
+    if dt0 is not None:
+        c = concrete_values(dt0)
+        if c is not None and not (np.ndim(c) == 0 and np.isfinite(c) and c > 0):
+            raise ValueError(f"simulate: dt0 = {dt0!r} must be a finite number > 0 (in the "
+                             "segment variable s: one segment is 1)")
+
+
+# Resource budgets of `simulate` (refused up front, with the size in the message).
+MAX_OUTPUT_TIMES = 10_000_000
+MAX_FIXED_STEPS_PER_SEGMENT = 1_000_000
+
+
+def _traced_input_checks(params, trolley, hoist, t0, t1, y0, ts, rtol, atol):
+    """[(bad, message)] of `simulate`'s inputs as traced predicates (per lane under vmap):
+    the CraneParams invariants, t_span, tolerances, output times, y0, and the profiles at
+    every segment boundary and midpoint (cable longer than |d - w| / 2, finite values)."""
+    checks = list(traced_checks(params))
+    if is_tracer(t0, t1):
+        checks.append((~(jnp.isfinite(t0) & jnp.isfinite(t1) & (t1 > t0)),
+                       "t_span must be finite with t_span[1] > t_span[0]"))
+    for name, v in (("rtol", rtol), ("atol", atol)):
+        if is_tracer(v):
+            checks.append((~(jnp.isfinite(v) & (v > 0)), f"{name} must be finite and > 0"))
+    if is_tracer(ts, t0, t1) and ts.shape[0] > 0:
+        tol = 1e-12 * (1.0 + jnp.abs(t1))
+        bad = (jnp.any(~jnp.isfinite(ts)) | jnp.any(ts < t0 - tol) | jnp.any(ts > t1 + tol)
+               | jnp.any(jnp.diff(ts) < 0))
+        checks.append((bad, "saveat times must be finite, non-decreasing and inside t_span"))
+    if y0 is not None and is_tracer(y0):
+        checks.append((jnp.any(~jnp.isfinite(y0)), "y0 must be finite"))
+    if is_tracer(params, trolley, hoist, t0, t1):
+        b = segment_breakpoints(trolley, hoist, t0, jnp.maximum(t1, t0))
+        tm = 0.5 * (b[:-1] + b[1:])
+        tt = jnp.concatenate([b[:-1], tm, b[1:]])
+        refs = jnp.concatenate([tm, tm, tm])
+        L = jax.vmap(hoist.evaluate)(tt, refs)
+        F = jax.vmap(trolley.evaluate)(tt, refs)
+        lo = 0.5 * jnp.abs(params.trolley_spacing - params.spreader_spacing)
+        finite = jnp.all(jnp.stack([jnp.all(jnp.isfinite(x)) for x in (*L, *F)]))
+        checks.append((~finite, "the trolley and hoist profiles must be finite"))
+        checks.append((jnp.any(~(L[0] > lo)),
+                       "hoist: the cable length must exceed |d - w| / 2 (trolley_spacing, "
+                       "spreader_spacing) [m] at every time, otherwise l of (2.9) is "
+                       "imaginary"))
+    return checks

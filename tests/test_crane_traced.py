@@ -1,0 +1,239 @@
+"""Crane invariants that hold when traced (issue 17): jit / vmap / grad, throw=True/False.
+
+Eager calls raise a ValueError naming the argument (tested in the module tests); here the
+same inputs arrive as tracers: with ``throw=True`` an `equinox.error_if` error naming the
+argument, with ``throw=False`` NaN outputs and an ``invalid_input`` code for the bad lane
+only, the other lanes bit-identical to a batch without it.
+"""
+
+import math
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from jaxshape import crane
+from jaxshape.crane import (
+    CraneParams,
+    DelayedFeedback,
+    DoublePendulum,
+    PiecewiseConstantAcceleration,
+    simulate,
+)
+from jaxshape.numerics import RESULTS
+
+P = CraneParams.full_scale()
+TROLLEY = PiecewiseConstantAcceleration([0.0, 6.0, 16.667, 22.667], [0.5, 0.0, -0.5, 0.0])
+MODEL = DoublePendulum()
+
+
+def _sim(L, throw):
+    return simulate(MODEL, P, TROLLEY, L, (0.0, 30.0), saveat=5, throw=throw)
+
+
+def test_simulate_vmap_marks_only_the_bad_lane():
+    run = jax.jit(jax.vmap(lambda L: _sim(L, False)))
+    bad = run(jnp.array([20.0, 0.5, 30.0]))  # 0.5 m < |d - w| / 2 = 0.706 m
+    good = run(jnp.array([20.0, 25.0, 30.0]))  # same batch shape: one compilation
+    code = np.asarray(bad.result._value)
+    assert code[1] == crane.RESULTS.invalid_input._value
+    assert code[0] == code[2] == crane.RESULTS.successful._value
+    assert np.all(np.isnan(np.asarray(bad.sway[1])))
+    assert np.all(np.isnan(np.asarray(bad.payload_position[1])))
+    # the other lanes keep exactly their values
+    for field in ("sway", "ys", "payload_offset", "trolley_position"):
+        keep = np.array([0, 2])
+        a, b = (np.asarray(getattr(o, field))[keep] for o in (bad, good))
+        assert np.array_equal(a, b), field
+    # and they are the eager values (to rounding: vmapped vs scalar solve)
+    eager = _sim(20.0, True)
+    assert np.allclose(np.asarray(bad.sway[0]), np.asarray(eager.sway), rtol=0, atol=1e-13)
+
+
+def test_simulate_negative_cable_traced():
+    """A negative cable length used to give the positive one's answer (L enters squared)."""
+    with pytest.raises(ValueError, match="cable length = -20 m is too short"):
+        _sim(-20.0, True)
+    f = jax.jit(lambda L: _sim(L, True).sway)
+    with pytest.raises(Exception, match="the cable length must exceed"):
+        jax.block_until_ready(f(-20.0))
+    g = jax.jit(lambda L: _sim(L, False))
+    out = g(-20.0)
+    assert out.result == crane.RESULTS.invalid_input
+    assert np.all(np.isnan(np.asarray(out.sway)))
+    assert g(20.0).result == crane.RESULTS.successful
+
+
+def test_simulate_traced_params_and_span():
+    def run(gravity, t1, throw):
+        p = CraneParams.full_scale(gravity=gravity)
+        return simulate(MODEL, p, TROLLEY, 20.0, (0.0, t1), throw=throw)
+
+    f = jax.jit(lambda g, t1: run(g, t1, True).sway)
+    assert np.isfinite(float(f(9.81, 30.0)[0]))
+    with pytest.raises(Exception, match="CraneParams.gravity is invalid: must be finite and > 0"):
+        jax.block_until_ready(f(-9.81, 30.0))
+    with pytest.raises(Exception, match="t_span must be finite with t_span"):
+        jax.block_until_ready(f(9.81, -1.0))
+    h = jax.jit(jax.vmap(lambda g: run(g, 30.0, False)))
+    out = h(jnp.array([9.81, jnp.nan]))
+    assert int(out.result._value[1]) == crane.RESULTS.invalid_input._value
+    assert np.isnan(float(out.sway[1, 0])) and np.isfinite(float(out.sway[0, 0]))
+
+
+@pytest.mark.slow
+def test_simulate_grad_through_guard():
+    """The checks cost nothing to differentiate and leave the gradient unchanged."""
+    def final(t1):
+        tr = PiecewiseConstantAcceleration(jnp.stack([0.0, 6.0, t1, t1 + 6.0]),
+                                           jnp.array([0.5, 0.0, -0.5, 0.0]))
+        return simulate(MODEL, P, tr, 20.0, (0.0, 30.0)).sway[0]
+
+    g = float(jax.grad(final)(16.667))
+    fd = (float(final(16.667 + 1e-5)) - float(final(16.667 - 1e-5))) / 2e-5
+    assert abs(g - fd) < 1e-6 * max(1.0, abs(fd))
+
+
+@pytest.mark.parametrize("kw,match", [
+    ({"rtol": 0.0}, "rtol = 0.0 must be a finite number > 0"),
+    ({"atol": math.nan}, "atol = nan must be a finite number > 0"),
+    ({"max_steps": 0}, "max_steps = 0 must be an integer >= 1"),
+    ({"steps_per_segment": 0}, r"steps_per_segment = 0 must be an integer in \[1, "),
+    ({"saveat": 0}, r"saveat = 0 output times must be in \[1, "),
+    ({"saveat": True}, "got a bool"),
+    ({"dt0": -1.0}, "dt0 = -1.0 must be a finite number > 0"),
+    ({"saveat": np.array([0.0, np.nan])}, "saveat must be a 1-D array of finite times"),
+    ({"y0": np.array([np.nan, 0.0])}, "y0 = .* must be finite"),
+])
+def test_simulate_options_validated(kw, match):
+    with pytest.raises(ValueError, match=match):
+        simulate(MODEL, P, TROLLEY, 20.0, (0.0, 30.0), **kw)
+
+
+def test_simulate_span_validated():
+    with pytest.raises(ValueError, match="t_span = .* must be finite"):
+        simulate(MODEL, P, TROLLEY, 20.0, (0.0, math.nan))
+    with pytest.raises(ValueError, match="t_span must be"):
+        simulate(MODEL, P, TROLLEY, 20.0, (0.0,))
+    with pytest.raises(TypeError, match="params must be a CraneParams"):
+        simulate(MODEL, {"gravity": 9.81}, TROLLEY, 20.0, (0.0, 30.0))
+
+
+# ---------------------------------------------------------------- frequency coefficients
+@pytest.mark.slow
+def test_frequency_coefficients_traced_cable():
+    """Negative L gave the positive one's coefficients under jit; now NaN + invalid_input
+    (throw=False) for that lane only, an error naming cable_length (throw=True)."""
+    ref = crane.frequency_coefficients(P, 17.5)
+    assert ref.result == RESULTS.successful
+    f = jax.jit(lambda L: crane.frequency_coefficients(P, L, throw=False))
+    good, bad = f(17.5), f(-17.5)
+    assert float(good.omega_o) == float(ref.omega_o)
+    assert bad.result == RESULTS.invalid_input and math.isnan(float(bad.omega_o))
+    with pytest.raises(ValueError, match="cable_length = -17.5 m is too short"):
+        crane.frequency_coefficients(P, -17.5)
+
+
+@pytest.mark.slow
+def test_frequency_coefficients_traced_throw():
+    f = jax.jit(lambda L: crane.frequency_coefficients(P, L).omega_o)
+    with pytest.raises(Exception, match="cable_length is too short for this geometry"):
+        jax.block_until_ready(f(-17.5))
+
+
+# ---------------------------------------------------------------- characteristic roots
+def test_rightmost_root_eager_is_one_dispatch():
+    """Issue 18: the eager call was op-by-op (161 ms); now one jitted dispatch."""
+    z0 = crane.rightmost_root(0.4, 0.28, 0.0033)
+    zj = jax.jit(lambda k, g, n: crane.rightmost_root(k, g, n))(0.4, 0.28, 0.0033)
+    assert complex(z0) == complex(zj)
+    t = time.perf_counter()
+    for _ in range(20):
+        jax.block_until_ready(crane.rightmost_root(0.4, 0.28, 0.0033))
+    assert (time.perf_counter() - t) / 20 < 0.01  # generous for a shared machine
+
+
+def test_rightmost_root_invalid():
+    for kw, match in (({"K": math.nan}, "K = nan must be finite"),
+                      ({"gamma": -0.1}, "gamma = -0.1 must be finite >= 0"),
+                      ({"nu": math.inf}, "nu = inf must be finite")):
+        a = {"K": 0.4, "gamma": 0.28, "nu": 0.0033} | kw
+        with pytest.raises(ValueError, match=match):
+            crane.rightmost_root(a["K"], a["gamma"], a["nu"])
+    with pytest.raises(ValueError, match=r"n_chain = 0 must be an integer in \[1, 1000\]"):
+        crane.rightmost_root(0.4, 0.28, 0.0, n_chain=0)
+    with pytest.raises(ValueError, match=r"iters = 2.5 must be an integer"):
+        crane.rightmost_root(0.4, 0.28, 0.0, iters=2.5)
+    f = jax.jit(jax.vmap(lambda g: crane.rightmost_root(0.4, g, 0.0033, throw=False)))
+    z = np.asarray(f(jnp.array([0.28, -0.1])))
+    assert np.isnan(z[1]) and z[0] == complex(crane.rightmost_root(0.4, 0.28, 0.0033))
+    g = jax.jit(lambda g: crane.rightmost_root(0.4, g, 0.0033).real)
+    with pytest.raises(Exception, match="gamma = tau / T finite and >= 0"):
+        jax.block_until_ready(g(-0.1))
+
+
+def test_stability_chart_invalid():
+    K, g = jnp.linspace(-0.5, 0.5, 3), jnp.linspace(0.1, 1.0, 4)
+    with pytest.raises(ValueError, match="gamma_grid must be finite and >= 0"):
+        crane.stability_chart(0.0, K, -g)
+    with pytest.raises(ValueError, match="K_grid must be finite"):
+        crane.stability_chart(0.0, K.at[0].set(jnp.nan), g)
+    with pytest.raises(ValueError, match="K_grid must be a non-empty 1-D array"):
+        crane.stability_chart(0.0, jnp.zeros((2, 2)), g)
+    with pytest.raises(ValueError, match=r"chunk = 0 must be an integer in \[1, "):
+        crane.stability_chart(0.0, K, g, chunk=0)
+    with pytest.raises(ValueError, match="over the budget of 50000000"):
+        crane.stability_chart(0.0, jnp.zeros(10_000), jnp.zeros(10_000))
+    ch = jax.jit(lambda gg: crane.stability_chart(0.0, K, gg, throw=False).sigma)(
+        g.at[1].set(-1.0))
+    ref = crane.stability_chart(0.0, K, g).sigma
+    assert np.all(np.isnan(np.asarray(ch[1])))
+    keep = np.array([0, 2, 3])
+    assert np.array_equal(np.asarray(ch)[keep], np.asarray(ref)[keep])
+
+
+# ---------------------------------------------------------------- delayed feedback
+@pytest.mark.parametrize("kw,match", [
+    ({"switch_on": math.nan}, "switch_on = nan must be finite"),
+    ({"gain": math.inf}, "gain = inf must be finite"),
+    ({"delay": math.inf}, "delay = inf s is invalid: it must be finite and > 0"),
+    ({"ramp": math.inf}, "ramp = inf must be finite and >= 0"),
+    ({"ramp": -1.0}, "ramp = -1.0 must be finite and >= 0"),
+    ({"servo_bandwidth": math.nan}, "servo_bandwidth = nan must be finite and >= 0"),
+    ({"steps_per_delay": 1}, r"steps_per_delay = 1 must be an integer in \[2, 100000\]"),
+])
+def test_delayed_feedback_fields_validated(kw, match):
+    a = {"gain": 0.4, "delay": 1.0} | kw
+    with pytest.raises(ValueError, match=match):
+        DelayedFeedback(**a)
+
+
+@pytest.mark.parametrize("delay", [1e-6, 1e-12])
+def test_feedback_grid_budget_refused_up_front(delay):
+    """20 s at delay 1e-6 s ran for minutes; 1e-12 s exhausted memory."""
+    p = CraneParams.scale_model()
+    t = time.perf_counter()
+    with pytest.raises(ValueError, match=r"over the budget max_steps = 1048576"):
+        crane.simulate_feedback(MODEL, p, 0.0, 1.6, DelayedFeedback(gain=0.3, delay=delay),
+                                (0.0, 20.0))
+    with pytest.raises(ValueError, match=r"over the budget max_steps"):
+        simulate(MODEL, p, 0.0, 1.6, (0.0, 20.0),
+                 controller=DelayedFeedback(gain=0.3, delay=delay, switch_on=10.0))
+    assert time.perf_counter() - t < 2.0
+
+
+def test_simulate_feedback_options_validated():
+    p = CraneParams.scale_model()
+    fb = DelayedFeedback(gain=0.3, delay=0.5)
+    for kw, match in (({"limits": "clip"}, "limits = 'clip' must be"),
+                      ({"steps_per_delay": 1}, "steps_per_delay = 1 must be an integer"),
+                      ({"rtol": -1.0}, "rtol = -1.0 must be finite > 0"),
+                      ({"max_steps": 0}, r"max_steps = 0 must be an integer")):
+        with pytest.raises(ValueError, match=match):
+            crane.simulate_feedback(MODEL, p, 0.0, 1.6, fb, (0.0, 5.0), **kw)
+    with pytest.raises(ValueError, match="t_span = .* must be finite"):
+        crane.simulate_feedback(MODEL, p, 0.0, 1.6, fb, (0.0, math.inf))
+    with pytest.raises(TypeError, match="feedback must be a DelayedFeedback"):
+        crane.simulate_feedback(MODEL, p, 0.0, 1.6, 0.3, (0.0, 5.0))
