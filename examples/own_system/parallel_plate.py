@@ -88,7 +88,7 @@ if __name__ == "__main__":
 
     jaxshape.enable_compilation_cache()
     for name, (got, ref) in run().items():
-        err = np.max(np.abs(np.asarray(got) - ref) / max(np.max(np.abs(ref)), 1e-300))
+        err = np.max(np.abs(np.asarray(got) - ref)) / (np.max(np.abs(ref)) or 1.0)
         print(f"{name:28s} {np.array2string(np.asarray(got), precision=10):>40s}"
               f"  reference {np.array2string(np.asarray(ref), precision=10):>40s}"
               f"  {'rel.' if np.any(ref) else 'abs.'} diff {err:.2e}")

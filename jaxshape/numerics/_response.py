@@ -44,10 +44,9 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
-from jaxtyping import Array, Float
+from jaxtyping import Array
 
-from . import (RESULTS, ShootingResidual, continuation, flow, fold_point,
-               require_x64)
+from . import RESULTS, ShootingResidual, continuation, flow, fold_point, require_x64
 
 
 class AbstractForcedOscillator(eqx.Module):
@@ -227,13 +226,13 @@ def _amplitudes(method, states, omegas, oscillator):
 
 
 def frequency_response(oscillator: AbstractForcedOscillator, omega_span, *,
-                       method: HarmonicBalance | Shooting = HarmonicBalance(),
+                       method: HarmonicBalance | Shooting | None = None,
                        ds: float = 0.02, steps: int = 2000, y_scale=None,
                        throw: bool = True) -> ResponseCurve:
     """Response curve of ``oscillator`` for forcing frequencies from ``omega_span[0]``
     to ``omega_span[1]`` [rad/s], by pseudo-arclength continuation in omega.
 
-    ``method``: `HarmonicBalance` (first order, one harmonic) or `Shooting` (periodic
+    ``method``: `HarmonicBalance()` (default; first order, one harmonic) or `Shooting()` (periodic
     orbits and Floquet multipliers). The first point is solved by Newton at
     ``omega_span[0]`` from ``rest_state()``: start the span away from resonance. ``ds``: initial arclength step in scaled variables
     (state / ``y_scale``, omega / omega_span[0]); ``y_scale`` (n,) typical magnitudes
@@ -245,6 +244,7 @@ def frequency_response(oscillator: AbstractForcedOscillator, omega_span, *,
     failed continuation raises (else ``result`` says so and the partial curve is kept).
     """
     require_x64("numerics.frequency_response")
+    method = HarmonicBalance() if method is None else method
     if not isinstance(oscillator, AbstractForcedOscillator):
         raise TypeError("oscillator must be an instance of a subclass of "
                         "jaxshape.numerics.AbstractForcedOscillator, got "
@@ -331,8 +331,3 @@ class _HBResidual(eqx.Module):
 
     def __call__(self, c, omega, oscillator):
         return self.method.residual(c, omega, oscillator)
-
-
-__all__ = ["AbstractForcedOscillator", "ForcedOscillator", "HarmonicBalance", "Shooting",
-           "ResponseCurve", "frequency_response"]
-_ = Float, Array
