@@ -135,6 +135,7 @@ def fig_3_3(ctx):
     rows.append(compare("fig-3.3/NDP/residual_mm_text", "NDP residual (text: 'almost zero')",
                         rows[3].value * 1e3, unit="mm"))
     ax[0].set_ylabel("trolley acceleration [m/s$^2$]")
+    ax[0].set_xlabel("time [s]")
     ax[1].set_ylabel("payload sway [cm]")
     ax[1].set_xlabel("time [s]")
     ax[1].axhline(10, ls=":", c="gray", label="text: ~10 cm (LDP)")
@@ -169,6 +170,7 @@ def fig_3_4(ctx):
                                 "transient)", m["residual"] / m["transient"]))
         ctx.progress(f"{v}: residual {1e3 * m['residual']:.1f} mm")
     ax[0].set_ylabel("trolley acceleration [m/s$^2$]")
+    ax[0].set_xlabel("time [s]")
     ax[1].set_ylabel("payload sway [cm]")
     ax[1].set_xlabel("time [s]")
     for a in ax:

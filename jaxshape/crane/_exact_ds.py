@@ -38,7 +38,6 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 
-from ..numerics import RESULTS, newton_solve
 from .shapers import _alpha, _denominator, _hanging
 
 _N_STEPS = 16  # fixed Dopri8 steps per sub-piece
@@ -118,19 +117,19 @@ def transition(params, hoist, t_a, t_b, u, k2):
     return Phi, p
 
 
-def stage_states(params, hoist, starts, zs, accs, k2=None):
-    """States of the linear model along DS stages that start at rest: for each stage
-    (start s, times z = (t_a1, t_o, t_c1, t_a2), step level a) the states at s + t_o and at
-    s + t_a2. Shapes: starts (m,), zs (m, 4), accs (m,) -> (y_o (m, 2), y_end (m, 2))."""
+def stage_states(params, hoists, starts, zs, accs, k2):
+    """States of the linear model along DS stages that start at rest: for each stage m
+    (hoist plan hoists[m] (a stacked `HoistPlan`), start s, times z = (t_a1, t_o, t_c1,
+    t_a2), step level a, omega_o^2 factor k2) the states at s + t_o and at s + t_a2.
+    Shapes: starts (m,), zs (m, 4), accs (m,), k2 (m,) -> (y_o (m, 2), y_end (m, 2))."""
     ta1, to, tc1, ta2 = zs[:, 0], zs[:, 1], zs[:, 2], zs[:, 3]
     s = starts
-    t_a = jnp.stack([s, s + ta1, s + to, s + tc1], axis=1).ravel()
-    t_b = jnp.stack([s + ta1, s + to, s + tc1, s + ta2], axis=1).ravel()
-    u = jnp.stack([accs, 0 * accs, 0 * accs, accs], axis=1).ravel()
-    k2 = jnp.ones_like(accs) if k2 is None else k2
-    Phi, p = transition(params, hoist, t_a, t_b, u, jnp.repeat(k2, 4))
-    Phi = Phi.reshape(-1, 4, 2, 2)
-    p = p.reshape(-1, 4, 2)
+    t_a = jnp.stack([s, s + ta1, s + to, s + tc1], axis=1)
+    t_b = jnp.stack([s + ta1, s + to, s + tc1, s + ta2], axis=1)
+    u = jnp.stack([accs, 0 * accs, 0 * accs, accs], axis=1)
+    kk = jnp.broadcast_to(k2[:, None], u.shape)
+    Phi, p = jax.vmap(transition, in_axes=(None, 0, 0, 0, 0, 0))(params, hoists, t_a, t_b,
+                                                                   u, kk)
     y1 = p[:, 0]
     y_o = jnp.einsum("mij,mj->mi", Phi[:, 1], y1)
     y3 = jnp.einsum("mij,mj->mi", Phi[:, 2], y_o)
@@ -138,24 +137,22 @@ def stage_states(params, hoist, starts, zs, accs, k2=None):
     return y_o, y_end
 
 
-def exact_residual(z, params, S, hoist, t0, a, v, k2):
-    """The nine equations of the exact DS (module docstring), scaled to O(1): states by the
-    step's static deflection beta a / omega_o^2 (and omega_o for rates) at the stage start,
-    velocity and distance relatively."""
+def exact_residual(z, params, S, h1, h2, t0, a, v, k2):
+    """The nine equations of the exact DS (module docstring), stage 1 under hoist plan h1
+    and stage 2 under h2 (the same plan but for the continuation of `_homotopy_solve`),
+    scaled to O(1): states by the step's static deflection beta a / omega_o^2 (and omega_o
+    for rates) at the stage start, velocity and distance relatively."""
     from .shapers import _stage_distance
 
     z1, T, z2 = z[:4], z[4], z[5:]
     starts = jnp.stack([t0, T])
-    y_o, y_end = stage_states(params, hoist, starts, jnp.stack([z1, z2]), jnp.stack([a, -a]),
+    hs = jax.tree_util.tree_map(lambda x, y: jnp.stack([x, y]), h1, h2)
+    y_o, y_end = stage_states(params, hs, starts, jnp.stack([z1, z2]), jnp.stack([a, -a]),
                               k2)
-
-    def scales(s):
-        w2, _, beta = linear_coefficients(params, hoist, s)
-        return beta * a / w2, beta * a / jnp.sqrt(w2)
-
     rows = []
-    for k, (s, zk) in enumerate(((t0, z1), (T, z2))):
-        sx, sv = scales(s)
+    for k, (s, zk, h) in enumerate(((t0, z1, h1), (T, z2, h2))):
+        w2, _, beta = linear_coefficients(params, h, s)
+        sx, sv = beta * a / w2, beta * a / jnp.sqrt(w2)
         rows.append(jnp.stack([y_o[k, 1] / sv, y_end[k, 0] / sx, y_end[k, 1] / sv,
                                (a * (zk[0] + zk[3] - zk[2]) - v) / v]))
     dist = (_stage_distance(z1, a, 0.0, 1.0) + v * (T - t0 - z1[3])
@@ -163,37 +160,26 @@ def exact_residual(z, params, S, hoist, t0, a, v, k2):
     return jnp.concatenate([rows[0], ((dist - S) / S)[None], rows[1]])
 
 
-def _residual(z, args):
-    return exact_residual(z, *args)
-
-
 @eqx.filter_jit
 def exact_ds_core(params, S, hoist, t0, a, v, fourbar):
-    """Newton on the nine exact-DS equations: (z, result). ``fourbar`` (static): scale
-    omega_o^2 of each stage by (omega_o(2.15) / omega_o(3.22))^2 at the stage's initial
-    cable length (see `frequency_ratio`)."""
-    z0 = _guess(params, S, hoist, t0, a, v)
+    """The nine exact-DS equations solved by `shapers._homotopy_solve` (continuation in
+    the hoist amplitude from the fixed-length closed form, Newton, implicit gradients):
+    (z, result). ``fourbar`` (static): scale omega_o^2 of each stage by
+    (omega_o(2.15) / omega_o(3.22))^2 at the stage's initial cable length (see
+    `frequency_ratio`)."""
+    from .shapers import _ds_guess, _homotopy_solve
+
+    guess = _ds_guess(params, S, hoist, t0, a, v)
     if fourbar:
         k2 = jnp.stack([frequency_ratio(params, hoist.kinematics(t)[0]) ** 2
-                        for t in (t0, z0[4])])
+                        for t in (t0, guess(jnp.zeros(2))[4])])
     else:
         k2 = jnp.ones((2,))
-    args = (params, S, hoist, t0, a, v, k2)
-    z, result = newton_solve(_residual, z0, args, max_steps=32)
-    ok = jnp.max(jnp.abs(_residual(z, args))) < 1e-9
-    result = RESULTS.where((result == RESULTS.successful) & ~ok, RESULTS.nonlinear_divergence,
-                           result)
-    return z, result
 
+    def residual(z, args):
+        return exact_residual(z, *args, k2)
 
-def _guess(params, S, hoist, t0, a, v):
-    """The fixed-length closed form at the cable length of each stage's start."""
-    from .shapers import _stage_guess
-
-    g1 = _stage_guess(params, hoist, t0, a, v)
-    T0 = t0 + g1[3] + (S - v * g1[3]) / v
-    g2 = _stage_guess(params, hoist, T0, a, v)
-    return jnp.concatenate([g1, T0[None], g2])
+    return _homotopy_solve(residual, params, S, hoist, t0, a, v, guess, max_steps=32)
 
 
 def frequency_ratio(params, L):
