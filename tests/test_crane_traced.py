@@ -83,7 +83,6 @@ def test_simulate_traced_params_and_span():
     assert np.isnan(float(out.sway[1, 0])) and np.isfinite(float(out.sway[0, 0]))
 
 
-@pytest.mark.slow
 def test_simulate_grad_through_guard():
     """The checks cost nothing to differentiate and leave the gradient unchanged."""
     def final(t1):
@@ -122,7 +121,6 @@ def test_simulate_span_validated():
 
 
 # ---------------------------------------------------------------- frequency coefficients
-@pytest.mark.slow
 def test_frequency_coefficients_traced_cable():
     """Negative L gave the positive one's coefficients under jit; now NaN + invalid_input
     (throw=False) for that lane only, an error naming cable_length (throw=True)."""

@@ -104,11 +104,16 @@ def _simulate_core(model, params, trolley, hoist, t0, t1, y0, ts, rtol, atol, dt
     if valid is not None:
         # traced inputs (`simulate` computed ``valid`` per lane): an invalid lane runs on safe
         # stand-ins (default geometry, a unit span, rest) and its outputs become NaN; valid
-        # lanes keep exactly their own values (where selects)
-        safe = CraneParams()
-        params = jax.tree_util.tree_map(lambda x, d: jnp.where(valid, x, d), params, safe)
-        t1 = jnp.where(valid, t1, t0 + 1.0)
-        ts = jnp.where(valid, ts, t0)
+        # lanes keep exactly their own values (where selects). Only the inputs that were
+        # traced are replaced: a where on a concrete input would make it per-lane under vmap
+        # (no constant folding, a batched segment grid: 33 % slower batches, measured)
+        valid, sanitize_params, sanitize_span = valid.valid, valid.params, valid.span
+        if sanitize_params:
+            safe = CraneParams()
+            params = jax.tree_util.tree_map(lambda x, d: jnp.where(valid, x, d), params, safe)
+        if sanitize_span:
+            t1 = jnp.where(valid, t1, t0 + 1.0)
+            ts = jnp.where(valid, ts, t0)
     b = segment_breakpoints(trolley, hoist, t0, t1)
     K = b.shape[0] - 1
     if y0 is None:
@@ -440,7 +445,7 @@ def simulate(
         # traced inputs (jit/vmap/grad): the eager checks above could not look at them
         bads = jnp.stack([jnp.asarray(b) for b, _ in checks])
         valid = jax.lax.stop_gradient(~jnp.any(bads))
-        diff[10] = valid
+        diff[10] = _Validity(valid, params=is_tracer(params), span=is_tracer(t0, t1, ts))
     diff = tuple(diff)
     if adjoint is None and traced:
         # not wrapped in a jit of its own: jit would instantiate every input's tangent and
@@ -472,6 +477,14 @@ def simulate(
             sol = eqx.error_if(sol, bad, "crane.simulate failed (pass throw=False to get "
                                "the diffrax result code instead)")
     return sol
+
+
+class _Validity(eqx.Module):
+    """Per-lane validity of traced `simulate` inputs, and (static) which inputs were traced."""
+
+    valid: Array
+    params: bool = eqx.field(static=True)
+    span: bool = eqx.field(static=True)
 
 
 def _float64(x):
