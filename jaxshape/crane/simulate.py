@@ -375,7 +375,15 @@ def simulate(
       `jaxshape.crane.feedback.simulate_controlled` (returns a ``FeedbackSolution`` on the
       delay grid; ``saveat`` must be None; solver/dt0/adjoint options do not apply).
 
-    jit/vmap/grad compose through it (arguments may be traced; checks then skip).
+    jit/vmap/grad compose through it. Eager inputs are checked in Python (a ValueError
+    naming the argument and its range). Traced inputs (params fields, t_span, tolerances,
+    output times, y0, the profiles at every segment boundary and midpoint: cable longer than
+    |d - w| / 2, finite values) are checked with `equinox.error_if` when ``throw=True``;
+    with ``throw=False`` an invalid lane returns NaN outputs and
+    ``result = jaxshape.crane.RESULTS.invalid_input``, the other lanes their exact values.
+    The drive limits are checked on concrete profiles only. Budgets: ``saveat`` at most
+    `MAX_OUTPUT_TIMES` output times, ``steps_per_segment`` at most
+    `MAX_FIXED_STEPS_PER_SEGMENT`.
     """
     require_x64("crane.simulate")
     if not isinstance(model, AbstractCraneModel):
