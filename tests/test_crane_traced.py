@@ -235,3 +235,21 @@ def test_simulate_feedback_options_validated():
         crane.simulate_feedback(MODEL, p, 0.0, 1.6, fb, (0.0, math.inf))
     with pytest.raises(TypeError, match="feedback must be a DelayedFeedback"):
         crane.simulate_feedback(MODEL, p, 0.0, 1.6, 0.3, (0.0, 5.0))
+
+
+def test_profile_and_operator_options_validated():
+    with pytest.raises(ValueError, match="Constant profile value = nan must be finite"):
+        crane.Constant(math.nan)
+    for name in ("initial_position", "initial_velocity", "start_time"):
+        with pytest.raises(ValueError, match=f"PiecewiseConstantAcceleration.{name} = inf"):
+            PiecewiseConstantAcceleration([1.0], [0.5], **{name: math.inf})
+    p = CraneParams.scale_model()
+    for kw, match in (({"n_trolley_cycles": -1}, "n_trolley_cycles = -1 must be an integer"),
+                      ({"pause_range": (5.0, 1.0)}, r"pause_range = \(5.0, 1.0\) must be"),
+                      ({"track": (0.0, math.nan)}, "track = .* must be finite"),
+                      ({"min_move": math.nan}, "min_move = nan must be finite"),
+                      ({"initial_cable": 9.0}, "initial_cable = 9.0 must lie in cable_range")):
+        with pytest.raises(ValueError, match=match):
+            crane.random_operator(3, p, **kw)
+    with pytest.raises(ValueError, match="seed = -1 must be a non-negative integer"):
+        crane.random_operator(-1, p)

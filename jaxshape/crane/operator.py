@@ -101,8 +101,25 @@ def random_operator(seed: int, params: CraneParams, *, n_trolley_cycles: int = 4
     ``pause_range`` [s]: the operator's pause after each trolley move.
     The same seed gives the same targets and timing pattern at any speed fraction.
     """
+    where = "random_operator"
     if not 0 < speed_fraction <= 1:
         raise ValueError(f"speed_fraction = {speed_fraction} must be in (0, 1]")
+    for name, v in (("n_trolley_cycles", n_trolley_cycles), ("n_hoist_cycles", n_hoist_cycles)):
+        if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or not 0 <= v <= 10_000:
+            raise ValueError(f"{where}: {name} = {v!r} must be an integer in [0, 10000]")
+    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
+        raise ValueError(f"{where}: seed = {seed!r} must be a non-negative integer")
+    for name, pair in (("track", track), ("cable_range", cable_range),
+                       ("pause_range", pause_range)):
+        a, b = (float(x) for x in pair)
+        if not (np.isfinite(a) and np.isfinite(b) and a <= b) or (name != "track" and a < 0):
+            raise ValueError(f"{where}: {name} = {tuple(pair)} must be finite with lo <= hi"
+                             + ("" if name == "track" else " and lo >= 0"))
+    if not (np.isfinite(min_move) and min_move >= 0):
+        raise ValueError(f"{where}: min_move = {min_move} must be finite and >= 0")
+    if not (np.isfinite(initial_cable) and cable_range[0] <= initial_cable <= cable_range[1]):
+        raise ValueError(f"{where}: initial_cable = {initial_cable} must lie in cable_range "
+                         f"{tuple(cable_range)}")
     rng = np.random.default_rng(seed)
     vt = float(params.max_trolley_velocity) * speed_fraction
     at = float(params.max_trolley_acceleration)

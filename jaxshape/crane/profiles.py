@@ -75,6 +75,11 @@ class Constant(AbstractProfile):
     def __init__(self, value: ArrayLike):
         self.value = jnp.asarray(value, dtype=float)
 
+    def __check_init__(self):
+        v = concrete_values(self.value)
+        if v is not None and not np.all(np.isfinite(v)):
+            raise ValueError(f"Constant profile value = {v.tolist()} must be finite")
+
     def evaluate(self, t, ref=None):
         z = jnp.zeros_like(self.value)
         return self.value, z, z
@@ -117,6 +122,11 @@ class PiecewiseConstantAcceleration(AbstractProfile):
                 f" but levels has shape {self.levels.shape}; they must have the same length")
         ts = concrete_values(self.switch_times)
         t0 = concrete_values(self.start_time)
+        for name in ("initial_position", "initial_velocity", "start_time"):
+            v = concrete_values(getattr(self, name))
+            if v is not None and not np.all(np.isfinite(v)):
+                raise ValueError(f"PiecewiseConstantAcceleration.{name} = {v.tolist()} must "
+                                 "be finite")
         lv = concrete_values(self.levels)
         if lv is not None and not np.all(np.isfinite(lv)):
             raise ValueError(f"PiecewiseConstantAcceleration.levels = {lv!r} must be finite")
