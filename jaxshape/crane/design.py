@@ -569,7 +569,9 @@ def _window_offsets(trolley, hoist_prof, samples, settle, window, n, rtol, adjoi
                        throw=False, adjoint=adjoint)
         # a failed solve (NaN) must not read as a small residual
         x = sol.payload_offset[:, 0]
-        return jnp.where(sol.result == diffrax.RESULTS.successful, x, jnp.inf)
+        # (the code's integer value: simulate's result enumeration extends diffrax's)
+        ok = sol.result._value == diffrax.RESULTS.successful._value
+        return jnp.where(ok, x, jnp.inf)
 
     return jax.vmap(one)(samples.params, samples.cable_errors, samples.cable_offsets), stop
 
@@ -624,10 +626,18 @@ def residual_after_stop(params: CraneParams, trolley, hoist: HoistPlan,
         raise ValueError(f"residual_after_stop: the hoist moves until {float(hoist.end_time()):.3f}"
                          f" s, after t_stop + settle = {stop + settle:.3f} s; the residual is "
                          "defined once both have stopped")
-    x, stop = _window_offsets_jit(_pad_profile(trolley, 16), _pad_profile(hoist.profile, 8),
-                                  samples, jnp.asarray(settle, float),
-                                  jnp.asarray(window, float), n, rtol)
-    return np.max(np.abs(np.asarray(x)), axis=1), float(stop)
+    args = (_pad_profile(trolley, 16), _pad_profile(hoist.profile, 8))
+    w = (jnp.asarray(settle, float), jnp.asarray(window, float))
+    x, stop = _window_offsets_jit(*args, samples, *w, n, rtol)
+    r = np.max(np.abs(np.asarray(x)), axis=1)
+    for i in np.flatnonzero(~np.isfinite(r)):
+        # a lane whose solve failed inside the vmapped batch (seen once, for one of 21
+        # lanes that succeeds on its own): solved again alone at a 10x tighter rtol; still
+        # failing stays inf (never read as a small residual)
+        one = jax.tree_util.tree_map(lambda a, i=i: a[i:i + 1], samples)
+        xi, _ = _window_offsets_jit(*args, one, *w, n, rtol / 10)
+        r[i] = np.max(np.abs(np.asarray(xi)))
+    return r, float(stop)
 
 
 def _check_pos(fn, name, value, *, zero_ok=False, upper=None):
