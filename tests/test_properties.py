@@ -10,6 +10,7 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
+import pytest
 from hypothesis import HealthCheck, given, settings, strategies as st
 
 from jaxshape.crane import (
@@ -200,3 +201,113 @@ def test_crane_batch_does_not_depend_on_composition(case, lengths):
     batch = np.asarray(_final_sway_batch(p, jnp.asarray(lengths), cmd.trolley))
     single = np.array([float(_final_sway(p, x, cmd.trolley)) for x in lengths])
     np.testing.assert_allclose(batch, single, rtol=1e-9, atol=1e-12)
+
+
+# ------------------------------------------------- invalid inputs (issue 17): mirror
+from jaxshape.mirror import static_equilibrium  # noqa: E402
+from jaxshape.mirror.params import _LENGTHS, _POSITIVE  # noqa: E402
+from jaxshape.numerics import newton_solve  # noqa: E402
+
+_SCALAR_FIELDS = _LENGTHS + _POSITIVE + ("alpha", "beta", "gravity")
+
+
+@st.composite
+def invalid_fields(draw):
+    """(field, value) violating exactly one invariant of MirrorParams (Table 6.1 else)."""
+    name = draw(st.sampled_from(_SCALAR_FIELDS))
+    if name == "gravity":
+        value = draw(st.sampled_from([np.nan, np.inf, -np.inf]))
+    elif name == "alpha":
+        value = draw(st.one_of(st.floats(-10.0, -1e-9), st.floats(0.84, 5.0),
+                               st.sampled_from([np.nan, np.inf])))
+    elif name == "beta":
+        value = draw(st.one_of(st.floats(-1.0, 0.06), st.floats(1.0 + 1e-9, 5.0),
+                               st.sampled_from([np.nan, -np.inf])))
+    else:
+        value = draw(st.one_of(st.floats(-1e3, 0.0), st.sampled_from([np.nan, np.inf])))
+    return name, value
+
+
+_pull_in_nothrow = jax.jit(lambda p: exact_pull_in(p, throw=False))
+_pull_in_nothrow_vmap = jax.jit(jax.vmap(lambda p: exact_pull_in(p, throw=False)))
+_pull_in_throw = jax.jit(lambda p: exact_pull_in(p).voltage)
+_P0 = MirrorParams()
+
+
+def _with(p, name, value):
+    return eqx.tree_at(lambda q: getattr(q, name), p, jnp.asarray(value, float))
+
+
+@settings(max_examples=10, deadline=None, derandomize=True,
+          suppress_health_check=[HealthCheck.too_slow])
+@given(invalid_fields())
+def test_invalid_parameters_eager_jit_vmap(case):
+    """Eager: ValueError naming the field. Jitted, throw=False: NaN and invalid_input;
+    throw=True: an error naming the field. Vmapped: that lane only, the others bitwise
+    equal to their unbatched result."""
+    name, value = case
+    field = "(alpha|beta)" if name in ("alpha", "beta") else name  # alpha < beta names alpha
+    with pytest.raises(ValueError, match=rf"MirrorParams\.{field} = "):
+        MirrorParams(**{name: value})
+    bad = _with(_P0, name, value)
+    out = _pull_in_nothrow(bad)
+    assert int(out.result._value) == RESULTS.invalid_input._value
+    assert np.isnan([float(out.voltage), float(out.theta), float(out.u)]).all()
+    with pytest.raises(Exception, match=rf"MirrorParams\.{field} is invalid"):
+        jax.block_until_ready(_pull_in_throw(bad))
+    good = _with(_P0, "alpha", 0.2)
+    batch = jax.tree_util.tree_map(lambda a, b: jnp.stack([a, b, a]), good, bad)
+    vb = _pull_in_nothrow_vmap(batch)
+    assert [int(r) for r in vb.result._value] == [0, RESULTS.invalid_input._value, 0]
+    single = _pull_in_nothrow(good)
+    assert float(vb.voltage[0]) == float(vb.voltage[2]) == float(single.voltage)
+    assert np.isnan(float(vb.voltage[1]))
+
+
+_eq_jit = {b: jax.jit(lambda p, v, b=b: static_equilibrium(p, v, branch=b, throw=False))
+           for b in ("stable", "unstable")}
+
+
+@settings(max_examples=6, deadline=None, derandomize=True,
+          suppress_health_check=[HealthCheck.too_slow])
+@given(mirrors(), st.floats(0.01, 0.99), st.sampled_from(["stable", "unstable"]))
+def test_equilibria_on_both_branches_solve_6_8(p, frac, branch):
+    """Random valid mirror and voltage below pull-in: successful, finite, on the
+    requested side of the fold, and the (6.8) residual (evaluated independently of the
+    solver, from the capacitance gradient) vanishes."""
+    from jaxshape.mirror.electrostatics import capacitance_gradient
+
+    pi = exact_pull_in(p)
+    v = frac * float(pi.voltage)
+    eq = _eq_jit[branch](p, v)
+    assert int(eq.result._value) == 0, RESULTS[eq.result]
+    th, u = float(eq.theta), float(eq.u)
+    r = float(p.beta) * th / (1 - u)
+    r_p = float(p.beta) * float(pi.theta) / (1 - float(pi.u))
+    assert (r < r_p) if branch == "stable" else (r_p < r < 1.0)
+    nu = (v / float(p.voltage_scale)) ** 2
+    c_t, c_u = capacitance_gradient(th, u, float(p.alpha), float(p.beta))
+    res = [nu * float(c_t) - th, nu * float(c_u) / float(p.kappa) + float(p.gravity_load) - u]
+    assert np.abs(res).max() < 1e-8 * max(1.0, abs(th)), res
+
+
+@settings(max_examples=10, deadline=None, derandomize=True)
+@given(st.sampled_from(["rtol", "atol", "max_steps"]),
+       st.sampled_from([-1.0, np.nan, np.inf, 0, -3, 10**7, 2.5]))
+def test_newton_solve_rejects_invalid_options(name, value):
+    if name != "max_steps" and value in (0, 10**7, 2.5):
+        value = -1.0
+    with pytest.raises(ValueError, match=name):
+        newton_solve(lambda x, a: x * x - a, jnp.ones(1), 2.0, **{name: value})
+
+
+_newton_jit = jax.jit(lambda a: newton_solve(lambda x, b: x * x - b, jnp.ones(1), a))
+
+
+@settings(max_examples=8, deadline=None, derandomize=True)
+@given(st.floats(1e-3, 1e3))
+def test_newton_solve_random_valid_roots(a):
+    """sqrt(a) from 1 under jit: successful and equal to the closed form."""
+    x, res = _newton_jit(a)
+    assert int(res._value) == 0
+    np.testing.assert_allclose(float(x[0]), np.sqrt(a), rtol=1e-12)

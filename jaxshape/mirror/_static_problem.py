@@ -20,8 +20,6 @@ The whole branch (Fig. 6.1) is explicit in r; the fold (pull-in) is the maximum 
 For the exact (tan) form the s-scaling does not hold and u(r) is found by Newton.
 """
 
-import weakref
-
 import equinox as eqx
 import jax
 import jax.numpy as jnp
@@ -31,6 +29,7 @@ import optimistix as optx
 from jaxtyping import Array, Float
 
 from ..numerics import RESULTS
+from ..numerics._x64 import concrete_values
 from .electrostatics import _dh, _hessian_small_angle, capacitance_gradient
 
 
@@ -264,40 +263,145 @@ class PullIn(eqx.Module):
     result: RESULTS
 
 
-def _to_array(x):
-    # Python/NumPy scalars become NumPy float arrays: filter_jit traces them like jax
-    # arrays, without the ~30 us device transfer per leaf of jnp.asarray.
-    if isinstance(x, (bool, int, float, np.ndarray, np.generic)):
-        return np.asarray(x, dtype=float)
-    return jnp.asarray(x, dtype=float)
-
-
-_ARRAYS: dict = {}  # (id(params), x64) -> (weak reference, converted params)
-
-
 def _arrays(params):
-    # Python floats would be static under filter_jit (one compilation per value). The
-    # conversion is kept per parameter object: modules are immutable, so the same object
-    # always converts to the same arrays (a sweep or benchmark calls the solvers many
-    # times with one `MirrorParams`). Kept ON THE DEVICE (one `device_put` of the whole
-    # tree, once): a NumPy leaf is transferred again at every call of a jitted solver,
-    # ~3 us per leaf, ~50 us per call for the 15 fields. The entry goes with the object
-    # (weak reference); traced parameters are never kept. Keyed on the x64 flag too: a
-    # device array keeps the dtype it was made with.
-    key = (id(params), bool(jax.config.jax_enable_x64))
-    hit = _ARRAYS.get(key)
-    if hit is not None and hit[0]() is params:
-        return hit[1]
-    out = jax.tree_util.tree_map(_to_array, params)
-    if any(isinstance(leaf, jax.core.Tracer) for leaf in jax.tree_util.tree_leaves(out)):
-        return out
-    try:
-        ref = weakref.ref(params, lambda _, k=key: _ARRAYS.pop(k, None))
-    except TypeError:
-        return out
-    out = jax.device_put(out)
-    _ARRAYS[key] = (ref, out)
-    return out
+    """``params`` with every leaf a float device array (float64 under x64).
+
+    `MirrorParams` converts its fields at construction, so this is normally the identity
+    (a check of the leaves' types, ~1 us). Leaves that are not device arrays (a Python
+    float put in with `eqx.tree_at`, or NumPy fields of parameters built while JAX ran in
+    float32) are moved in one `device_put`: a NumPy leaf would be transferred again at
+    every call of a jitted solver (~3 us per leaf), and a Python float would be static
+    under `equinox.filter_jit` (one compilation per value). Nothing is cached: the
+    result depends only on the leaves, never on the object's identity."""
+    from .params import _FIELDS, MirrorParams
+
+    want = jnp.dtype(float)
+    if type(params) is MirrorParams:  # fast path (~1 us; a pytree flatten costs ~5 us)
+        for k in _FIELDS:
+            x = getattr(params, k)
+            if not (isinstance(x, jax.Array) and x.dtype == want):
+                break
+        else:
+            return params
+    leaves, treedef = jax.tree_util.tree_flatten(params)
+    if all(isinstance(x, jax.Array) and x.dtype == want for x in leaves):
+        return params
+    out = []
+    for x in leaves:
+        if isinstance(x, jax.Array):
+            out.append(x if x.dtype == want else jnp.asarray(x, float))
+        elif isinstance(x, (bool, int, float, np.ndarray, np.generic)):
+            out.append(np.asarray(x, dtype=float))
+        else:
+            out.append(jnp.asarray(x, dtype=float))
+    host = [i for i, x in enumerate(out) if isinstance(x, np.ndarray)]
+    if host:
+        for i, x in zip(host, jax.device_put([out[i] for i in host])):
+            out[i] = x
+    return jax.tree_util.tree_unflatten(treedef, out)
+
+
+def _check_int(name: str, value, lo: int, hi: int | None = None, *, none_ok=False):
+    """A Python/NumPy integer in [lo, hi] (``hi=None``: no upper bound), else a
+    ``ValueError`` (``TypeError`` for a non-integer) naming the argument and range."""
+    if value is None and none_ok:
+        return
+    rng = f">= {lo}" if hi is None else f"in [{lo}, {hi}]"
+    if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, np.integer)):
+        raise TypeError(f"{name} = {value!r}: must be an integer {rng}"
+                        + (" or None" if none_ok else ""))
+    if value < lo or (hi is not None and value > hi):
+        raise ValueError(f"{name} = {value!r} is invalid: must be an integer {rng}"
+                         + (" or None" if none_ok else ""))
+
+
+def _check_real(name: str, value, lo=-np.inf, hi=np.inf, *, lo_open=False, hi_open=False,
+                unit: str = ""):
+    """A finite concrete real scalar in the interval (bounds open or closed), else a
+    ``ValueError`` naming the argument and range. Traced values pass (callers check
+    those with `equinox.error_if`)."""
+    v = concrete_values(value)
+    if v is None:
+        return
+    lb = ("(" if lo_open else "[") + f"{lo:g}"
+    ub = f"{hi:g}" + (")" if hi_open else "]")
+    ok = v.ndim == 0 and np.isreal(v) and np.issubdtype(v.dtype, np.number)
+    if ok:
+        x = float(v)
+        ok = (np.isfinite(x) and (x > lo if lo_open else x >= lo)
+              and (x < hi if hi_open else x <= hi))
+    if not ok:
+        raise ValueError(f"{name} = {value!r}{unit} is invalid: must be a finite real "
+                         f"number in {lb}, {ub}")
+
+
+def _check_voltages(voltage, name: str = "voltage"):
+    """Concrete voltages [V]: real, finite and >= 0 (``ValueError`` naming them);
+    returns them as a NumPy array, or None when traced (checked in the solve)."""
+    v = concrete_values(voltage)
+    if v is None:
+        return None
+    if not (np.issubdtype(v.dtype, np.floating) or np.issubdtype(v.dtype, np.integer)) \
+            or v.dtype == bool:
+        raise TypeError(f"{name} = {voltage!r}: expected real voltage(s) in V, got dtype "
+                        f"{v.dtype}")
+    if not np.all(np.isfinite(v)) or np.any(v < 0):
+        raise ValueError(f"{name} = {v!r} V is invalid: must be finite and >= 0 V")
+    return v
+
+
+def _check_bool(name: str, value) -> None:
+    if not isinstance(value, (bool, np.bool_)):
+        raise TypeError(f"{name} = {value!r}: must be True or False")
+
+
+def _check_throw(throw) -> None:
+    if not isinstance(throw, (bool, np.bool_)):
+        raise TypeError(f"throw = {throw!r}: must be True or False")
+
+
+def _guard(params, throw, skip: tuple = ()):
+    """Traced check of the `MirrorParams` invariants, for use inside the jitted solvers.
+
+    Returns ``(safe, bad)``: ``bad`` is True where an invariant fails (per lane under
+    `jax.vmap`), and ``safe`` is ``params`` with such lanes replaced by the Table 6.1
+    values, so that the solve runs on harmless numbers (no NaN iterations, no
+    while-loop running to its limit for the whole batch) and the caller masks those
+    lanes with NaN and ``RESULTS.invalid_input``. ``throw`` (a bool, traced or not):
+    raise through `equinox.branched_error_if` with the message naming the field and its
+    range (``throw`` is a Python bool, static under jit). ``skip``: fields the caller checks itself (the map's alpha, beta)."""
+    from .params import _DEFAULTS, VIOLATIONS, MirrorParams
+
+    if not isinstance(params, MirrorParams):
+        return params, jnp.asarray(False)
+    idx = params.invalid_index(skip)
+    bad = idx > 0
+    if throw:  # a Python bool (static): no check op at all with throw=False
+        params = eqx.branched_error_if(params, bad, jnp.maximum(idx - 1, 0), VIOLATIONS)
+    safe = eqx.tree_at(
+        lambda p: [getattr(p, k) for k in _DEFAULTS], params,
+        [jnp.where(bad, _DEFAULTS[k], getattr(params, k)) for k in _DEFAULTS])
+    return safe, bad
+
+
+def _mask(tree, bad, result: RESULTS | None = None, code=None):
+    """NaN in every floating leaf of ``tree`` where ``bad``; with ``result``, also the
+    failure ``code`` (default ``RESULTS.invalid_input``) there. Returns the tree, or
+    (tree, result)."""
+    def nan(x):
+        x = jnp.asarray(x)
+        if not jnp.issubdtype(x.dtype, jnp.floating):
+            return x
+        b = jnp.reshape(bad, jnp.shape(bad) + (1,) * (x.ndim - jnp.ndim(bad)))
+        return jnp.where(b, jnp.nan, x)
+
+    tree = jax.tree_util.tree_map(nan, tree)
+    if result is None:
+        return tree
+    code = RESULTS.invalid_input if code is None else code
+    # elementwise (RESULTS.where takes only a scalar predicate)
+    value = jnp.where(bad, code._value, result._value).astype(result._value.dtype)
+    return tree, eqx.tree_at(lambda r: r._value, result, value)
 
 
 def _is_concrete(result: RESULTS) -> bool:

@@ -43,7 +43,7 @@ import optax
 from ..numerics import newton_solve, require_x64, sweep
 from . import electrostatics as es
 from .lumped import LumpedMirror
-from ._static_problem import _arrays
+from ._static_problem import _arrays, _check_int, _check_real
 from .params import MirrorParams
 from .statics import exact_pull_in
 
@@ -116,6 +116,7 @@ def frequency_curve(params: MirrorParams, n: int = _N_GRID) -> FrequencyCurve:
     """First two natural frequencies of the lumped model along [0, V_p) (Figs 9.11, 9.13)
     and the internal-resonance ratio omega_2 / (2 omega_1)."""
     require_x64("mirror.design.frequency_curve")
+    _check_int("n", n, 2, 100_000)
     return eqx.filter_jit(_curve)(_arrays(params), n)
 
 
@@ -234,15 +235,21 @@ def optimize_design(params: MirrorParams | None = None, margins=(0.4,), *,
     Table 6.1, the original design). ``bounds`` overrides `VARIABLES`' default boxes
     ({name: (lo, hi)} in SI). Infeasible margins raise a `ValueError` with the range."""
     require_x64("mirror.design.optimize_design")
+    if isinstance(vary, str):
+        raise TypeError(f"vary = {vary!r}: pass a sequence of names, e.g. ('l', 'alpha')")
     vary = tuple(vary)
     _check_vary(vary)
+    _check_int("steps", steps, 1, 100_000)
+    _check_int("n_grid", n_grid, 2, 10_000)
+    _check_real("learning_rate", learning_rate, 0.0, 10.0, lo_open=True)
+    _check_real("penalty", penalty, 0.0, np.inf, hi_open=True)
     base = _arrays(MirrorParams.table_6_1() if params is None else params)
     bnds = {k: VARIABLES[k][1] for k in VARIABLES}
     if bounds:
         for k, v in bounds.items():
             _check_vary([k])
-            if not (v[0] < v[1]):
-                raise ValueError(f"bounds[{k!r}] = {v}: need lo < hi")
+            if len(v) != 2 or not (np.isfinite(v[0]) and np.isfinite(v[1]) and v[0] < v[1]):
+                raise ValueError(f"bounds[{k!r}] = {v}: need finite lo < hi")
             bnds[k] = tuple(float(x) for x in v)
     if "alpha" in vary and "beta" in vary and bnds["alpha"][1] >= bnds["beta"][0]:
         raise ValueError(f"bounds alpha {bnds['alpha']} and beta {bnds['beta']} overlap: "

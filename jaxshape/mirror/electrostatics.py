@@ -171,6 +171,8 @@ def capacitance_gradient(theta, u, alpha, beta, theta_cr=None):
 # otherwise recompile the series loop of `_h` at every call; nested in other jitted code
 # the jit is inlined.
 def _tc(params, exact):
+    if not isinstance(exact, (bool, np.bool_)):  # (static: checked once per trace)
+        raise TypeError(f"exact = {exact!r}: must be True or False")
     return params.theta_cr if exact else None
 
 

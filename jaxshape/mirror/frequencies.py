@@ -31,7 +31,10 @@ from .lumped import LumpedMirror
 from .params import MirrorParams
 from .modes import torsion_basis
 from .rom import GalerkinMirror, _arrays, _check_modes, _condensed_fold, _locate, _model
-from ._static_problem import _branch_point, _Static
+from ._static_problem import (
+    _branch_point, _check_bool, _check_int, _check_real, _check_throw, _check_voltages,
+    _guard, _mask, _Static,
+)
 
 Model = Literal["lumped", "rom"]
 
@@ -40,6 +43,11 @@ def _check_model(model):
     if model not in ("lumped", "rom"):
         raise ValueError(f"model={model!r}: valid values are 'lumped' (7.8) and 'rom' "
                          "(the Galerkin reduced-order model (5.29)-(5.30))")
+
+
+def _check_options(exact_electrostatics, chunk):
+    _check_bool("exact_electrostatics", exact_electrostatics)
+    _check_int("chunk", chunk, 1, None, none_ok=True)
 
 
 class _Branch(eqx.Module):
@@ -103,8 +111,15 @@ class _Branch(eqx.Module):
 
 
 def _frequencies_core(params, voltages, model, n_torsion, n_bending, exact, chunk, mesh=None):
+    # traced parameters / voltages: raised through equinox.error_if (no result code here)
+    params, bad = _guard(params, True)
+    ok = (voltages >= 0) & (voltages < jnp.inf)
+    voltages = eqx.error_if(voltages, ~ok, "frequency_sweep: voltages are invalid: each "
+                            "must be finite and >= 0 V")
     br = _Branch.build(params, model, n_torsion, n_bending, exact)
-    return sweep(br.frequencies, voltages, chunk=chunk, mesh=mesh), br.pull_in_voltage
+    om = sweep(br.frequencies, jnp.where(ok, voltages, 0.0), chunk=chunk, mesh=mesh)
+    om = jnp.where(ok[:, None], om, jnp.nan)
+    return _mask((om, br.pull_in_voltage), bad)
 
 
 _frequencies_jit = eqx.filter_jit(_frequencies_core)
@@ -127,10 +142,14 @@ def frequency_sweep(
     require_x64("mirror.frequency_sweep")
     _check_model(model)
     _check_modes(n_torsion, n_bending)
-    v = np.asarray(voltages, float)
-    if v.ndim != 1 or not np.all(np.isfinite(v)) or np.any(v < 0):
-        raise ValueError(f"voltages = {voltages!r} is invalid: a 1-D array of finite "
-                         "voltages >= 0 V")
+    _check_options(exact_electrostatics, chunk)
+    if num_modes is not None:
+        _check_int("num_modes", num_modes, 1, None)
+    vc = _check_voltages(voltages, "voltages")
+    v = jnp.asarray(voltages, float) if vc is None else vc.astype(float)
+    if v.ndim != 1 or v.shape[0] < 1:
+        raise ValueError(f"voltages: expected a non-empty 1-D array of voltages [V], got "
+                         f"shape {v.shape}")
     om, vp = _frequencies_jit(_arrays(params), jnp.asarray(v), model,
                               torsion_basis(n_torsion), n_bending, exact_electrostatics, chunk,
                               mesh)
@@ -138,6 +157,8 @@ def frequency_sweep(
 
 
 def _grid_core(params, pairs, fractions, model, n_torsion, n_bending, exact, chunk, mesh=None):
+    params, bad = _guard(params, True, skip=("alpha", "beta"))
+
     def one(ab):
         p = eqx.tree_at(lambda q: (q.alpha, q.beta), params, (ab[0], ab[1]))
         br = _Branch.build(p, model, n_torsion, n_bending, exact)
@@ -145,7 +166,7 @@ def _grid_core(params, pairs, fractions, model, n_torsion, n_bending, exact, chu
         volts = fractions * vp
         return volts, jax.vmap(br.frequencies)(volts), vp
 
-    return sweep(one, pairs, chunk=chunk, mesh=mesh)
+    return _mask(sweep(one, pairs, chunk=chunk, mesh=mesh), bad)
 
 
 _grid_jit = eqx.filter_jit(_grid_core)
@@ -167,15 +188,25 @@ def frequency_grid(
     require_x64("mirror.frequency_grid")
     _check_model(model)
     _check_modes(n_torsion, n_bending)
-    a = np.atleast_1d(np.asarray(alphas, float))
-    b = np.atleast_1d(np.asarray(betas, float))
-    f = np.atleast_1d(np.asarray(fractions, float))
-    if np.any(f < 0) or np.any(f >= 1):
+    _check_options(exact_electrostatics, chunk)
+    try:
+        a = np.atleast_1d(np.asarray(alphas, float))
+        b = np.atleast_1d(np.asarray(betas, float))
+        f = np.atleast_1d(np.asarray(fractions, float))
+    except (TypeError, ValueError, jax.errors.TracerArrayConversionError):
+        raise TypeError("alphas, betas, fractions: expected concrete real arrays (the grid "
+                        "is built on the host; vmap over frequency_sweep instead)") from None
+    if a.ndim != 1 or b.ndim != 1 or f.ndim != 1:
+        raise ValueError("alphas, betas, fractions: expected scalars or 1-D arrays")
+    if not np.all((f >= 0) & (f < 1)):  # NaN fails
         raise ValueError(f"fractions = {fractions!r} is invalid: each must be in [0, 1) "
                          "(fraction of the pull-in voltage)")
     A, B = np.meshgrid(a, b, indexing="ij")
-    if np.any(A < 0) or np.any(A >= B) or np.any(B > 1):
+    if not np.all((A >= 0) & (A < B) & (B <= 1)):  # NaN fails
         raise ValueError("alphas/betas invalid: every pair needs 0 <= alpha < beta <= 1")
+    if A.size * f.size > 10_000_000:
+        raise ValueError(f"frequency_grid: {A.size} pairs x {f.size} fractions is more "
+                         "than the budget of 10^7 points")
     pairs = jnp.stack([jnp.asarray(A.ravel()), jnp.asarray(B.ravel())], axis=1)
     V, om, vp = _grid_jit(_arrays(params), pairs, jnp.asarray(f), model,
                           torsion_basis(n_torsion), n_bending, exact_electrostatics, chunk,
@@ -203,7 +234,14 @@ class ResonanceCrossing(eqx.Module):
 
 
 @eqx.filter_jit
-def _resonance_core(params, model, n_torsion, n_bending, exact, ratio):
+def _resonance_core(params, model, n_torsion, n_bending, exact, ratio, throw):
+    params, bad = _guard(params, throw)
+    out = _resonance_raw(params, model, n_torsion, n_bending, exact, ratio)
+    out, result = _mask(out, bad, out.result)
+    return eqx.tree_at(lambda o: o.result, out, result)
+
+
+def _resonance_raw(params, model, n_torsion, n_bending, exact, ratio):
     br = _Branch.build(params, model, n_torsion, n_bending, exact)
     _, om0 = br.at(jnp.asarray(1e-6))
     scale = jax.lax.stop_gradient(om0[1])
@@ -259,10 +297,11 @@ def internal_resonance_voltage(
     require_x64("mirror.internal_resonance_voltage")
     _check_model(model)
     _check_modes(n_torsion, n_bending)
-    if not np.isfinite(ratio) or ratio <= 0:
-        raise ValueError(f"ratio = {ratio!r} is invalid: must be a finite number > 0")
+    _check_options(exact_electrostatics, None)
+    _check_throw(throw)
+    _check_real("ratio", ratio, 0.0, np.inf, lo_open=True, hi_open=True)
     out = _resonance_core(_arrays(params), model, torsion_basis(n_torsion), n_bending,
-                          exact_electrostatics, jnp.asarray(ratio, float))
+                          exact_electrostatics, jnp.asarray(ratio, float), bool(throw))
     if throw and not out.result.is_traced():
         if np.asarray(out.result._value) != RESULTS.successful._value:
             raise ValueError(

@@ -21,6 +21,7 @@ from collections.abc import Callable
 import equinox as eqx
 import jax
 import jax.numpy as jnp
+import numpy as np
 from jaxtyping import Array, Float
 
 from ..numerics import require_x64
@@ -44,12 +45,19 @@ class LumpedMirror(eqx.Module):
 
     def __init__(self, params: MirrorParams, quality_factor=jnp.inf,
                  exact_electrostatics: bool = False):
-        q = jnp.broadcast_to(jnp.asarray(quality_factor, dtype=float), (2,))
+        qa = jnp.asarray(quality_factor, dtype=float)
+        if qa.ndim > 1 or qa.size not in (1, 2):
+            raise ValueError(f"quality_factor: expected a scalar or a (Q_1, Q_2) pair, got "
+                             f"shape {qa.shape}")
+        q = jnp.broadcast_to(qa, (2,))
         qc = concrete_values(q)
-        if qc is not None and bool((qc <= 0).any()):
+        if qc is not None and not bool((qc > 0).all()):  # NaN fails too
             raise ValueError(
                 f"quality_factor = {qc} is invalid: each Q must be > 0 (use inf for none)"
             )
+        if not isinstance(exact_electrostatics, (bool, np.bool_)):
+            raise TypeError(f"exact_electrostatics = {exact_electrostatics!r}: must be True "
+                            "or False")
         self.params = params
         self.quality_factor = q
         self.exact_electrostatics = exact_electrostatics
@@ -118,6 +126,7 @@ class LumpedMirror(eqx.Module):
         metric diag(theta_cr^2, d^2) it is (seed errata), and the generalized symmetric
         eigenproblem is solved as M^{-1/2} K M^{-1/2}.
         """
+        require_x64("mirror.LumpedMirror.frequencies_at")
         w = self.metric
         k = w[:, None] * self.effective_stiffness(x, voltage)
         minv_sqrt = 1.0 / jnp.sqrt(w * self.mass)

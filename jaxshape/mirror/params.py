@@ -7,10 +7,10 @@ All fields are SI. Nondimensional variables used inside the models follow (5.12)
 import math
 
 import equinox as eqx
+import jax
 import jax.numpy as jnp
 import numpy as np
-
-from ..numerics._x64 import concrete_values
+from jaxtyping import Array, Float
 
 _LENGTHS = (
     "mirror_width", "mirror_length", "beam_length", "beam_width", "beam_thickness",
@@ -18,17 +18,85 @@ _LENGTHS = (
 )
 _POSITIVE = ("youngs_modulus", "shear_modulus", "density", "permittivity")
 
+# Field order (the dataclass order, also the positional order of the constructor) and
+# the Table 6.1 defaults.
+_DEFAULTS = dict(
+    mirror_width=100e-6, mirror_length=100e-6, beam_length=65e-6, beam_width=1.55e-6,
+    beam_thickness=1.50e-6, electrode_length=100e-6, alpha=0.06, beta=0.84, gap=2.75e-6,
+    youngs_modulus=170e9, shear_modulus=66e9, density=2330.0, permittivity=8.85e-12,
+    gravity=9.81,
+)
+_FIELDS = tuple(_DEFAULTS)
+
 # Terms of the Saint-Venant series (5.16, corrected): tanh saturates at 1 and the
 # series converges like (2n+1)^-5, so 40 terms are exact to float64 for any aspect ratio.
 _N_SERIES = 40
 
 
-def _check(name: str, value, ok, valid: str) -> None:
-    v = concrete_values(value)
-    if v is None:  # traced (under jit/vmap/grad): validated where the value is concrete
-        return
-    if not np.all(np.isfinite(v)) or not np.all(ok(v)):
-        raise ValueError(f"MirrorParams.{name} = {v!r} is invalid: {valid}")
+def _rules(p, xp):
+    """The invariants of `MirrorParams` as (field, fields involved, ok, valid range), ``ok``
+    computed by ``xp`` (numpy for concrete values at construction, jax.numpy when
+    traced). NaN fails every rule (comparisons with NaN are false)."""
+    out = []
+    for name in _LENGTHS:
+        v = getattr(p, name)
+        out.append((name, (name,), (v > 0) & (v < xp.inf), "must be a finite length > 0 m"))
+    for name in _POSITIVE:
+        v = getattr(p, name)
+        out.append((name, (name,), (v > 0) & (v < xp.inf), "must be finite and > 0"))
+    a, b = p.alpha, p.beta
+    out.append(("alpha", ("alpha",), (a >= 0) & (a < 1),
+                "valid range is 0 <= alpha < beta <= 1"))
+    out.append(("beta", ("beta",), (b > 0) & (b <= 1), "valid range is 0 <= alpha < beta <= 1"))
+    out.append(("alpha", ("alpha", "beta"), a < b,
+                "must be smaller than beta (valid range 0 <= alpha < beta <= 1)"))
+    out.append(("gravity", ("gravity",), xp.isfinite(p.gravity), "must be finite"))
+    return out
+
+
+def _validate_concrete(vals: dict) -> None:
+    """Eager check of every rule whose fields are all concrete (traced ones are checked
+    by the solvers)."""
+    conc = {k: (None if isinstance(v, jax.core.Tracer) else np.asarray(v))
+            for k, v in vals.items()}
+    ns = type("_P", (), {k: (v if v is not None else np.nan) for k, v in conc.items()})
+    with np.errstate(invalid="ignore"):
+        rules = _rules(ns, np)
+    show = lambda v: v.item() if v.ndim == 0 else v  # noqa: E731
+    for name, fields, ok, valid in rules:
+        if any(conc[f] is None for f in fields) or np.all(ok):
+            continue
+        if fields == ("alpha", "beta"):
+            raise ValueError(f"MirrorParams.alpha = {show(conc['alpha'])!r} must be smaller "
+                             f"than beta = {show(conc['beta'])!r} (valid range 0 <= alpha < beta <= 1)")
+        raise ValueError(f"MirrorParams.{name} = {show(conc[name])!r} is invalid: {valid}")
+
+
+#: Messages of the traced checks, in the order of `_rules` (index + 1 = violation code).
+VIOLATIONS = tuple(f"MirrorParams.{name} is invalid: {valid}"
+                   for name, _, _, valid in _rules(type("_P", (), _DEFAULTS), np))
+
+
+def _convert(name, value):
+    """One field as a float array: jax arrays (and tracers) stay on the device,
+    anything else becomes a float64 NumPy copy (moved to the device by the caller)."""
+    if isinstance(value, jax.Array):
+        if not jnp.issubdtype(value.dtype, jnp.floating) or jnp.iscomplexobj(value):
+            if jnp.iscomplexobj(value) or value.dtype == bool:
+                raise TypeError(f"MirrorParams.{name}: expected a real number (SI), got an "
+                                f"array of dtype {value.dtype}")
+            value = value.astype(float)
+        return value
+    if isinstance(value, (bool, np.bool_)) or np.iscomplexobj(value):
+        raise TypeError(f"MirrorParams.{name} = {value!r}: expected a real number (SI)")
+    try:
+        arr = np.array(value, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise TypeError(f"MirrorParams.{name} = {value!r}: expected a real number (SI), "
+                        f"got {type(value).__name__}") from None
+    if arr.dtype == object:  # pragma: no cover - numpy refuses this above
+        raise TypeError(f"MirrorParams.{name} = {value!r}: expected a real number (SI)")
+    return arr
 
 
 class MirrorParams(eqx.Module):
@@ -49,41 +117,74 @@ class MirrorParams(eqx.Module):
     - `permittivity` [eps_0, F/m]: dielectric constant of the gap (air).
     - `gravity` [g, m/s^2]: gravitational acceleration (acts toward the electrodes).
 
-    Invariants (checked at construction, when the values are concrete): every length > 0,
-    0 <= alpha < beta <= 1, moduli, density and permittivity > 0, gravity finite.
+    Every field is converted to a float64 array at construction (a copy: changing the
+    NumPy array passed in afterwards changes nothing) and kept on the device, so a
+    `MirrorParams` is immutable and all its leaves are traced, never static, under
+    `jax.jit`. (Constructed while JAX runs in float32 the fields stay float64 NumPy
+    arrays; the solvers refuse float32 anyway.)
+
+    Invariants: every length > 0, 0 <= alpha < beta <= 1, moduli, density and
+    permittivity > 0, all finite. Checked at construction when the values are concrete
+    (``ValueError`` naming the field and its range); traced values (a `MirrorParams`
+    built under `jax.jit`/`jax.vmap`/`jax.grad`) are checked by every solver, which
+    raises through `equinox.error_if` (``throw=True``) or returns NaN with
+    ``RESULTS.invalid_input`` (``throw=False``).
     """
 
-    mirror_width: float = 100e-6
-    mirror_length: float = 100e-6
-    beam_length: float = 65e-6
-    beam_width: float = 1.55e-6
-    beam_thickness: float = 1.50e-6
-    electrode_length: float = 100e-6
-    alpha: float = 0.06
-    beta: float = 0.84
-    gap: float = 2.75e-6
-    youngs_modulus: float = 170e9
-    shear_modulus: float = 66e9
-    density: float = 2330.0
-    permittivity: float = 8.85e-12
-    gravity: float = 9.81
+    mirror_width: Float[Array, "..."]
+    mirror_length: Float[Array, "..."]
+    beam_length: Float[Array, "..."]
+    beam_width: Float[Array, "..."]
+    beam_thickness: Float[Array, "..."]
+    electrode_length: Float[Array, "..."]
+    alpha: Float[Array, "..."]
+    beta: Float[Array, "..."]
+    gap: Float[Array, "..."]
+    youngs_modulus: Float[Array, "..."]
+    shear_modulus: Float[Array, "..."]
+    density: Float[Array, "..."]
+    permittivity: Float[Array, "..."]
+    gravity: Float[Array, "..."]
 
-    def __check_init__(self):
-        for name in _LENGTHS:
-            _check(name, getattr(self, name), lambda v: v > 0, "must be a length > 0 m")
-        for name in _POSITIVE:
-            _check(name, getattr(self, name), lambda v: v > 0, "must be > 0")
-        _check("alpha", self.alpha, lambda v: (v >= 0) & (v < 1),
-               "valid range is 0 <= alpha < beta <= 1")
-        _check("beta", self.beta, lambda v: (v > 0) & (v <= 1),
-               "valid range is 0 <= alpha < beta <= 1")
-        a, b = concrete_values(self.alpha), concrete_values(self.beta)
-        if a is not None and b is not None and not np.all(a < b):
-            raise ValueError(
-                f"MirrorParams.alpha = {a!r} must be smaller than beta = {b!r} "
-                "(valid range 0 <= alpha < beta <= 1)"
-            )
-        _check("gravity", self.gravity, lambda v: np.ones_like(v, bool), "must be finite")
+    def __init__(
+        self, mirror_width=_DEFAULTS["mirror_width"],
+        mirror_length=_DEFAULTS["mirror_length"], beam_length=_DEFAULTS["beam_length"],
+        beam_width=_DEFAULTS["beam_width"], beam_thickness=_DEFAULTS["beam_thickness"],
+        electrode_length=_DEFAULTS["electrode_length"], alpha=_DEFAULTS["alpha"],
+        beta=_DEFAULTS["beta"], gap=_DEFAULTS["gap"],
+        youngs_modulus=_DEFAULTS["youngs_modulus"],
+        shear_modulus=_DEFAULTS["shear_modulus"], density=_DEFAULTS["density"],
+        permittivity=_DEFAULTS["permittivity"], gravity=_DEFAULTS["gravity"],
+    ):
+        given = dict(mirror_width=mirror_width, mirror_length=mirror_length,
+                     beam_length=beam_length, beam_width=beam_width,
+                     beam_thickness=beam_thickness, electrode_length=electrode_length,
+                     alpha=alpha, beta=beta, gap=gap, youngs_modulus=youngs_modulus,
+                     shear_modulus=shear_modulus, density=density,
+                     permittivity=permittivity, gravity=gravity)
+        vals = {k: _convert(k, v) for k, v in given.items()}
+        _validate_concrete(vals)
+        host = [k for k, v in vals.items() if isinstance(v, np.ndarray)]
+        if host and jax.config.jax_enable_x64:
+            # one transfer for all host fields; the solvers then never copy them again
+            for k, v in zip(host, jax.device_put([vals[k] for k in host])):
+                vals[k] = v
+        else:
+            for k in host:
+                vals[k].setflags(write=False)
+        for k in _FIELDS:
+            setattr(self, k, vals[k])
+
+    def invalid_index(self, skip: tuple = ()):
+        """0 where the parameters are valid, else 1 + the index of the first violated
+        invariant (its message is ``VIOLATIONS[index - 1]`` in
+        `jaxshape.mirror.params`); an int32 array, traceable (the solvers' traced
+        checks). Invariants involving a field named in ``skip`` are not checked."""
+        idx = jnp.asarray(0, jnp.int32)
+        for k, (_, fields, ok, _) in reversed(list(enumerate(_rules(self, jnp)))):
+            if not set(fields) & set(skip):
+                idx = jnp.where(ok, idx, jnp.int32(k + 1))
+        return idx
 
     # ------------------------------------------------------------------ presets
     @classmethod

@@ -82,7 +82,8 @@ from ..numerics.periodic import ShootingResidual, flow
 from ..numerics.taylor import monomial_coefficients, monomial_coefficients_jet
 from . import electrostatics as es
 from .lumped import LumpedMirror
-from ._static_problem import _arrays
+from ..numerics._x64 import concrete_values
+from ._static_problem import _arrays, _check_bool, _check_int, _check_real
 from .params import MirrorParams
 from .statics import static_equilibrium
 
@@ -153,6 +154,45 @@ def _alpha_dict(params, x_s):
         a2 = (e[1] + 1) * cc[(e[0], e[1] + 1)]
         out[e] = jnp.stack([a1, a2])
     return out
+
+
+_MAX_INTEGRATION_STEPS = 10_000_000  # fixed steps of one long-time integration
+
+
+def _check_integration(omega=None, t_end=None, steps_per_period=None, n_periods=None,
+                       n_sample=None, chunk=None):
+    """The integration options of `simulate`, `steady_state_amplitudes` and
+    `quasi_static_sweep` (ValueError naming the option and its range), including the
+    step budget: the fixed-step solves are refused up front beyond 10^7 steps."""
+    if steps_per_period is not None:
+        _check_int("steps_per_period", steps_per_period, 4, 100_000)
+    if n_periods is not None:
+        _check_int("n_periods", n_periods, 1, 1_000_000)
+    if n_sample is not None:
+        _check_int("n_sample", n_sample, 2, 100_000)
+    _check_int("chunk", chunk, 1, None, none_ok=True)
+    if omega is not None:
+        _check_real("omega", omega, 0.0, np.inf, lo_open=True, hi_open=True)
+    if t_end is not None:
+        _check_real("t_end", t_end, 0.0, np.inf, lo_open=True, hi_open=True)
+    if omega is not None and t_end is not None and steps_per_period is not None:
+        n = float(t_end) * float(omega) / (2 * np.pi) * steps_per_period
+        if n > _MAX_INTEGRATION_STEPS:
+            raise ValueError(f"t_end = {t_end!r} at omega = {omega!r} with "
+                             f"steps_per_period = {steps_per_period} is {n:.3g} steps, more "
+                             f"than the budget of {_MAX_INTEGRATION_STEPS:.0e}")
+    if n_periods is not None and steps_per_period is not None \
+            and n_periods * steps_per_period > _MAX_INTEGRATION_STEPS:
+        raise ValueError(f"n_periods * steps_per_period = {n_periods * steps_per_period} "
+                         f"steps is more than the budget of {_MAX_INTEGRATION_STEPS:.0e}")
+
+
+def _check_continuation(ds, steps, a_max, num_steps, branch_switch):
+    _check_real("ds", ds, 0.0, 10.0, lo_open=True)
+    _check_int("steps", steps, 1, 100_000)
+    _check_real("a_max", a_max, 0.0, np.inf, lo_open=True, hi_open=True)
+    _check_int("num_steps", num_steps, 8, 100_000)
+    _check_bool("branch_switch", branch_switch)
 
 
 def taylor_coefficients(params: MirrorParams, v_dc, *, method: str = "jet"):
@@ -818,9 +858,10 @@ def frequency_response(params: MirrorParams, v_dc, v_ac, quality_factor=50.0, *,
         raise ValueError(f"method = {method!r}: valid values are 'multiple-scales' and "
                          "'shooting'")
     _check_q(quality_factor)
+    _check_continuation(ds, steps, a_max, num_steps, branch_switch)
     s0, s1 = map(float, sigma_range)
-    if not s0 < s1:
-        raise ValueError(f"sigma_range = {sigma_range!r}: must be increasing")
+    if not (np.isfinite(s0) and np.isfinite(s1) and s0 < s1):
+        raise ValueError(f"sigma_range = {sigma_range!r}: must be finite and increasing")
     eqs = modulation_equations(params, v_dc, quality_factor, case=case, v_ac=v_ac)
     omega = np.asarray(eqs.omega)
     w_r = float(omega[eqs.resonant])
@@ -847,8 +888,10 @@ def force_response(params: MirrorParams, v_dc, sigma, quality_factor=50.0, *,
         raise ValueError(f"method = {method!r}: valid values are 'multiple-scales' and "
                          "'shooting'")
     _check_q(quality_factor)
+    _check_continuation(ds, steps, a_max, num_steps, branch_switch)
+    _check_real("sigma", sigma)
     v0, v1 = map(float, v_ac_range)
-    if not 0 <= v0 < v1:
+    if not (0 <= v0 < v1 < np.inf):
         raise ValueError(f"v_ac_range = {v_ac_range!r}: must satisfy 0 <= start < end")
     eqs = modulation_equations(params, v_dc, quality_factor, case=case, v_ac=v1)
     omega = np.asarray(eqs.omega)
@@ -937,6 +980,7 @@ def simulate(params: MirrorParams, v_dc, v_ac, omega, quality_factor=50.0, *, t_
     = (theta, u, theta', u')."""
     require_x64("mirror.simulate")
     _check_q(quality_factor)
+    _check_integration(omega=omega, t_end=t_end, steps_per_period=steps_per_period)
     x_s = _check_voltages(params, v_dc, v_ac)
     params = _arrays(params)
     mirror = LumpedMirror(params, quality_factor)
@@ -1053,6 +1097,12 @@ def steady_state_amplitudes(params: MirrorParams, v_dc, v_ac, omegas, quality_fa
     if solver not in _SOLVERS:
         raise ValueError(f"solver = {solver!r}: valid values are {tuple(_SOLVERS)}")
     _check_q(quality_factor)
+    _check_integration(n_periods=n_periods, steps_per_period=steps_per_period,
+                       n_sample=n_sample, chunk=chunk)
+    om_c = concrete_values(omegas)
+    if om_c is not None and not np.all((om_c > 0) & (om_c < np.inf)):
+        raise ValueError(f"omegas = {omegas!r} is invalid: each must be finite and > 0 "
+                         "(1/T)")
     x_s = _check_voltages(params, v_dc, v_ac)
     params = _arrays(params)
     mirror = LumpedMirror(params, quality_factor)
@@ -1093,7 +1143,12 @@ def quasi_static_sweep(params: MirrorParams, v_dc, omega, v_acs, quality_factor=
     consecutive steps is a saddle-node of the response (Fig 8.4)."""
     require_x64("mirror.quasi_static_sweep")
     _check_q(quality_factor)
+    _check_integration(omega=omega, n_periods=n_periods, steps_per_period=steps_per_period,
+                       n_sample=n_sample)
     v_acs = np.asarray(v_acs, dtype=float)
+    if v_acs.ndim != 1 or v_acs.size < 1 or not np.all((v_acs >= 0) & (v_acs < np.inf)):
+        raise ValueError(f"v_acs = {v_acs!r} is invalid: a non-empty 1-D array of finite "
+                         "amplitudes >= 0 V")
     x_s = _check_voltages(params, v_dc, float(np.max(v_acs)))
     mirror = LumpedMirror(_arrays(params), quality_factor)
     y0 = jnp.concatenate([x_s, jnp.zeros(2)]) if y0 is None else jnp.asarray(y0)

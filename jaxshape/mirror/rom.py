@@ -56,7 +56,9 @@ from .modes import BendingBasis, TorsionBasis, bending_basis, torsion_basis
 from .params import MirrorParams
 # The two-DOF static problem is shared with the exact statics: the condensed ROM is the
 # same equations with effective stiffnesses.
-from ._static_problem import PullIn, _branch_point, _finish, _fold, _Static
+from ._static_problem import (
+    PullIn, _branch_point, _check_bool, _check_voltages, _check_throw, _finish, _fold, _guard, _mask, _Static,
+)
 
 Electrostatics = Literal["small-angle", "exact"]
 
@@ -281,7 +283,9 @@ class GalerkinMirror(eqx.Module):
 def _torsion(n_torsion, symmetric_only: bool = True) -> TorsionBasis:
     # The torsion basis depends only on the (hashable) index choice: build its arrays
     # once instead of three host-to-device copies per solver call.
-    return torsion_basis(n_torsion, symmetric_only=symmetric_only)
+    # concrete arrays even when first called under jax.jit (a cached tracer would leak)
+    with jax.ensure_compile_time_eval():
+        return torsion_basis(n_torsion, symmetric_only=symmetric_only)
 
 
 def _check_modes(n_torsion, n_bending):
@@ -340,6 +344,7 @@ def galerkin_model(
     require_x64("mirror.galerkin_model")
     _check_modes(n_torsion, n_bending)
     _check_electrostatics(electrostatics)
+    _check_bool("symmetric_only", symmetric_only)
     if damping_ratio is not None:
         z = concrete_values(damping_ratio)
         if z is not None and (not np.all(np.isfinite(z)) or np.any(z < 0)):
@@ -350,12 +355,28 @@ def galerkin_model(
                       None if damping_ratio is None else jnp.asarray(damping_ratio, float))
 
 
-_model_jit = eqx.filter_jit(_model)
+@eqx.filter_jit
+def _model_jit(params, tor, n_bending, symmetric_only, exact, damping_ratio):
+    # traced parameters are checked here (raise through equinox.error_if): a model
+    # has no result code to carry a failure
+    params, _ = _guard(params, True)
+    if damping_ratio is not None:
+        damping_ratio = eqx.error_if(
+            damping_ratio, ~jnp.all((damping_ratio >= 0) & (damping_ratio < jnp.inf)),
+            "galerkin_model: damping_ratio is invalid: must be finite and >= 0")
+    return _model(params, tor, n_bending, symmetric_only, exact, damping_ratio)
 
 
 # ------------------------------------------------------------------------- pull-in
-@functools.partial(jax.jit, static_argnums=(2, 3))  # jax.jit: ~35 us less dispatch than
-def _rom_pull_in_core(params, torsion, n_bending, exact):  # filter_jit (all leaves arrays)
+@functools.partial(jax.jit, static_argnums=(2, 3, 4))  # jax.jit: ~35 us less dispatch than
+def _rom_pull_in_core(params, torsion, n_bending, exact, throw):  # filter_jit (all arrays)
+    params, bad = _guard(params, throw)
+    out, x = _rom_pull_in_raw(params, torsion, n_bending, exact)
+    out, result = _mask(out, bad, out.result)
+    return eqx.tree_at(lambda o: o.result, out, result), _mask(x, bad)
+
+
+def _rom_pull_in_raw(params, torsion, n_bending, exact):
     model = _model(params, torsion, n_bending, True, exact, None)
     problem = model.condensed_problem()
     s_t, _ = model.compliances
@@ -392,8 +413,9 @@ def rom_pull_in(
     require_x64("mirror.rom_pull_in")
     _check_modes(n_torsion, n_bending)
     _check_electrostatics(electrostatics)
+    _check_throw(throw)
     out, _ = _rom_pull_in_core(_arrays(params), _torsion(n_torsion), n_bending,
-                               electrostatics == "exact")
+                               electrostatics == "exact", bool(throw))
     return _finish(out, out.result, "mirror.rom_pull_in", throw)
 
 
@@ -521,33 +543,70 @@ def _equilibrium(prep: _Prepared, voltage, stable: bool = True) -> RomEquilibriu
     nu = g6 * prep.s_t
     beyond = nu >= prep.nu_p
     target = jax.lax.stop_gradient(jnp.minimum(nu, prep.nu_p))
-    lo, hi = (jnp.asarray(0.0), prep.r_p) if stable else (prep.r_p, jnp.asarray(0.999))
-    r0 = _locate_stable(prep, target) if stable else _locate(problem, target, lo, hi, False)
+    r0 = _locate_stable(prep, target) if stable else _locate_unstable(problem, target,
+                                                                       prep.r_p)
     th0, u0, nu0 = _bp(r0, problem)
     x0 = jax.lax.stop_gradient(model.expand(th0, u0, nu0 / prep.s_t))
     # x0 is the exact ROM equilibrium up to rounding (exact condensation, r solved to
     # rounding): the residual-first Newton then only confirms it (no Jacobian).
     x, res = newton_solve(lambda x, a: a[0].residual(x, a[1]), x0, (model, g6),
                           residual_first=True)
+    if not stable:
+        # the unstable branch ends at the electrode edge (r = 1) as V -> 0: none at V = 0,
+        # and a Newton step that left the branch is not the requested point
+        th_s, u_s = model.mirror_state(x)
+        r_s = problem.beta * th_s / (1.0 - u_s)
+        found = (r_s >= prep.r_p - 1e-6) & (r_s < 1.0) & (target > 0)
+        res = RESULTS.where((res == RESULTS.successful) & ~found, RESULTS.branch_not_found,
+                            res)
     result = RESULTS.where(beyond, RESULTS.beyond_pull_in, res)
-    x = jnp.where(beyond, jnp.nan, x)
+    x = jnp.where(beyond | (result != RESULTS.successful), jnp.nan, x)
     th, u = model.mirror_state(x)
     vp = jnp.sqrt(prep.nu_p / prep.s_t / model.params.gamma_6)
     return RomEquilibrium(voltage=jnp.asarray(voltage), x=x, theta=th, u=u,
                           pull_in_voltage=vp, result=result)
 
 
+def _locate_unstable(problem: _Static, target, r_p):
+    """r in [r_p, 1) with nu(r) = target on the unstable (decreasing) segment: 64
+    halvings (2^-64: r to rounding). The segment runs to r = 1, where nu -> 0 like
+    (1 - r), so at low voltage the point lies within ~V^2 of the edge; the lower end
+    of the final bracket is returned (inside the domain)."""
+    def bisect(_, lh):
+        lo_, hi_ = lh
+        mid = 0.5 * (lo_ + hi_)
+        above = _bp(mid, problem)[2] > target
+        return jnp.where(above, mid, lo_), jnp.where(above, hi_, mid)
+
+    lo, _ = jax.lax.fori_loop(0, 64, bisect, (r_p, jnp.ones_like(r_p)))
+    return lo
+
+
+def _voltage_guard(voltages, throw, what: str):
+    """Traced voltage check: finite and >= 0 V; bad entries become 0 V (harmless) and are
+    returned as a mask (raised through `equinox.error_if` when ``throw``)."""
+    ok = (voltages >= 0) & (voltages < jnp.inf)
+    if throw:
+        voltages = eqx.error_if(voltages, ~ok,
+                                f"{what}: voltage is invalid: must be finite and >= 0 V")
+    return jnp.where(ok, voltages, 0.0), ~ok
+
+
 @eqx.filter_jit
-def _equilibria_core(model, voltages, stable):
+def _equilibria_core(params, torsion, n_bending, exact, voltages, stable, throw):
+    params, bad = _guard(params, throw)
+    v_in = voltages
+    voltages, v_bad = _voltage_guard(voltages, throw, "rom_static_equilibrium")
+    model = _model(params, torsion, n_bending, True, exact, None)
     prep = _prepare(model)
-    return jax.vmap(lambda v: _equilibrium(prep, v, stable))(voltages)
+    out = jax.vmap(lambda v: _equilibrium(prep, v, stable))(voltages)
+    out = eqx.tree_at(lambda o: o.voltage, out, v_in)
+    out, result = _mask(out, bad | v_bad, out.result)
+    return eqx.tree_at(lambda o: o.result, out, result)
 
 
 def _check_voltage(voltage):
-    v = concrete_values(voltage)
-    if v is not None and (not np.all(np.isfinite(v)) or np.any(v < 0)):
-        raise ValueError(f"voltage = {v!r} V is invalid: must be finite and >= 0 V")
-    return v
+    return _check_voltages(voltage)
 
 
 def rom_static_equilibrium(
@@ -564,9 +623,15 @@ def rom_static_equilibrium(
     if branch not in ("stable", "unstable"):
         raise ValueError(f"branch={branch!r}: valid values are 'stable' and 'unstable'")
     v = _check_voltage(voltage)
-    model = galerkin_model(params, n_torsion, n_bending, electrostatics=electrostatics)
+    _check_modes(n_torsion, n_bending)
+    _check_electrostatics(electrostatics)
+    _check_throw(throw)
     volts = jnp.atleast_1d(jnp.asarray(voltage, float))
-    out = _equilibria_core(model, volts, branch == "stable")
+    if volts.ndim != 1:
+        raise ValueError(f"voltage: expected a scalar or 1-D array, got shape {volts.shape}")
+    out = _equilibria_core(_arrays(params), _torsion(n_torsion), n_bending,
+                           electrostatics == "exact", volts, branch == "stable",
+                           bool(throw))
     if jnp.ndim(voltage) == 0:
         out = jax.tree_util.tree_map(lambda a: a[0], out)
     if throw and not out.result.is_traced():
@@ -615,11 +680,17 @@ def _modes_core(model, voltages):
 
 
 @eqx.filter_jit
-def _modes_from_params(params, torsion, n_bending, symmetric_only, exact, voltages):
+def _modes_from_params(params, torsion, n_bending, symmetric_only, exact, voltages, throw):
     # One compiled call from the parameters (the model is built inside): each separate
     # dispatch of a jitted function with the model's many leaves costs ~0.5 ms.
+    params, bad = _guard(params, throw)
+    v_in = voltages
+    voltages, v_bad = _voltage_guard(voltages, throw, "modal_analysis")
     model = _model(params, torsion, n_bending, symmetric_only, exact, None)
-    return _modes_core(model, voltages)
+    out = _modes_core(model, voltages)
+    out = eqx.tree_at(lambda o: o.voltage, out, v_in)
+    out, result = _mask(out, bad | v_bad, out.result)
+    return eqx.tree_at(lambda o: o.result, out, result)
 
 
 @functools.partial(jax.jit, static_argnums=(2, 3, 4))
@@ -628,7 +699,10 @@ def _frequencies_from_params(params, torsion, n_bending, symmetric_only, exact, 
     the eigenvalues of diag(d) - c S(V) c^T for all voltages in one vectorised
     secular/Laguerre iteration (`GalerkinMirror.modal_structure`). Should any voltage fail
     that solver's convergence or invariant check, the whole batch falls back to the dense
-    eigh of the autodiff Hessian (one `lax.cond`, not per voltage)."""
+    eigh of the autodiff Hessian (one `lax.cond`, not per voltage). Traced parameters
+    and voltages are checked (raised through `equinox.error_if`)."""
+    params, bad = _guard(params, True)
+    voltages, v_bad = _voltage_guard(voltages, True, "natural_frequencies")
     model = _model(params, torsion, n_bending, symmetric_only, exact, None)
     prep = _prepare(model)
     eq = jax.vmap(lambda v: _equilibrium(prep, v, True))(voltages)
@@ -649,7 +723,8 @@ def _frequencies_from_params(params, torsion, n_bending, symmetric_only, exact, 
     lam = jax.lax.cond(jnp.all(ok), lambda _: lam, dense, None)
     om = jnp.where(beyond[:, None], jnp.nan, jnp.sqrt(lam))
     vp = jnp.sqrt(prep.nu_p / prep.s_t / model.params.gamma_6)  # one scalar to the host
-    return om, vp, eq.result
+    (om, vp), result = _mask((om, vp), bad, eq.result)  # (under EQX_ON_ERROR=nan)
+    return om, vp, _mask((), v_bad, result)[1]
 
 
 def _check_linearisation_range(v, pull_in_voltage, n_torsion, n_bending):
@@ -683,10 +758,15 @@ def modal_analysis(
     v = _check_voltage(voltage)
     _check_modes(n_torsion, n_bending)
     _check_electrostatics(electrostatics)
+    _check_throw(throw)
+    _check_bool("symmetric_only", symmetric_only)
     volts = jnp.atleast_1d(jnp.asarray(voltage, float))
+    if volts.ndim != 1:
+        raise ValueError(f"voltage: expected a scalar or 1-D array, got shape {volts.shape}")
     out = _modes_from_params(_arrays(params),
                              _torsion(n_torsion, symmetric_only),
-                             n_bending, symmetric_only, electrostatics == "exact", volts)
+                             n_bending, symmetric_only, electrostatics == "exact", volts,
+                             bool(throw))
     if jnp.ndim(voltage) == 0:
         out = jax.tree_util.tree_map(lambda a: a[0], out)
     _check_linearisation_range(v, out.pull_in_voltage, n_torsion, n_bending)
@@ -706,9 +786,12 @@ def natural_frequencies(
     v = _check_voltage(voltage)
     _check_modes(n_torsion, n_bending)
     _check_electrostatics(electrostatics)
+    _check_bool("symmetric_only", symmetric_only)
     # numpy, not jnp: a concrete voltage array goes straight to the jitted call
     volts = np.atleast_1d(v.astype(float)) if v is not None else \
         jnp.atleast_1d(jnp.asarray(voltage, float))
+    if volts.ndim != 1:
+        raise ValueError(f"voltage: expected a scalar or 1-D array, got shape {volts.shape}")
     om, vp, result = _frequencies_from_params(
         _arrays(params), _torsion(n_torsion, symmetric_only), n_bending, symmetric_only,
         electrostatics == "exact", volts)

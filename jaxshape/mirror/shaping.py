@@ -79,7 +79,9 @@ from ..numerics import RESULTS, newton_solve, require_x64
 from ..numerics._x64 import concrete_values
 from . import electrostatics as es
 from .lumped import LumpedMirror
-from ._static_problem import _arrays
+from ._static_problem import (
+    _arrays, _check_bool, _check_int, _check_real, _fold, _guard, _mask, _Static,
+)
 from .params import MirrorParams
 from .statics import exact_pull_in
 
@@ -121,14 +123,30 @@ def _target_core(params: MirrorParams, theta_d):
     return Target(params.voltage_scale * jnp.sqrt(nu), theta_d, u), res
 
 
+@eqx.filter_jit
+def _target_checked(params: MirrorParams, theta_d):
+    # The traced form of `_check_theta` (under jax.jit the eager check cannot run):
+    # parameters, 0 <= theta_d < theta_p, and the Newton solve, raised through
+    # equinox.error_if.
+    params, bad = _guard(params, True)
+    theta_p = jax.lax.stop_gradient(_fold(_Static.of(params, "small-angle")).x[0])
+    ok = (theta_d >= 0) & (theta_d < theta_p)
+    theta_d = eqx.error_if(theta_d, ~ok, "target_voltage: theta_d is outside the feasible "
+                           "range 0 <= theta_d < theta_p (the static pull-in angle): no "
+                           "stable equilibrium holds it")
+    out, res = _target_core(params, jnp.where(ok, theta_d, 0.0))
+    out = res.error_if(out, res != RESULTS.successful)
+    return _mask(out, bad | ~ok)
+
+
 def target_voltage(params: MirrorParams, theta_d) -> Target:
     """Static voltage V_2 [V] and deflection u_d that hold the nondimensional tilt
     theta_d (6.8). Valid range 0 <= theta_d < theta_p (the pull-in angle); outside it
-    a `ValueError` names the value and the range."""
+    a `ValueError` names the value and the range (under `jax.jit`, an error raised
+    through `equinox.error_if`)."""
     require_x64("mirror.target_voltage")
     _check_theta(params, theta_d)
-    out, res = eqx.filter_jit(_target_core)(_arrays(params), jnp.asarray(theta_d, float))
-    return out
+    return _target_checked(_arrays(params), jnp.asarray(theta_d, float))
 
 
 def _check_theta(params, theta_d, what="theta_d"):
@@ -463,6 +481,18 @@ def simulate_command(params: MirrorParams, levels, switch_times, *, t_end, quali
     levels = jnp.asarray(levels, float)
     ts = jnp.asarray(switch_times, float).reshape(-1)
     _check_levels(levels)
+    _check_int("n_save", n_save, 2, 1_000_000)
+    _check_real("rtol", rtol, 0.0, 1.0, lo_open=True, hi_open=True)
+    _check_real("atol", atol, 0.0, 1.0, lo_open=True, hi_open=True)
+    _check_real("t_end", t_end, 0.0, np.inf, lo_open=True, hi_open=True)
+    if levels.ndim != 1 or not 1 <= levels.shape[0] <= 10_000:
+        raise ValueError(f"levels: expected a 1-D array of 1 to 10000 voltage levels, got "
+                         f"shape {levels.shape}")
+    tc = concrete_values(ts)
+    if tc is not None and not (np.all(np.isfinite(tc)) and np.all(tc > 0)
+                               and np.all(np.diff(tc) >= 0)):
+        raise ValueError(f"switch_times = {tc} are invalid: finite, > 0 and nondecreasing "
+                         "(nondimensional time, t = 0 excluded)")
     if levels.shape[0] != ts.shape[0] + 1:
         raise ValueError(f"levels has {levels.shape[0]} entries: it must have one more than "
                          f"switch_times ({ts.shape[0]})")
@@ -612,6 +642,12 @@ def shape_voltage(params: MirrorParams, theta_d, *, quality_factor=None,
         raise ValueError(f"method={method!r}: valid values are 'energy-balance', "
                          "'no-bending', 'linear', 'simulated' (optimized commands: "
                          "optimize_command)")
+    _check_int("max_iter", max_iter, 1, 10_000)
+    _check_real("tol", tol, 0.0, 1.0, lo_open=True, hi_open=True)
+    _check_real("band", band, 0.0, 1.0, lo_open=True, hi_open=True)
+    _check_real("periods", periods, 0.0, 1000.0, lo_open=True)
+    _check_real("damping_loss_factor", damping_loss_factor, 0.0, 10.0)
+    _check_bool("simulate", simulate)
     params = _arrays(params)
     _check_theta(params, theta_d)
     q = _q_pair(quality_factor)
@@ -621,6 +657,11 @@ def shape_voltage(params: MirrorParams, theta_d, *, quality_factor=None,
         x0 = _rest(params)
     x0 = jnp.asarray(x0, float)
     v0 = jnp.zeros(2) if v0 is None else jnp.asarray(v0, float)
+    for name, x in (("x0", x0), ("v0", v0)):
+        xc = concrete_values(x)
+        if x.shape != (2,) or (xc is not None and not np.all(np.isfinite(xc))):
+            raise ValueError(f"{name} = {x!r} is invalid: a finite (theta, u) pair "
+                             "(nondimensional), shape (2,)")
     if abs(float(x0[0]) - float(theta_d)) < 1e-9:
         raise ValueError(f"theta_d = {theta_d} equals the initial tilt theta_0 = "
                          f"{float(x0[0])}: nothing to switch")
@@ -1096,8 +1137,14 @@ def optimize_command(params: MirrorParams, theta_d, *, n_steps: int = 2, quality
     (step 1e-3) and returns the per-variable relative errors in `gradient_check`.
     """
     require_x64("mirror.optimize_command")
-    if n_steps not in (2, 3, 4):
+    if n_steps not in (2, 3, 4) or isinstance(n_steps, bool):
         raise ValueError(f"n_steps = {n_steps}: valid values are 2, 3, 4")
+    _check_int("steps", steps, 1, 100_000)
+    _check_real("learning_rate", learning_rate, 0.0, 10.0, lo_open=True)
+    _check_real("perturbation", perturbation, 0.0, 0.5)
+    _check_real("duration_weight", duration_weight, 0.0, np.inf, hi_open=True)
+    _check_bool("robust", robust)
+    _check_bool("check_gradient", check_gradient)
     _check_model(model, rom_modes)
     rom_modes = tuple(int(m) for m in rom_modes)
     params = _arrays(params)

@@ -40,14 +40,14 @@ from .params import MirrorParams
 # The static problem, its explicit branch and the fold system are shared with the ROM
 # and the frequency sweeps (rom.py, frequencies.py).
 from ._static_problem import (  # noqa: F401  (re-exported for those modules)
-    PullIn, _arrays, _branch_point, _finish, _fold, _is_concrete, _residual, _Static,
+    PullIn, _arrays, _branch_point, _check_int, _check_real, _check_throw, _check_voltages, _finish, _fold, _guard, _is_concrete,
+    _mask, _residual, _Static,
 )
 
 Electrostatics = Literal["small-angle", "exact"]
 
 
-@eqx.filter_jit
-def _pull_in_core(params: MirrorParams, electrostatics: str) -> PullIn:
+def _pull_in_raw(params: MirrorParams, electrostatics: str) -> PullIn:
     problem = _Static.of(params, electrostatics)
     fold = _fold(problem)
     theta, u = fold.x[0], fold.x[1]
@@ -60,6 +60,16 @@ def _pull_in_core(params: MirrorParams, electrostatics: str) -> PullIn:
                   deflection=u * params.gap, result=result)
 
 
+@eqx.filter_jit
+def _pull_in_core(params: MirrorParams, electrostatics: str, throw) -> PullIn:
+    # traced parameter check first (the eager one ran at construction): an invalid lane
+    # is solved with harmless parameters and masked (NaN, RESULTS.invalid_input)
+    safe, bad = _guard(params, throw)
+    out = _pull_in_raw(safe, electrostatics)
+    out, result = _mask(out, bad, out.result)
+    return eqx.tree_at(lambda o: o.result, out, result)
+
+
 def exact_pull_in(
     params: MirrorParams, *, electrostatics: Electrostatics = "small-angle",
     throw: bool = True,
@@ -69,10 +79,14 @@ def exact_pull_in(
     Differentiable: ``jax.grad(lambda p: exact_pull_in(p).voltage)(params)`` uses the
     implicit function theorem on the fold system. Vectorises under `jax.vmap`.
     With ``throw=True`` a failed solve raises; with ``throw=False`` check ``.result``.
+    Parameters traced under `jax.jit`/`jax.vmap` are checked too: invalid ones raise
+    (``throw=True``, through `equinox.error_if`, naming the field) or give NaN with
+    ``RESULTS.invalid_input`` (``throw=False``; per lane under `jax.vmap`).
     """
     require_x64("mirror.exact_pull_in")
     _Static.check_electrostatics(electrostatics)
-    out = _pull_in_core(_arrays(params), electrostatics)
+    _check_throw(throw)
+    out = _pull_in_core(_arrays(params), electrostatics, bool(throw))
     return _finish(out, out.result, "mirror.exact_pull_in", throw)
 
 
@@ -96,8 +110,24 @@ class Equilibrium(eqx.Module):
     result: RESULTS
 
 
+# Bisection halvings on the branch segment: 2^-64 resolves r to rounding on [0, 1].
+_BISECT = 64
+# An equilibrium counts as on the requested branch if its r = beta theta/(1 - u) is on
+# that side of r_p up to this (both branches meet at the fold).
+_BRANCH_SLACK = 1e-6
+
+
 @eqx.filter_jit
-def _equilibrium_core(params, voltage, stable_branch, electrostatics: str) -> Equilibrium:
+def _equilibrium_core(params, voltage, stable_branch, electrostatics: str,
+                      throw) -> Equilibrium:
+    params, bad = _guard(params, throw)
+    v_ok = (voltage >= 0) & (voltage < jnp.inf)
+    if throw:
+        voltage = eqx.error_if(voltage, ~v_ok, "static_equilibrium: voltage is invalid: "
+                               "must be finite and >= 0 V")
+    bad = bad | ~v_ok
+    v_in = voltage
+    voltage = jnp.where(v_ok, voltage, 0.0)
     problem = _Static.of(params, electrostatics)
     fold = _fold(problem)
     nu_p = jax.lax.stop_gradient(fold.parameter)
@@ -109,9 +139,13 @@ def _equilibrium_core(params, voltage, stable_branch, electrostatics: str) -> Eq
     # Bisection on the monotone branch segment (nu increases on (0, r_p), decreases on
     # (r_p, 1)) gives an initial guess; Newton on (6.8) then polishes it, so that the
     # returned point is differentiable in V and the parameters (implicit adjoint).
-    # The branch is a traced flag, so one compilation serves both branches.
+    # The branch is a traced flag, so one compilation serves both branches. The
+    # unstable segment runs up to r = 1 (the outer electrode edge touching the mirror):
+    # there nu -> 0 like (1 - r), so at low voltage the unstable equilibrium lies within
+    # ~V^2 of the edge (at 0.3 V for Table 6.1, 1 - r ~ 1e-4) and a bracket ending
+    # below 1 (0.999) missed it.
     lo = jnp.where(stable_branch, 0.0, r_p)
-    hi = jnp.where(stable_branch, r_p, 0.999)
+    hi = jnp.where(stable_branch, r_p, 1.0)
     sign = jnp.where(stable_branch, 1.0, -1.0)
     target = jax.lax.stop_gradient(jnp.minimum(nu, nu_p))
 
@@ -122,17 +156,29 @@ def _equilibrium_core(params, voltage, stable_branch, electrostatics: str) -> Eq
         below = sign * (nu_mid - target) < 0
         return jnp.where(below, mid, lo_), jnp.where(below, hi_, mid)
 
-    lo, hi = jax.lax.fori_loop(0, 60, bisect, (lo, hi))
-    th0, u0, _ = _branch_point(0.5 * (lo + hi), problem)
+    lo, hi = jax.lax.fori_loop(0, _BISECT, bisect, (lo, hi))
+    # the unstable end of the bracket that stays inside the domain (r < 1)
+    r0 = jnp.where(stable_branch, 0.5 * (lo + hi), lo)
+    th0, u0, _ = _branch_point(r0, problem)
     x0 = jax.lax.stop_gradient(jnp.stack([th0, u0]))
     x, res = newton_solve(lambda x, a: _residual(x, a[0], a[1]), x0, (nu, problem))
+    # Newton may land on the other branch (next to the electrode edge the unstable
+    # point is ill-conditioned) or outside the gap: that is not the requested point.
+    r_sol = problem.beta * x[0] / (1.0 - x[1])
+    on_branch = jnp.where(stable_branch, r_sol <= r_p + _BRANCH_SLACK,
+                          (r_sol >= r_p - _BRANCH_SLACK) & (r_sol < 1.0))
+    # (at V = 0 the unstable branch has no point: it ends at the edge, r = 1)
+    found = on_branch & (stable_branch | (target > 0))
+    res = RESULTS.where((res == RESULTS.successful) & ~found, RESULTS.branch_not_found, res)
     result = RESULTS.where(beyond, RESULTS.beyond_pull_in, res)
-    x = jnp.where(beyond, jnp.nan, x)
+    x = jnp.where(beyond | (result != RESULTS.successful), jnp.nan, x)
     theta, u = x[0], x[1]
-    return Equilibrium(voltage=voltage, theta=theta, u=u, angle=theta * params.theta_cr,
-                       deflection=u * params.gap,
-                       stable=jnp.asarray(stable_branch) & ~beyond,
-                       pull_in_voltage=params.voltage_scale * jnp.sqrt(nu_p), result=result)
+    out = Equilibrium(voltage=v_in, theta=theta, u=u, angle=theta * params.theta_cr,
+                      deflection=u * params.gap,
+                      stable=jnp.asarray(stable_branch) & ~beyond & ~bad,
+                      pull_in_voltage=params.voltage_scale * jnp.sqrt(nu_p), result=result)
+    out, result = _mask(out, bad, result)
+    return eqx.tree_at(lambda o: o.result, out, result)
 
 
 def static_equilibrium(
@@ -145,16 +191,22 @@ def static_equilibrium(
     concrete values and ``throw=True``, a voltage beyond pull-in raises ``ValueError``
     naming V and V_p. Under `jax.jit` the result code ``RESULTS.beyond_pull_in`` is
     returned (``throw=False``), or raised through `equinox.error_if` (``throw=True``).
+
+    The unstable branch ends at the electrode edge as V -> 0 (r -> 1): at V = 0 there is
+    no unstable equilibrium, and below ~1e-7 V_p it lies closer to the edge than float64
+    resolves; both give NaN with ``RESULTS.branch_not_found`` (raised with
+    ``throw=True``). A traced invalid voltage (negative, NaN, inf) or invalid parameters
+    give NaN with ``RESULTS.invalid_input`` (``throw=False``) or raise (``throw=True``).
     """
     require_x64("mirror.static_equilibrium")
     _Static.check_electrostatics(electrostatics)
+    _check_throw(throw)
     if branch not in ("stable", "unstable"):
         raise ValueError(f"branch={branch!r}: valid values are 'stable' and 'unstable'")
-    v_conc = concrete_values(voltage)
-    if v_conc is not None and (not np.all(np.isfinite(v_conc)) or (v_conc < 0).any()):
-        raise ValueError(f"voltage = {v_conc!r} V is invalid: must be finite and >= 0 V")
+    v_conc = _check_voltages(voltage)
     out = _equilibrium_core(_arrays(params), jnp.asarray(voltage, dtype=float),
-                            jnp.asarray(branch == "stable"), electrostatics)
+                            jnp.asarray(branch == "stable"), electrostatics,
+                            bool(throw))
     if throw and _is_concrete(out.result):
         beyond = np.asarray(out.result._value) == RESULTS.beyond_pull_in._value
         if beyond.any():
@@ -182,16 +234,25 @@ def equilibrium_branches(
 ) -> Branches:
     """Both equilibrium branches versus voltage, exact (no root solve in V).
 
+    ``num`` points (2 <= num <= 10^6) along r in [1e-4, ``r_max``], 1e-4 < r_max < 1.
     Stability is decided by the Hessian of the total potential energy: an equilibrium is
     stable when the symmetric part of dR/dx (in energy-consistent scaling) is negative
-    definite, which on this curve is the segment below the fold.
+    definite, which on this curve is the segment below the fold. Invalid traced
+    parameters raise (`equinox.error_if`), or give NaN under ``EQX_ON_ERROR=nan``.
     """
     require_x64("mirror.equilibrium_branches")
-    return _branches_core(_arrays(params), num, electrostatics, r_max)
+    _Static.check_electrostatics(electrostatics)
+    _check_int("num", num, 2, _MAX_BRANCH_POINTS)
+    _check_real("r_max", r_max, 1e-4, 1.0, lo_open=True, hi_open=True)
+    return _branches_core(_arrays(params), int(num), electrostatics, float(r_max))
+
+
+_MAX_BRANCH_POINTS = 1_000_000
 
 
 @eqx.filter_jit
 def _branches_core(params, num, electrostatics, r_max):
+    params, bad = _guard(params, True)
     problem = _Static.of(params, electrostatics)
     rs = jnp.linspace(1e-4, r_max, num)
     th, uu, nu = jax.vmap(lambda r: _branch_point(r, problem))(rs)
@@ -204,8 +265,15 @@ def _branches_core(params, num, electrostatics, r_max):
         return jnp.all(jnp.linalg.eigvalsh(0.5 * (hess + hess.T)) > 0)
 
     stable = jax.vmap(is_stable)(th, uu, nu)
-    return Branches(voltage=params.voltage_scale * jnp.sqrt(nu), theta=th, u=uu,
-                    stable=stable)
+    out = Branches(voltage=params.voltage_scale * jnp.sqrt(nu), theta=th, u=uu,
+                   stable=stable & ~bad)
+    return _mask(out, bad)
+
+
+# Grid points of one pull-in map: without ``chunk`` all points are one vectorised solve
+# (a few kB of intermediates per point); beyond this, pass ``chunk``.
+_MAX_MAP_UNCHUNKED = 1_000_000
+_MAX_MAP = 100_000_000
 
 
 def pull_in_map(
@@ -215,34 +283,67 @@ def pull_in_map(
 ):
     """Exact pull-in over an (alpha, beta) grid: one vmapped call (Figs. 6.2-6.3).
 
-    ``kappa`` (optional) is set by varying the beam length l (kappa ~ 1/l^2, (6.10)),
-    keeping the cross-section, the mirror and the gap: l = l_0 sqrt(kappa_0 / kappa).
-    The nondimensional theta_p, u_p depend only on (kappa, alpha, beta); V_p also on the
-    dimension varied, so this choice is part of the map.
+    ``kappa`` (optional, finite and > 0) is set by varying the beam length l
+    (kappa ~ 1/l^2, (6.10)), keeping the cross-section, the mirror and the gap:
+    l = l_0 sqrt(kappa_0 / kappa). The nondimensional theta_p, u_p depend only on
+    (kappa, alpha, beta); V_p also on the dimension varied, so this choice is part of
+    the map.
 
-    ``chunk`` bounds memory (elements per step); ``mesh`` (a `jax.sharding.Mesh`, e.g.
+    ``chunk`` (a positive integer) bounds memory (elements per step); without it at most
+    10^6 grid points, with it 10^8. ``mesh`` (a `jax.sharding.Mesh`, e.g.
     `jaxshape.numerics.batch_mesh()`) shards the grid over devices and hosts;
     ``progress=True`` prints chunk progress. The numbers do not depend on these.
 
     Returns ``(theta_p, u_p, V_p, result)`` arrays of shape (len(alphas), len(betas));
-    points with alpha >= beta are not electrodes and are NaN with ``RESULTS.invalid_input``;
-    a point whose solve failed is NaN beside its result code.
+    points with alpha >= beta (or outside [0, 1], or NaN) are not electrodes and are NaN
+    with ``RESULTS.invalid_input``; a point whose solve failed is NaN beside its result
+    code. Invalid traced parameters or ``kappa`` (under `jax.jit`) make every point NaN
+    with ``RESULTS.invalid_input``.
     """
     require_x64("mirror.pull_in_map")
+    _Static.check_electrostatics(electrostatics)
+    _check_int("chunk", chunk, 1, None, none_ok=True)
+    a_in, b_in = jnp.asarray(alphas), jnp.asarray(betas)
+    for name, x in (("alphas", a_in), ("betas", b_in)):
+        if x.ndim > 1 or not (jnp.issubdtype(x.dtype, jnp.floating)
+                              or jnp.issubdtype(x.dtype, jnp.integer)):
+            raise ValueError(f"{name}: expected a real scalar or 1-D array, got shape "
+                             f"{x.shape} and dtype {x.dtype}")
+    size = a_in.size * b_in.size
+    if size > (_MAX_MAP if chunk or mesh is not None else _MAX_MAP_UNCHUNKED):
+        raise ValueError(
+            f"pull_in_map: the grid has {size} points, more than the budget of "
+            f"{_MAX_MAP_UNCHUNKED} without chunk (pass chunk=N) and {_MAX_MAP} with it")
     params = _arrays(params)
     if kappa is not None:
-        params = eqx.tree_at(lambda p: p.beam_length, params,
-                             params.beam_length * jnp.sqrt(params.kappa / kappa))
-    A, B = jnp.meshgrid(jnp.asarray(alphas, float), jnp.asarray(betas, float), indexing="ij")
+        kc = concrete_values(kappa)
+        if kc is not None and (kc.ndim != 0 or not np.isfinite(kc) or not kc > 0):
+            raise ValueError(f"kappa = {kappa!r} is invalid: must be a finite scalar > 0")
+        kappa = jnp.asarray(kappa, float)
+    A, B = jnp.meshgrid(a_in.astype(float), b_in.astype(float), indexing="ij")
     if mesh is None and progress is None:
-        return _map_core(params, A, B, electrostatics, chunk)
+        return _map_core(params, A, B, electrostatics, chunk, kappa)
     # Sharded over a device mesh (and/or chunked with progress): an eager sweep.
     from ..numerics import sweep
 
-    valid = (A >= 0) & (A < B) & (B <= 1)
+    params, bad = _map_params(params, kappa)
+    valid = (A >= 0) & (A < B) & (B <= 1) & ~bad
     out = sweep(_MAP_POINT[electrostatics], (A.ravel(), B.ravel(), valid.ravel()), params,
                 chunk=chunk, mesh=mesh, progress=progress)
     return _map_finish(A, B, valid, *out)
+
+
+def _map_params(params, kappa):
+    """Traced check of the map's parameters (all but alpha, beta: those are the grid)
+    and kappa; an invalid set is replaced by harmless values, its points masked."""
+    params, bad = _guard(params, False, skip=("alpha", "beta"))
+    if kappa is not None:
+        k_ok = (kappa > 0) & (kappa < jnp.inf)
+        bad = bad | ~k_ok
+        kappa = jnp.where(k_ok, kappa, params.kappa)
+        params = eqx.tree_at(lambda p: p.beam_length, params,
+                             params.beam_length * jnp.sqrt(params.kappa / kappa))
+    return params, bad
 
 
 def _make_map_point(electrostatics: str):
@@ -252,7 +353,7 @@ def _make_map_point(electrostatics: str):
         # that they cannot slow down or poison the vectorised Newton iterations.
         p = eqx.tree_at(lambda q: (q.alpha, q.beta), params,
                         (jnp.where(ok, a, 0.1), jnp.where(ok, b, 0.9)))
-        pi = _pull_in_core(p, electrostatics)
+        pi = _pull_in_raw(p, electrostatics)
         return pi.theta, pi.u, pi.voltage, pi.result._value
 
     return point
@@ -271,10 +372,11 @@ def _map_finish(A, B, valid, th, u, v, res):
 
 
 @eqx.filter_jit
-def _map_core(params, A, B, electrostatics: str, chunk):
+def _map_core(params, A, B, electrostatics: str, chunk, kappa=None):
     from ..numerics import sweep
 
-    valid = (A >= 0) & (A < B) & (B <= 1)
+    params, bad = _map_params(params, kappa)
+    valid = (A >= 0) & (A < B) & (B <= 1) & ~bad
     out = sweep(_MAP_POINT[electrostatics], (A.ravel(), B.ravel(), valid.ravel()), params,
                 chunk=chunk)
     return _map_finish(A, B, valid, *out)

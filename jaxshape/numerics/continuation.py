@@ -178,6 +178,57 @@ def _genuine(kind, name, spec, tol=1e-6):
     return True
 
 
+_MAX_STEPS = 100_000  # continuation steps (each a jitted Newton solve)
+
+
+def _real(name, v, *, lo=None, hi=None, lo_open=True, allow_inf=False):
+    try:
+        x = float(v)
+    except (TypeError, ValueError):
+        raise TypeError(f"{name} = {v!r}: must be a real number") from None
+    bad = np.isnan(x) or (not allow_inf and not np.isfinite(x))
+    if lo is not None:
+        bad = bad or (x <= lo if lo_open else x < lo)
+    if hi is not None:
+        bad = bad or x > hi
+    if bad:
+        rng = ("finite" if not allow_inf else "not NaN") + \
+            (f", > {lo:g}" if lo is not None and lo_open else
+             f", >= {lo:g}" if lo is not None else "") + \
+            (f", <= {hi:g}" if hi is not None else "")
+        raise ValueError(f"{name} = {v!r} is invalid: must be {rng}")
+    return x
+
+
+def _int(name, v, lo, hi):
+    if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or not lo <= v <= hi:
+        raise ValueError(f"{name} = {v!r} is invalid: must be an integer in [{lo}, {hi}]")
+    return int(v)
+
+
+def _check_options(*, ds, steps, p_min, p_max, ds_min, ds_max, kind, tol, max_newton,
+                   residual, spectrum, stop):
+    """Every option of `continuation` (eager: they are Python scalars)."""
+    ds = _real("ds", ds, lo=0.0)
+    _int("steps", steps, 1, _MAX_STEPS)
+    lo = _real("p_min", p_min, allow_inf=True)
+    hi = _real("p_max", p_max, allow_inf=True)
+    if not lo < hi:
+        raise ValueError(f"p_min = {p_min!r}, p_max = {p_max!r}: need p_min < p_max")
+    dmin = _real("ds_min", ds_min, lo=0.0)
+    if dmin > ds:
+        raise ValueError(f"ds_min = {ds_min!r} is invalid: must be <= ds = {ds!r}")
+    if ds_max is not None and _real("ds_max", ds_max, lo=0.0) < ds:
+        raise ValueError(f"ds_max = {ds_max!r} is invalid: must be >= ds = {ds!r}")
+    if kind not in ("equilibrium", "periodic"):
+        raise ValueError(f"kind = {kind!r}: valid values are 'equilibrium' and 'periodic'")
+    _real("tol", tol, lo=0.0, hi=1.0)
+    _int("max_newton", max_newton, 1, 1000)
+    for name, fn in (("residual", residual), ("spectrum", spectrum), ("stop", stop)):
+        if fn is not None and not callable(fn):
+            raise TypeError(f"{name} = {fn!r}: must be callable")
+
+
 def continuation(
     residual: Callable[[Any, Any, Any], Any],
     x0,
@@ -220,11 +271,16 @@ def continuation(
     correction) ``result`` is ``RESULTS.continuation_failed``; ``throw=True`` raises.
     """
     require_x64("numerics.continuation")
-    if direction not in (1, -1):
+    if direction not in (1, -1) or isinstance(direction, bool):
         raise ValueError(f"direction = {direction!r}: valid values are +1 and -1")
-    if not ds > 0:
-        raise ValueError(f"ds = {ds!r} is invalid: must be > 0")
+    _check_options(ds=ds, steps=steps, p_min=p_min, p_max=p_max, ds_min=ds_min,
+                   ds_max=ds_max, kind=kind, tol=tol, max_newton=max_newton,
+                   residual=residual, spectrum=spectrum, stop=stop)
     x0 = jnp.asarray(x0, dtype=float)
+    if x0.ndim != 1 or x0.shape[0] < 1:
+        raise ValueError(f"x0: expected a 1-D state vector, got shape {x0.shape}")
+    if jnp.ndim(p0) != 0 or not np.isfinite(float(p0)):
+        raise ValueError(f"p0 = {p0!r} is invalid: must be a finite scalar")
     n = x0.shape[0]
     scale = jnp.ones(n + 1) if scale is None else jnp.asarray(scale, dtype=float)
     if scale.shape != (n + 1,) or not bool(jnp.all(scale > 0)):
@@ -412,6 +468,12 @@ def switch_branch(
     is predicted one step ``ds`` along it and corrected in the hyperplane normal to it.
     """
     require_x64("numerics.switch_branch")
+    if not isinstance(point, SpecialPoint):
+        raise TypeError(f"point: expected a SpecialPoint (from Branch.points), got "
+                        f"{type(point).__name__}")
+    if direction not in (1, -1) or isinstance(direction, bool):
+        raise ValueError(f"direction = {direction!r}: valid values are +1 and -1")
+    _real("ds", ds, lo=0.0)
     if point.kind != "branch-point":
         raise ValueError(f"point.kind = {point.kind!r}: switch_branch needs a branch point")
     n = point.x.shape[0]

@@ -25,10 +25,21 @@ import diffrax
 import equinox as eqx
 import jax
 import jax.numpy as jnp
+import numpy as np
 from jaxtyping import Array, Float
 
 from ._x64 import require_x64
 from .roots import RESULTS, newton_solve
+
+
+_MAX_FLOW_STEPS = 1_000_000  # fixed steps of one flow (memory of the forward-mode pass)
+
+
+def _check_steps(num_steps, name="num_steps", hi=_MAX_FLOW_STEPS):
+    if isinstance(num_steps, bool) or not isinstance(num_steps, (int, np.integer)) \
+            or not 1 <= num_steps <= hi:
+        raise ValueError(f"{name} = {num_steps!r} is invalid: must be an integer in "
+                         f"[1, {hi}]")
 
 
 def flow(vector_field: Callable, y0, t0, t1, args=None, *, num_steps: int = 128,
@@ -36,6 +47,7 @@ def flow(vector_field: Callable, y0, t0, t1, args=None, *, num_steps: int = 128,
     """phi_{t0 -> t1}(y0): ``num_steps`` equal steps of ``solver`` (default diffrax Tsit5;
     forward-mode differentiable). Returns y(t1), or the diffrax ``ys`` when ``saveat`` is
     given."""
+    _check_steps(num_steps)
     t0 = jnp.asarray(t0, dtype=float)
     t1 = jnp.asarray(t1, dtype=float)
     dt = (t1 - t0) / num_steps
@@ -96,9 +108,23 @@ def periodic_orbit(vector_field: Callable, y0, period, args=None, *,
     """Periodic orbit of the ``period``-periodic ``vector_field(t, y, args)`` by shooting
     from the guess ``y0``. With ``throw=True`` a failed Newton raises."""
     require_x64("numerics.periodic_orbit")
+    _check_steps(num_steps)
+    _check_steps(max_steps, "max_steps", 10_000)
+    if not callable(vector_field):
+        raise TypeError(f"vector_field = {vector_field!r}: must be callable (t, y, args)")
+    if isinstance(throw, bool) is False:
+        raise TypeError(f"throw = {throw!r}: must be True or False")
+    t = tol if isinstance(tol, jax.core.Tracer) else float(tol)
+    if not isinstance(t, jax.core.Tracer) and not (0 < t < 1):
+        raise ValueError(f"tol = {tol!r} is invalid: must be in (0, 1)")
     period_c = jnp.asarray(period, dtype=float)
-    if not isinstance(period_c, jax.core.Tracer) and not bool(period_c > 0):
-        raise ValueError(f"period = {float(period_c)!r} is invalid: must be > 0")
+    if period_c.ndim != 0:
+        raise ValueError(f"period: expected a scalar, got shape {period_c.shape}")
+    if not isinstance(period_c, jax.core.Tracer) and not bool(
+            (period_c > 0) & jnp.isfinite(period_c)):
+        raise ValueError(f"period = {float(period_c)!r} is invalid: must be finite and > 0")
+    if jnp.ndim(y0) != 1:
+        raise ValueError(f"y0: expected a 1-D state vector, got shape {jnp.shape(y0)}")
     out = _orbit_core(vector_field, jnp.asarray(y0, dtype=float), period_c, args,
                       num_steps, tol, max_steps)
     if throw and not out.result.is_traced() and bool(out.result != RESULTS.successful):

@@ -17,7 +17,7 @@ import numpy as np
 import optimistix as optx
 from jaxtyping import Array, Float
 
-from ._x64 import concrete_values
+from ._x64 import concrete_values, require_x64
 
 
 class RESULTS(optx.RESULTS):  # pyright: ignore[reportGeneralTypeIssues]
@@ -35,6 +35,10 @@ class RESULTS(optx.RESULTS):  # pyright: ignore[reportGeneralTypeIssues]
     continuation_failed = (
         "Continuation stopped: the corrector did not converge even with the smallest "
         "allowed arclength step."
+    )
+    branch_not_found = (
+        "No equilibrium on the requested branch was found at this voltage (the unstable "
+        "branch ends at the electrode edge as V -> 0: none exists at V = 0)."
     )
 
 
@@ -62,6 +66,10 @@ def newton_solve(
     and no Jacobian (optimistix's Newton always takes two steps). ``rtol`` is unused then. Gradients are implicit as well
     (`optimistix.internal.implicit_jvp`). Failure: ``RESULTS.nonlinear_max_steps_reached``.
     """
+    require_x64("numerics.newton_solve")
+    _check_tolerances(rtol, atol, max_steps)
+    _check_bool("throw", throw)
+    _check_bool("residual_first", residual_first)
     if residual_first:
         closed = eqx.filter_closure_convert(fn, y0, args)
         y, ok = optx.internal.implicit_jvp(
@@ -75,6 +83,27 @@ def newton_solve(
     solver = optx.Newton(rtol=rtol, atol=atol, linear_solver=lx.LU())
     sol = optx.root_find(fn, solver, y0, args, max_steps=max_steps, throw=throw)
     return sol.value, RESULTS.promote(sol.result)
+
+
+def _check_bool(name, value):
+    if not isinstance(value, (bool, np.bool_)):
+        raise TypeError(f"{name} = {value!r}: must be True or False")
+
+
+def _check_tolerances(rtol, atol, max_steps):
+    """Concrete solver options: rtol, atol finite and >= 0 (not both 0), max_steps an
+    integer in [1, 100000]; ``ValueError`` naming the option otherwise."""
+    for name, tol in (("rtol", rtol), ("atol", atol)):
+        v = concrete_values(tol)
+        if v is not None and not (v.ndim == 0 and np.isfinite(v) and v >= 0):
+            raise ValueError(f"{name} = {tol!r} is invalid: must be a finite number >= 0")
+    r, a = concrete_values(rtol), concrete_values(atol)
+    if r is not None and a is not None and r == 0 and a == 0:
+        raise ValueError("rtol = atol = 0: at least one tolerance must be > 0")
+    if isinstance(max_steps, bool) or not isinstance(max_steps, (int, np.integer)) \
+            or not 1 <= max_steps <= 100_000:
+        raise ValueError(f"max_steps = {max_steps!r} is invalid: must be an integer in "
+                         "[1, 100000]")
 
 
 def _residual_first_primal(inputs):
@@ -148,7 +177,13 @@ def fold_point(
     ``residual_first=True``: see `newton_solve` (for a guess that is already a fold up to
     rounding, e.g. from an exact reduction of the problem: then no Newton step is taken).
     """
+    require_x64("numerics.fold_point")
+    _check_tolerances(rtol, atol, max_steps)
     x0 = jnp.asarray(x0)
+    if x0.ndim != 1 or x0.shape[0] < 1:
+        raise ValueError(f"x0: expected a 1-D state vector, got shape {x0.shape}")
+    if jnp.ndim(p0) != 0:
+        raise ValueError(f"p0: expected a scalar parameter, got shape {jnp.shape(p0)}")
     n = x0.shape[0]
     if null_vector0 is None:
         jac0 = jax.jacfwd(residual)(x0, p0, args)

@@ -24,14 +24,28 @@ import jax.numpy as jnp
 import numpy as np
 
 
+_MAX_ORDER = 8  # nested forward-mode passes: 2^order tangent combinations to compile
+
+
+def _check_order(order):
+    if isinstance(order, bool) or not isinstance(order, (int, np.integer)) \
+            or not 0 <= order <= _MAX_ORDER:
+        raise ValueError(f"order = {order!r} is invalid: must be an integer in "
+                         f"[0, {_MAX_ORDER}]")
+
+
+def _check_x0(x0):
+    if jnp.ndim(x0) != 1 or jnp.shape(x0)[0] < 1:
+        raise ValueError(f"x0: expected a 1-D point, got shape {jnp.shape(x0)}")
+
+
 def taylor_tensors(fn: Callable, x0, order: int, *args) -> list:
     """``[T_0, T_1, ..., T_order]`` with ``T_k = D^k fn(x0) / k!`` (derivatives in x only).
 
     ``fn(x, *args)`` maps a 1-D array to an array; ``T_k`` has shape ``out + (n,) * k``.
     Works under jit/vmap/grad (it is plain nested forward-mode autodiff).
     """
-    if order < 0:
-        raise ValueError(f"order = {order} is invalid: must be >= 0")
+    _check_order(order)
     x0 = jnp.asarray(x0)
     tensors = []
     g = lambda x: fn(x, *args)  # noqa: E731
@@ -59,6 +73,7 @@ def monomial_coefficients(fn: Callable, x0, order: int, *args) -> dict:
     Returns ``{e: coefficient}`` with ``e`` a tuple of n exponents; each coefficient has
     fn's output shape. ``taylor_eval`` of the tensors and the sum over monomials agree.
     """
+    _check_x0(x0)
     tensors = taylor_tensors(fn, x0, order, *args)
     n = jnp.asarray(x0).shape[0]
     out = {}
@@ -87,6 +102,10 @@ def monomial_coefficients_jet(fn: Callable, x0, order: int, *args) -> dict:
     """
     from jax.experimental import jet
 
+    _check_order(order)
+    if order < 1:
+        raise ValueError(f"order = {order!r} is invalid: the jet version needs order >= 1")
+    _check_x0(x0)
     x0 = jnp.asarray(x0)
     n = x0.shape[0]
     g = lambda x: fn(x, *args)  # noqa: E731

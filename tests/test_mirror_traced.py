@@ -1,0 +1,203 @@
+"""Invariants that hold when traced (issue 17): parameter and voltage checks of the mirror
+solvers under jax.jit / jax.vmap, the throw=False failure codes, lane isolation under vmap,
+and the immutable parameters of issue 15."""
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from jaxshape.mirror import (
+    MirrorParams, exact_pull_in, natural_frequencies, pull_in_map, rom_pull_in,
+    rom_static_equilibrium, static_equilibrium,
+)
+from jaxshape.mirror.shaping import shape_voltage, target_voltage
+from jaxshape.numerics import RESULTS
+
+P = MirrorParams()
+BAD = RESULTS.invalid_input._value
+OK = RESULTS.successful._value
+
+# compiled once per module and reused
+_pull_in_alpha = jax.jit(lambda a: exact_pull_in(MirrorParams(alpha=a), throw=False))
+_pull_in_alpha_vmap = jax.jit(jax.vmap(lambda a: exact_pull_in(MirrorParams(alpha=a),
+                                                                throw=False)))
+
+
+def test_traced_negative_alpha_is_nan_with_failure_code():
+    out = _pull_in_alpha(-0.5)  # was ~17.9 V with code 0
+    assert int(out.result._value) == BAD
+    assert np.isnan(float(out.voltage)) and np.isnan(float(out.theta))
+
+
+def test_traced_negative_gap_raises_naming_the_field():
+    f = jax.jit(lambda g: exact_pull_in(MirrorParams(gap=g)).voltage)  # was NaN
+    with pytest.raises(Exception, match=r"MirrorParams\.gap is invalid"):
+        jax.block_until_ready(f(-1e-6))
+
+
+def test_vmap_bad_lane_is_marked_and_others_keep_their_exact_values():
+    alphas = jnp.array([0.1, -0.5, 0.3, jnp.nan])
+    out = _pull_in_alpha_vmap(alphas)
+    res = np.asarray(out.result._value)
+    assert list(res) == [OK, BAD, OK, BAD]
+    v = np.asarray(out.voltage)
+    assert np.isnan(v[[1, 3]]).all()
+    for i in (0, 2):
+        single = _pull_in_alpha(alphas[i])
+        # bitwise, against the unbatched call
+        assert v[i] == float(single.voltage), (v[i], float(single.voltage))
+        assert float(out.theta[i]) == float(single.theta)
+    # and against a batch without the bad lanes
+    clean = _pull_in_alpha_vmap(jnp.array([0.1, 0.2, 0.3, 0.2]))
+    assert v[0] == float(clean.voltage[0]) and v[2] == float(clean.voltage[2])
+
+
+def test_rom_pull_in_traced_parameters():
+    f = jax.jit(lambda a: rom_pull_in(MirrorParams(alpha=a), throw=False))
+    out = f(-0.5)
+    assert int(out.result._value) == BAD and np.isnan(float(out.voltage))
+    good = f(0.06)
+    assert int(good.result._value) == OK
+    assert abs(float(good.voltage) - float(rom_pull_in(P).voltage)) <= 1e-12 * 18
+    with pytest.raises(Exception, match=r"MirrorParams\.beta is invalid"):
+        jax.block_until_ready(jax.jit(lambda b: rom_pull_in(MirrorParams(beta=b)).voltage)(
+            1.5))
+
+
+def _residual(eq):
+    """(6.8) residual at an Equilibrium, independently of the solver: nu from V."""
+    from jaxshape.mirror.electrostatics import capacitance_gradient
+
+    nu = (float(eq.voltage) / float(P.voltage_scale)) ** 2
+    c_t, c_u = capacitance_gradient(eq.theta, eq.u, P.alpha, P.beta)
+    return np.array([nu * c_t - eq.theta, nu * c_u / P.kappa + P.gravity_load - eq.u])
+
+
+@pytest.mark.parametrize("v", [0.05, 0.3, 0.59, 3.0])
+def test_unstable_branch_at_low_voltage(v):
+    """Below ~0.6 V the unstable equilibrium lies within 1e-3 of the electrode edge; it
+    was the stable one, or NaN marked successful."""
+    eq = static_equilibrium(P, v, branch="unstable", throw=False)
+    st = static_equilibrium(P, v, throw=False)
+    assert int(eq.result._value) == OK
+    r = float(P.beta) * float(eq.theta) / (1.0 - float(eq.u))
+    r_st = float(P.beta) * float(st.theta) / (1.0 - float(st.u))
+    pi = exact_pull_in(P)
+    r_p = float(P.beta) * float(pi.theta) / (1.0 - float(pi.u))
+    assert r_st < r_p < r < 1.0
+    assert np.abs(_residual(eq)).max() < 1e-9
+
+
+def test_unstable_branch_at_zero_voltage_is_a_failure():
+    eq = static_equilibrium(P, 0.0, branch="unstable", throw=False)
+    assert int(eq.result._value) == RESULTS.branch_not_found._value
+    assert np.isnan(float(eq.theta))
+    with pytest.raises(RuntimeError, match="requested branch"):
+        static_equilibrium(P, 0.0, branch="unstable")
+
+
+def test_rom_unstable_branch_at_low_voltage():
+    eq = rom_static_equilibrium(P, jnp.array([0.3, 0.0]), branch="unstable", throw=False)
+    res = np.asarray(eq.result._value)
+    assert res[0] == OK and res[1] == RESULTS.branch_not_found._value
+    st = rom_static_equilibrium(P, 0.3)
+    assert float(eq.theta[0]) > 10 * float(st.theta)
+    assert float(P.beta) * float(eq.theta[0]) < 1.0 - float(eq.u[0])
+
+
+def test_static_equilibrium_traced_voltage():
+    f = jax.jit(lambda v: static_equilibrium(P, v, throw=False))
+    out = f(jnp.nan)
+    assert int(out.result._value) == BAD and np.isnan(float(out.theta))
+    with pytest.raises(Exception, match="voltage is invalid"):
+        jax.block_until_ready(jax.jit(lambda v: static_equilibrium(P, v).theta)(-1.0))
+
+
+def test_target_voltage_under_jit_beyond_pull_in_angle_raises():
+    f = jax.jit(lambda th: target_voltage(P, th).voltage)
+    with pytest.raises(Exception, match="theta_d is outside the feasible range"):
+        jax.block_until_ready(f(0.99))  # was 5.83 V
+    np.testing.assert_allclose(float(f(0.2)), float(target_voltage(P, 0.2).voltage),
+                               rtol=1e-13)
+
+
+def test_pull_in_map_options():
+    with pytest.raises(ValueError, match="kappa = inf is invalid"):
+        pull_in_map(P, [0.1], [0.9], kappa=np.inf)  # was inf V marked successful
+    with pytest.raises(ValueError, match="kappa"):
+        pull_in_map(P, [0.1], [0.9], kappa=-1.0)
+    with pytest.raises(ValueError, match="electrostatics='bogus': valid values"):
+        pull_in_map(P, [0.1], [0.9], electrostatics="bogus")  # was KeyError
+    with pytest.raises(ValueError, match="chunk = 0 is invalid"):
+        pull_in_map(P, [0.1], [0.9], chunk=0)
+    with pytest.raises(ValueError, match="budget"):
+        pull_in_map(P, np.zeros(2000), np.zeros(1000))
+    th, u, v, res = jax.jit(lambda k: pull_in_map(P, [0.1], [0.9], kappa=k))(jnp.inf)
+    assert int(res[0, 0]) == BAD and np.isnan(float(v[0, 0]))
+
+
+def test_shape_voltage_options():
+    with pytest.raises(ValueError, match="max_iter = 0 is invalid"):
+        shape_voltage(P, 0.2, max_iter=0)  # was IndexError
+    with pytest.raises(ValueError, match="tol"):
+        shape_voltage(P, 0.2, tol=np.nan)
+
+
+def test_natural_frequencies_traced_voltage_raises():
+    f = jax.jit(lambda v: natural_frequencies(P, v))
+    with pytest.raises(Exception, match="voltage is invalid"):
+        jax.block_until_ready(f(jnp.array([-1.0])))
+
+
+def test_x64_off_raises():
+    from jaxshape.mirror import LumpedMirror
+    from jaxshape.numerics import newton_solve
+
+    lm = LumpedMirror(P)
+    jax.config.update("jax_enable_x64", False)
+    try:
+        with pytest.raises(RuntimeError, match="requires float64"):
+            newton_solve(lambda x, a: x - 1.0, jnp.zeros(1))
+        with pytest.raises(RuntimeError, match="requires float64"):
+            lm.frequencies_at(jnp.zeros(2), 1.0)
+    finally:
+        jax.config.update("jax_enable_x64", True)
+
+
+# ------------------------------------------------------------------ parameters (issue 15)
+def test_params_are_device_arrays_and_immutable():
+    a = np.array(0.06)
+    p = MirrorParams(alpha=a)
+    assert all(isinstance(x, jax.Array) and x.dtype == jnp.float64
+               for x in jax.tree_util.tree_leaves(p))
+    v0 = float(exact_pull_in(p).voltage)
+    a[...] = 0.5  # changed in place after the first call: must not change p
+    assert float(p.alpha) == 0.06
+    assert float(exact_pull_in(p).voltage) == v0
+    q = MirrorParams(alpha=a)
+    assert float(exact_pull_in(q).voltage) != v0  # a fresh object sees the new value
+    with pytest.raises(Exception):
+        p.alpha = 0.1
+
+
+def test_params_eager_validation_messages():
+    with pytest.raises(ValueError, match=r"MirrorParams.gap = -1.0 is invalid: must be a "
+                                         r"finite length > 0 m"):
+        MirrorParams(gap=-1.0)
+    with pytest.raises(ValueError, match=r"MirrorParams.beta = nan is invalid"):
+        MirrorParams(beta=np.nan)
+    with pytest.raises(TypeError, match=r"MirrorParams.gap = 'x': expected a real number"):
+        MirrorParams(gap="x")
+    with pytest.raises(TypeError, match="MirrorParams.alpha"):
+        MirrorParams(alpha=True)
+
+
+def test_params_pytree_under_grad_and_tree_at():
+    g = jax.grad(lambda p: exact_pull_in(p).voltage)(P)
+    assert isinstance(g, MirrorParams) and np.isfinite(float(g.gap))
+    # tree_at bypasses the constructor: the solvers' traced check still catches it
+    bad = eqx.tree_at(lambda p: p.gap, P, -1.0)
+    out = exact_pull_in(bad, throw=False)
+    assert int(out.result._value) == BAD and np.isnan(float(out.voltage))
