@@ -201,3 +201,12 @@ def test_params_pytree_under_grad_and_tree_at():
     bad = eqx.tree_at(lambda p: p.gap, P, -1.0)
     out = exact_pull_in(bad, throw=False)
     assert int(out.result._value) == BAD and np.isnan(float(out.voltage))
+
+
+def test_batched_fields_and_array_voltage_give_clear_errors():
+    with pytest.raises(ValueError, match=r"MirrorParams.alpha has shape \(2,\).*jax.vmap"):
+        exact_pull_in(MirrorParams(alpha=np.array([0.1, 0.2])))
+    with pytest.raises(ValueError, match="voltage: expected a scalar"):
+        static_equilibrium(P, [1.0, 2.0])  # was an internal scan carry-type error
+    with pytest.raises(TypeError, match="MirrorParams.gap = None"):
+        MirrorParams(gap=None)

@@ -350,6 +350,22 @@ def _check_voltages(voltage, name: str = "voltage"):
     return v
 
 
+def _check_scalar_params(params, what: str) -> None:
+    """The solvers take one mirror: every field a scalar (batch with `jax.vmap`, under
+    which each lane's fields are scalars)."""
+    from .params import _FIELDS, MirrorParams
+
+    if not isinstance(params, MirrorParams):
+        raise TypeError(f"{what}: params must be a MirrorParams, got {type(params).__name__}")
+    for k in _FIELDS:
+        x = getattr(params, k)
+        if (x.ndim if isinstance(x, (jax.Array, np.ndarray)) else np.ndim(x)) != 0:
+            raise ValueError(
+                f"{what}: MirrorParams.{k} has shape {jnp.shape(getattr(params, k))}; the "
+                "solvers take scalar fields (one mirror). For a batch, jax.vmap the call "
+                "over a MirrorParams with batched fields")
+
+
 def _check_bool(name: str, value) -> None:
     if not isinstance(value, (bool, np.bool_)):
         raise TypeError(f"{name} = {value!r}: must be True or False")

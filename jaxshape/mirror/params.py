@@ -87,7 +87,7 @@ def _convert(name, value):
                                 f"array of dtype {value.dtype}")
             value = value.astype(float)
         return value
-    if isinstance(value, (bool, np.bool_)) or np.iscomplexobj(value):
+    if value is None or isinstance(value, (bool, np.bool_)) or np.iscomplexobj(value):
         raise TypeError(f"MirrorParams.{name} = {value!r}: expected a real number (SI)")
     try:
         arr = np.array(value, dtype=np.float64)

@@ -57,7 +57,8 @@ from .params import MirrorParams
 # The two-DOF static problem is shared with the exact statics: the condensed ROM is the
 # same equations with effective stiffnesses.
 from ._static_problem import (
-    PullIn, _branch_point, _check_bool, _check_voltages, _check_throw, _finish, _fold, _guard, _mask, _Static,
+    PullIn, _branch_point, _check_bool, _check_scalar_params, _check_throw,
+    _check_voltages, _finish, _fold, _guard, _mask, _Static,
 )
 
 Electrostatics = Literal["small-angle", "exact"]
@@ -411,6 +412,7 @@ def rom_pull_in(
     (implicit function theorem through the fold system and the bending eigenvalues).
     """
     require_x64("mirror.rom_pull_in")
+    _check_scalar_params(params, "rom_pull_in")
     _check_modes(n_torsion, n_bending)
     _check_electrostatics(electrostatics)
     _check_throw(throw)
@@ -620,6 +622,7 @@ def rom_static_equilibrium(
     with ``throw=False`` those entries are NaN with ``RESULTS.beyond_pull_in``.
     """
     require_x64("mirror.rom_static_equilibrium")
+    _check_scalar_params(params, "rom_static_equilibrium")
     if branch not in ("stable", "unstable"):
         raise ValueError(f"branch={branch!r}: valid values are 'stable' and 'unstable'")
     v = _check_voltage(voltage)
@@ -755,6 +758,7 @@ def modal_analysis(
     decouple), only extra V-independent frequencies appear.
     """
     require_x64("mirror.natural_frequencies")
+    _check_scalar_params(params, "modal_analysis")
     v = _check_voltage(voltage)
     _check_modes(n_torsion, n_bending)
     _check_electrostatics(electrostatics)
@@ -783,6 +787,7 @@ def natural_frequencies(
     dense eigenproblem, this one the structured one of `GalerkinMirror.modal_structure`,
     several times faster on a voltage sweep)."""
     require_x64("mirror.natural_frequencies")
+    _check_scalar_params(params, "natural_frequencies")
     v = _check_voltage(voltage)
     _check_modes(n_torsion, n_bending)
     _check_electrostatics(electrostatics)

@@ -40,8 +40,9 @@ from .params import MirrorParams
 # The static problem, its explicit branch and the fold system are shared with the ROM
 # and the frequency sweeps (rom.py, frequencies.py).
 from ._static_problem import (  # noqa: F401  (re-exported for those modules)
-    PullIn, _arrays, _branch_point, _check_int, _check_real, _check_throw, _check_voltages, _finish, _fold, _guard, _is_concrete,
-    _mask, _residual, _Static,
+    PullIn, _arrays, _branch_point, _check_int, _check_real, _check_scalar_params,
+    _check_throw, _check_voltages, _finish, _fold, _guard, _is_concrete, _mask, _residual,
+    _Static,
 )
 
 Electrostatics = Literal["small-angle", "exact"]
@@ -86,6 +87,7 @@ def exact_pull_in(
     require_x64("mirror.exact_pull_in")
     _Static.check_electrostatics(electrostatics)
     _check_throw(throw)
+    _check_scalar_params(params, "exact_pull_in")
     out = _pull_in_core(_arrays(params), electrostatics, bool(throw))
     return _finish(out, out.result, "mirror.exact_pull_in", throw)
 
@@ -204,6 +206,10 @@ def static_equilibrium(
     if branch not in ("stable", "unstable"):
         raise ValueError(f"branch={branch!r}: valid values are 'stable' and 'unstable'")
     v_conc = _check_voltages(voltage)
+    _check_scalar_params(params, "static_equilibrium")
+    if np.ndim(voltage) != 0:
+        raise ValueError(f"voltage: expected a scalar [V], got shape {np.shape(voltage)} "
+                         "(jax.vmap over voltages for several)")
     out = _equilibrium_core(_arrays(params), jnp.asarray(voltage, dtype=float),
                             jnp.asarray(branch == "stable"), electrostatics,
                             bool(throw))
