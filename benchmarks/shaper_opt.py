@@ -31,11 +31,17 @@ import numpy as np  # noqa: E402
 from jaxshape.crane import shapers as sh  # noqa: E402
 import diffrax  # noqa: E402
 
-from jaxshape.crane.design import (TwoStepDesign, _shift_hoist, residual_rms,  # noqa: E402
+from jaxshape.crane.design import (TwoStepDesign, residual_rms,  # noqa: E402
                                    robust_samples)
 from jaxshape.crane.simulate import simulate  # noqa: E402
 from jaxshape.crane.models import FourBar  # noqa: E402
 from jaxshape.crane.params import CraneParams  # noqa: E402
+
+
+def _shifted(plan, dl):
+    """The hoist profile of ``plan`` with every cable length shifted by dl [m]."""
+    prof = plan.profile
+    return eqx.tree_at(lambda r: r.initial_position, prof, prof.initial_position + dl)
 
 
 def _time(fn, *args, reps=3):
@@ -59,7 +65,7 @@ def main(quick: bool = False) -> dict:
 
     def loss(design, params, dl):
         prof = design.profile(50.0, lim, 2.0)
-        return residual_rms(params, prof, _shift_hoist(plan, dl), prof.switch_times[-1],
+        return residual_rms(params, prof, _shifted(plan, dl), prof.switch_times[-1],
                             window, n=48, rtol=1e-8)
 
     fwd = eqx.filter_jit(loss)

@@ -70,7 +70,7 @@ def test_bad_arguments_one_line_status_2(argv, words, capsys):
 
 
 def test_value_error_of_a_subcommand_is_one_line(monkeypatch, capsys):
-    from jaxshape.crane import design
+    from jaxshape.cli import design_crane as design
 
     def bad(argv):
         raise ValueError("distance must be > 0 (m), got -1.0")

@@ -7,6 +7,7 @@ import pytest
 
 from jaxshape import crane
 from jaxshape.crane import design as D
+from jaxshape.cli import design_crane as CLI
 
 
 def _small():
@@ -256,21 +257,21 @@ def test_load_design_rejects_other_files(tmp_path):
 ])
 def test_cli_bad_arguments_name_the_argument(argv, name, tmp_path):
     with pytest.raises(ValueError, match=name):
-        D.cli_main(argv + ["--out", str(tmp_path)])
+        CLI.cli_main(argv + ["--out", str(tmp_path)])
 
 
 def test_cli_params_file_is_validated(tmp_path):
     f = tmp_path / "crane.toml"
     f.write_text("trolley_spacing = 2.0\nbogus = 1\n")
     with pytest.raises(ValueError, match="bogus"):
-        D.cli_main(["--params", str(f), "--out", str(tmp_path)])
+        CLI.cli_main(["--params", str(f), "--out", str(tmp_path)])
     f.write_text("trolley_spacing = -2.0\n")
     with pytest.raises(ValueError, match="trolley_spacing"):
-        D.cli_main(["--params", str(f), "--out", str(tmp_path)])
+        CLI.cli_main(["--params", str(f), "--out", str(tmp_path)])
     g = tmp_path / "crane.json"
     g.write_text('{"transfer": {"hoist": "35:-3"}}')
     with pytest.raises(ValueError, match="--hoist"):
-        D.cli_main(["--params", str(g), "--out", str(tmp_path)])
+        CLI.cli_main(["--params", str(g), "--out", str(tmp_path)])
 
 
 @pytest.mark.slow
@@ -281,7 +282,7 @@ def test_cli_robust_design_saves_and_loads(tmp_path, capsys):
     f.write_text("radius_of_gyration = 0.1\n[transfer]\ndistance = 5.0\nhoist = [1.5, 1.2]\n"
                  "hoist_acceleration = 0.5\nhoist_velocity = 1.0\ntrolley_start = 0.0\n")
     out = tmp_path / "out"
-    rc = D.cli_main(["--scale-model", "--params", str(f), "--robust", "L=+-10%",
+    rc = CLI.cli_main(["--scale-model", "--params", str(f), "--robust", "L=+-10%",
                      "--samples", "2", "--steps", "3", "--tolerance", "0.004", "--settle",
                      "1", "--out", str(out)])
     assert rc == 0
@@ -292,7 +293,7 @@ def test_cli_robust_design_saves_and_loads(tmp_path, capsys):
     d = crane.load_design(out / "design.json")
     r, stop = d.residuals(crane.uncertainty_samples(d.params, [-0.1, 0.0, 0.1]), settle=1.0)
     np.testing.assert_allclose(r, opt["residuals_m"], rtol=1e-6)
-    rc = D.cli_main(["--load", str(out / "design.json"), "--out", str(tmp_path / "again")])
+    rc = CLI.cli_main(["--load", str(out / "design.json"), "--out", str(tmp_path / "again")])
     assert rc == 0
     s2 = json.loads((tmp_path / "again" / "summary.json").read_text())
     assert s2["worst_residual_m"] == pytest.approx(opt["worst_residual_m"], rel=1e-6)

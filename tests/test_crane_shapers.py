@@ -10,6 +10,7 @@ import pytest
 from helpers import assert_rel, central_difference
 from jaxshape.crane.params import CraneParams
 from jaxshape.crane import shapers as sh
+from jaxshape.crane import _ds_solve as plant  # the linear plant (3.22), private
 
 
 @pytest.fixture(scope="module")
@@ -79,8 +80,8 @@ def _linear_field(t, y, args):
     a = (params.trolley_spacing - params.spreader_spacing) / params.spreader_spacing
     R = params.cg_offset
     L, Ld, Ldd = hoist.kinematics(t)
-    l, ld, _ = sh._hanging(params, L, Ld, Ldd)
-    D = sh._denominator(params, l)
+    l, ld, _ = plant._hanging(params, L, Ld, Ldd)
+    D = plant._denominator(params, l)
     w = sh.linear_frequency(params, L, Ld, Ldd)
     mu = sh.hoist_damping(params, L, Ld)
     acc = trolley.acceleration(t)
@@ -223,7 +224,7 @@ def test_single_step_variants(params):
 
 def test_coefficients_match_printed_closed_forms(params):
     # omega_o and c4 printed with (2.15) are right for k1 = 1 (seed errata)
-    w0, c1, c2, c3, c4 = (float(x) for x in sh._coefficients(params, 17.5))  # jitted
+    w0, c1, c2, c3, c4 = (float(x) for x in plant._coefficients(params, 17.5))  # jitted
     d, w, R, kb, L = 2.825, 1.4125, 2.5, 1.0, 17.5
     k1, k3 = (d - w) / w, np.sqrt(L * L - 0.25 * (d - w) ** 2)
     G0 = kb**2 * k1**2 + (k3 - k1 * R) ** 2

@@ -13,6 +13,7 @@ from .models import (
     DoublePendulum as DoublePendulum,
     SimplePendulum as SimplePendulum,
 )
+from ._controller import AbstractController as AbstractController
 from .simulate import simulate as simulate, CraneSolution as CraneSolution, RESULTS as RESULTS
 from .frequency import (
     frequency_coefficients as frequency_coefficients,

@@ -38,7 +38,7 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 
-from .shapers import _alpha, _denominator, _hanging
+from ._ds_solve import _alpha, _denominator, _hanging
 
 _N_STEPS = 16  # fixed Dopri8 steps per sub-piece
 
@@ -142,7 +142,7 @@ def exact_residual(z, params, S, h1, h2, t0, a, v, k2):
     and stage 2 under h2 (the same plan but for the continuation of `_homotopy_solve`),
     scaled to O(1): states by the step's static deflection beta a / omega_o^2 (and omega_o
     for rates) at the stage start, velocity and distance relatively."""
-    from .shapers import _stage_distance
+    from ._ds_solve import _stage_distance
 
     z1, T, z2 = z[:4], z[4], z[5:]
     starts = jnp.stack([t0, T])
@@ -167,7 +167,7 @@ def exact_ds_core(params, S, hoist, t0, a, v, fourbar):
     (z, result). ``fourbar`` (static): scale omega_o^2 of each stage by
     (omega_o(2.15) / omega_o(3.22))^2 at the stage's initial cable length (see
     `frequency_ratio`)."""
-    from .shapers import _ds_guess, _homotopy_solve
+    from ._ds_solve import _ds_guess, _homotopy_solve
 
     guess = _ds_guess(params, S, hoist, t0, a, v)
     if fourbar:
@@ -188,6 +188,6 @@ def frequency_ratio(params, L):
     same L: 1.0014 at L = 17.5 m (full scale). (3.22) assumes l ~ L and drops the 2 k_4 =
     d w / 4 term of (2.15)'s numerator; over a 6 s DS stage that 0.14 % frequency error
     alone leaves ~5 mm of the four-bar's 12 mm fixed-length residual."""
-    from .shapers import _coefficients, linear_frequency
+    from ._ds_solve import _coefficients, linear_frequency
 
     return _coefficients(params, L)[0] / linear_frequency(params, L)

@@ -42,6 +42,7 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Float
 
+from ._controller import AbstractController
 from ..numerics import require_x64, sweep
 from ..numerics._x64 import concrete_values, is_tracer
 
@@ -362,7 +363,7 @@ def _smoothstep(x):
     return x**3 * (10.0 - 15.0 * x + 6.0 * x**2)
 
 
-class DelayedFeedback(eqx.Module):
+class DelayedFeedback(AbstractController):
     """Delayed-position feedback (3.10): f = f_o + khat r(t) sin(phi(t - delay)).
 
     - ``gain`` K [1]: K = khat / k_3 of (3.11), k_3 = sqrt(L^2 - (d - w)^2 / 4) at the current
@@ -490,6 +491,16 @@ class DelayedFeedback(eqx.Module):
     def ramp_time(self):
         """The ramp duration [s] in use: ``ramp``, or 4 ``delay`` when ``ramp`` is None."""
         return 4.0 * self.delay if self.ramp is None else self.ramp
+
+    def closed_loop(self, model, params, trolley, hoist, t_span, *, y0=None, saveat=None,
+                    rtol: float = 1e-10, atol: float = 1e-10, check_limits: bool = True,
+                    throw: bool = True):
+        """The closed loop of ``crane.simulate(..., controller=self)``: the neutral delay
+        equation integrated by `simulate_feedback` on the delay grid (see
+        `simulate_controlled`). Returns a ``FeedbackSolution``."""
+        return simulate_controlled(self, model, params, trolley, hoist, t_span, y0=y0,
+                                   saveat=saveat, rtol=rtol, atol=atol,
+                                   check_limits=check_limits, throw=throw)
 
     def envelope(self, t, L_of_t):
         """g(t) = khat(t) r(t) = K k_3(L(t)) r(t) [m] (a scalar function of t)."""

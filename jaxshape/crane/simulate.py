@@ -22,6 +22,7 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array
 
+from ._controller import AbstractController
 from ..numerics import require_x64
 from ..numerics._x64 import concrete_values, is_tracer
 from .models import AbstractCraneModel
@@ -390,11 +391,14 @@ def simulate(
         raise TypeError(f"simulate: model must be a FourBar, DoublePendulum or SimplePendulum, "
                         f"got {type(model).__name__}")
     if controller is not None:
-        # delayed feedback (issue 8): routed to the delay solver in feedback.py
-        from .feedback import simulate_controlled
-        return simulate_controlled(controller, model, params, trolley, hoist, t_span, y0=y0,
-                                   saveat=saveat, rtol=rtol, atol=atol,
-                                   check_limits=check_limits, throw=throw)
+        # the controller integrates its own closed loop (a delay law needs the delay solver)
+        if not isinstance(controller, AbstractController):
+            raise TypeError("crane.simulate: controller must be a "
+                            "jaxshape.crane.AbstractController (e.g. DelayedFeedback), "
+                            f"got {type(controller).__name__}")
+        return controller.closed_loop(model, params, trolley, hoist, t_span, y0=y0,
+                                      saveat=saveat, rtol=rtol, atol=atol,
+                                      check_limits=check_limits, throw=throw)
     _check_options(rtol=rtol, atol=atol, max_steps=max_steps,
                    steps_per_segment=steps_per_segment, saveat=saveat, dt0=dt0)
     if not isinstance(params, CraneParams):

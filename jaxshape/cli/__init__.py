@@ -51,7 +51,7 @@ def _setup_jax(args) -> None:
 
     jax.config.update("jax_enable_x64", True)
     if getattr(args, "cache", True):
-        from ._cache import enable_compilation_cache
+        from .._cache import enable_compilation_cache
 
         try:
             enable_compilation_cache(getattr(args, "cache_dir", None))
@@ -63,21 +63,21 @@ def _reproduce(args) -> int:
     _setup_jax(args)
     import jax
 
-    from .report import run_experiments, write_report, load_experiments
+    from ..report import run_experiments, write_report, load_experiments
 
     if args.list:
         for name, e in sorted(load_experiments().items()):
             print(f"{name:24s} {e.title}")
         return 0
     if args.only:
-        from .report.registry import _selected
+        from ..report.registry import _selected
 
         _selected(load_experiments(), args.only)  # unknown names: error before any work
     out = Path(args.out)
     t0 = time.perf_counter()
     rows, status = run_experiments(out, args.only, quick=args.quick)
     wall = time.perf_counter() - t0
-    from . import __version__
+    from .. import __version__
 
     meta = {
         "jaxshape": __version__, "jax": jax.__version__,
@@ -95,9 +95,9 @@ def _reproduce(args) -> int:
 def _design(args) -> int:
     _setup_jax(args)
     if args.system == "mirror":
-        from .mirror import design as mod
+        from ..mirror import design as mod
     else:
-        from .crane import design as mod
+        from . import design_crane as mod
     main = getattr(mod, "cli_main", None)
     if main is None:
         print(f"jaxshape design {args.system}: not available in this version", file=sys.stderr)
@@ -108,7 +108,7 @@ def _design(args) -> int:
 
 def _bench(args) -> int:
     _setup_jax(args)
-    from . import _bench
+    from .. import _bench
 
     return int(_bench.main(args.only, args.out, quick=args.quick, json_out=args.json) or 0)
 
