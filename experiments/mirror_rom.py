@@ -211,18 +211,10 @@ def fig_6_4(ctx):
 
 @eqx.filter_jit
 def _branch_core(model, rs):
-    from jaxshape.mirror.rom import _condensed_fold
-    from jaxshape.mirror.statics import _branch_point
-
-    problem = model.condensed_problem()
-    s_t = model.compliances[0]
-    r_p = _condensed_fold(problem)[0]
-    th, u, nu = jax.vmap(lambda r: _branch_point(r, problem))(rs)
-    g6 = nu / s_t
-    x = jax.vmap(model.expand)(th, u, g6)
+    g6, x, stable = model.equilibrium_curve(rs)
     res = jax.vmap(model.residual)(x, g6)
     th_m, u_m = jax.vmap(model.mirror_state)(x)
-    return g6, th_m, u_m, rs < r_p, jnp.max(jnp.abs(res))
+    return g6, th_m, u_m, stable, jnp.max(jnp.abs(res))
 
 
 def _rom_branch(p, n, m, num=240):

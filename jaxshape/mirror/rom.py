@@ -253,6 +253,24 @@ class GalerkinMirror(eqx.Module):
              / (2.0 * pr.gamma_2 * self.bending.Upsilon))
         return jnp.concatenate([p, q])
 
+    def equilibrium_curve(self, r):
+        """Equilibria of the full ROM along its whole equilibrium curve (both branches),
+        parametrised by r = beta theta_m / (1 - u_m) in (0, 1) (an array).
+
+        Returns ``(gamma_6, x, stable)``: the nondimensional voltage parameter
+        gamma_6 = gamma_6(V) of each point (V = sqrt(gamma_6 / params.gamma_6) volts), the
+        full modal state x = (p, q) (`mirror_state` gives theta_m, u_m), and whether the
+        point lies on the stable branch (r below the fold's). Each point is the condensed
+        two-DOF equilibrium at r expanded to the full model: exact algebra, so ``x`` solves
+        `residual` to rounding at every r, also past the fold."""
+        problem = self.condensed_problem()
+        s_t = self.compliances[0]
+        r_p = _condensed_fold(problem)[0]
+        th, u, nu = jax.vmap(lambda rr: _branch_point(rr, problem))(r)
+        g6 = nu / s_t
+        x = jax.vmap(self.expand)(th, u, g6)
+        return g6, x, r < r_p
+
     def condensed_null_vector(self, theta_m, u_m, gamma_6):
         """Null vector of the ROM Jacobian at a fold, from the condensed problem.
 
