@@ -176,5 +176,5 @@ KNOWN_LARGE = {
     "jaxshape/crane/design.py": 1039,
     "jaxshape/mirror/resonance.py": 1157,
     "jaxshape/crane/feedback.py": 1180,
-    "jaxshape/mirror/shaping.py": 1327,
+    "jaxshape/mirror/shaping.py": 1345,
 }

@@ -105,6 +105,16 @@ def test_optimized_command_beats_energy_balance(params):
     assert o.residual_energy < e0
     assert np.all(o.voltages[:-1] <= o.v_max + 1e-9)
     assert math.isfinite(o.residual_energy)
+    # progress: a bar (True) or a status-line callable; both give the same command
+    lines = []
+    a = sh.optimize_command(params, 0.15, n_steps=2, start=c, steps=3, model="lumped",
+                            progress=True)
+    b = sh.optimize_command(params, 0.15, n_steps=2, start=c, steps=3, model="lumped",
+                            progress=lines.append)
+    assert np.allclose(a.voltages, b.voltages, rtol=0, atol=0) and len(lines) == 2
+    with pytest.raises(TypeError, match="progress"):
+        sh.optimize_command(params, 0.15, n_steps=2, start=c, steps=3, model="lumped",
+                            progress="yes")
 
 
 def test_rom_model_bad_inputs(params):

@@ -1196,18 +1196,35 @@ def optimize_command(params: MirrorParams, theta_d, *, n_steps: int = 2, quality
     hist = []
     best = (np.inf, z)
     gcheck = None
-    for k in range(steps):
-        z_new, state, val, g = _opt_step(z, state, pr, opt, samples)
-        if check_gradient and k == 0 and not robust:
-            gcheck = _fd_check(z, g, pr, nlev)
-        val = float(val)
-        hist.append(val)
-        if val < best[0]:
-            best = (val, z)
-        z = z_new
-        if progress is not None and (k % 25 == 0 or k == steps - 1):
-            progress(f"optimize_command {model} N={n_steps} robust={robust}: step {k} "
-                     f"J={val:.3e}")
+    # progress: True shows a tqdm bar, a callable gets a status line every 25 steps
+    # (progress=True used to be called as a function and crashed after the first step)
+    if not (progress is None or isinstance(progress, bool) or callable(progress)):
+        raise TypeError(f"optimize_command: progress must be a bool or a callable, got "
+                        f"{type(progress).__name__}")
+    bar = None
+    if progress is True:
+        from tqdm.auto import tqdm
+
+        bar = tqdm(total=steps, desc=f"optimize_command {model} N={n_steps}", leave=False)
+    try:
+        for k in range(steps):
+            z_new, state, val, g = _opt_step(z, state, pr, opt, samples)
+            if check_gradient and k == 0 and not robust:
+                gcheck = _fd_check(z, g, pr, nlev)
+            val = float(val)
+            hist.append(val)
+            if val < best[0]:
+                best = (val, z)
+            z = z_new
+            if bar is not None:
+                bar.update(1)
+                bar.set_postfix(J=f"{val:.3e}")
+            elif callable(progress) and (k % 25 == 0 or k == steps - 1):
+                progress(f"optimize_command {model} N={n_steps} robust={robust}: step {k} "
+                         f"J={val:.3e}")
+    finally:
+        if bar is not None:
+            bar.close()
     levels, sw = _unpack(best[1], pr)
     levels, sw = np.asarray(levels), np.asarray(sw)
     # Drop the zero-length padding slots.
