@@ -172,7 +172,9 @@ def test_final_sway_gradients_match_finite_differences(case, err):
     (relative) between design and plant: forward-mode AD vs central differences."""
     p, L, S = case
     cmd = SingleStep("NDP").command(p, S, HoistPlan.constant(p, L), TrolleyLimits.of(p))
-    x0 = np.array([L * (1.0 + err), float(p.cg_offset)])
+    # CG offset kept >= 2 FD steps above 0: a negative offset is invalid input (the traced
+    # check of crane.simulate raises), so the central difference must stay inside
+    x0 = np.array([L * (1.0 + err), max(float(p.cg_offset), 1e-3)])
     g = np.asarray(_energy_grad(jnp.asarray(x0), p, cmd.trolley))
     assert np.isfinite(g).all()
     for i, name in enumerate(("cable_length", "cg_offset")):
