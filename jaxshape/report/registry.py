@@ -48,6 +48,15 @@ def experiment(name: str, *, title: str = ""):
     return decorator
 
 
+def _release_compiled() -> None:
+    import gc
+
+    import jax
+
+    jax.clear_caches()
+    gc.collect()
+
+
 def registered() -> dict[str, Experiment]:
     """The registered experiments, ``{artifact id: Experiment}`` (a copy); experiments
     register themselves with `experiment` when their module is imported
@@ -171,6 +180,11 @@ def run_experiments(
             if verbose:
                 traceback.print_exc()
         dt = time.perf_counter() - t0
+        # Free the experiment's compiled executables: a full run compiles thousands of
+        # XLA programs in one process, and keeping them all crossed the kernel's limit on
+        # memory maps (LLVM "Cannot allocate memory", then a crash in sec-10-opt, with
+        # 17 GB free). Compilation is deterministic, so no value changes.
+        _release_compiled()
         rows.extend(new)
         status.append(dict(name=e.name, title=e.title, seconds=round(dt, 2),
                            rows=len(new), error=err, figures=ctx.figures[n_fig:]))
