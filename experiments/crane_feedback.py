@@ -13,10 +13,10 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxshape.crane import models as M
-from jaxshape.crane.feedback import (DelayedFeedback, check_gain, linear_coefficients,
-                                     max_damping, pocket_optima, rightmost_root,
-                                     simulate_feedback, stability_boundaries, stability_chart,
-                                     trace_pocket_boundary, tune_feedback)
+from jaxshape.crane import (DelayedFeedback, characteristic, check_gain, linear_coefficients,
+                            max_damping, pocket_optima, rightmost_root, simulate_feedback,
+                            stability_boundaries, stability_chart, trace_pocket_boundary,
+                            tune_feedback)
 from jaxshape.crane.operator import random_operator, settling_report, settling_times
 from jaxshape.crane.params import CraneParams
 from jaxshape.crane.simulate import simulate
@@ -75,7 +75,6 @@ def fig_3_6(ctx):
     lam = np.linspace(0.02, 8.0, 4000)
     bounds = stability_boundaries(NU, lam, j_max=5)
     # every analytic boundary point must be a root on the imaginary axis of (3.11)
-    from jaxshape.crane.feedback import characteristic
     resid = 0.0
     for s, (kk, gg) in bounds.items():
         for j in range(gg.shape[0]):

@@ -175,6 +175,5 @@ KNOWN_LARGE = {
     "jaxshape/mirror/rom.py": 850,
     "jaxshape/crane/design.py": 1039,
     "jaxshape/mirror/resonance.py": 1157,
-    "jaxshape/crane/feedback.py": 1180,
     "jaxshape/mirror/shaping.py": 1345,
 }

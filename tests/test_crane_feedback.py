@@ -8,10 +8,10 @@ import numpy as np
 import pytest
 
 from jaxshape.crane import CraneParams, DoublePendulum, PiecewiseConstantAcceleration, simulate
-from jaxshape.crane.feedback import (DelayedFeedback, FeedbackSolution, characteristic,
-                                     check_gain, linear_coefficients, pocket_optima,
-                                     rightmost_root, simulate_feedback, stability_boundaries,
-                                     stability_chart, tune_feedback)
+from jaxshape.crane import (DelayedFeedback, FeedbackSolution, characteristic, check_gain,
+                            linear_coefficients, pocket_optima, rightmost_root,
+                            simulate_feedback, stability_boundaries, stability_chart,
+                            tune_feedback)
 from jaxshape.crane.operator import random_operator, settling_report, settling_times
 from jaxshape.numerics import solve_delay
 
@@ -234,7 +234,7 @@ def test_operator_limits_and_reproducible():
 
 @pytest.mark.slow
 def test_tune_feedback_gradient_matches_finite_differences(crane):
-    from jaxshape.crane.feedback import _tuning_value_and_grad
+    from jaxshape.crane._feedback.tuning import _tuning_value_and_grad
 
     p, L, w, c4 = crane
     T = 2 * np.pi / w
@@ -247,7 +247,7 @@ def test_tune_feedback_gradient_matches_finite_differences(crane):
     path = np.asarray(res.path)
     assert path.shape == (4, 3) and float(res.objective) <= path[0, 2]
     # gradient of the objective in (gain, delay / delay0) vs central differences
-    import jaxshape.crane.feedback as F
+    import jaxshape.crane._feedback.tuning as F
     calls = {}
 
     def spy(x, *a):

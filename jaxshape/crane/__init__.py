@@ -19,18 +19,27 @@ from .frequency import (
     frequency_coefficients as frequency_coefficients,
     FrequencyCoefficients as FrequencyCoefficients,
 )
-from .feedback import (
-    DelayedFeedback as DelayedFeedback,
+from ._feedback.linear import (
+    characteristic as characteristic,
     rightmost_root as rightmost_root,
     stability_chart as stability_chart,
     StabilityChart as StabilityChart,
     stability_boundaries as stability_boundaries,
-    simulate_feedback as simulate_feedback,
-    max_damping as max_damping,
-    trace_pocket_boundary as trace_pocket_boundary,
     check_gain as check_gain,
+    linear_coefficients as linear_coefficients,
+)
+from ._feedback.controller import DelayedFeedback as DelayedFeedback
+from ._feedback.closed_loop import (
+    simulate_feedback as simulate_feedback,
+    FeedbackSolution as FeedbackSolution,
+)
+from ._feedback.tuning import (
+    max_damping as max_damping,
+    DampingOptimum as DampingOptimum,
     pocket_optima as pocket_optima,
+    trace_pocket_boundary as trace_pocket_boundary,
     tune_feedback as tune_feedback,
+    FeedbackTuning as FeedbackTuning,
 )
 from .operator import random_operator as random_operator, settling_times as settling_times
 from .shapers import (

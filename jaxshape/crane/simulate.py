@@ -373,7 +373,7 @@ def simulate(
       with a cable too short for the geometry.
     - ``controller``: a `jaxshape.crane.DelayedFeedback` closes the loop (``trolley`` is then
       the operator's profile); the neutral delay equation is solved by
-      `jaxshape.crane.feedback.simulate_controlled` (returns a ``FeedbackSolution`` on the
+      `jaxshape.crane.DelayedFeedback.closed_loop` (returns a ``FeedbackSolution`` on the
       delay grid; ``saveat`` must be None; solver/dt0/adjoint options do not apply).
 
     jit/vmap/grad compose through it. Eager inputs are checked in Python (a ValueError
