@@ -297,3 +297,98 @@ def test_cli_robust_design_saves_and_loads(tmp_path, capsys):
     assert rc == 0
     s2 = json.loads((tmp_path / "again" / "summary.json").read_text())
     assert s2["worst_residual_m"] == pytest.approx(opt["worst_residual_m"], rel=1e-6)
+
+
+# ------------------------------------------------------------------ any crane model
+class _LinearPendulum(crane.AbstractCraneModel):
+    """A user's own model: the linearised pendulum phi'' = -(g phi + fddot) / L (fixed
+    cable), payload offset L phi."""
+
+    state_size = 2
+
+    def rhs(self, y, trolley_acc, L, Ldot, Lddot, params):
+        return jnp.stack([y[1], -(params.gravity * y[0] + trolley_acc) / L])
+
+    def sway(self, y, L, params):
+        return y[0]
+
+    def sway_rate(self, y, L, Ldot, params):
+        return y[1]
+
+    def payload_position(self, y, L, params):
+        return jnp.stack([L * y[0], L + 0.0 * y[0]])
+
+    def constraint_residual(self, y, L, params):
+        return jnp.zeros(2)
+
+    def energy(self, y, L, params):
+        return 0.5 * L**2 * y[1]**2 + 0.5 * params.gravity * L * y[0]**2
+
+    def initial_state(self, params, L, Ldot=0.0, sway=0.0, sway_rate=0.0):
+        return jnp.stack([jnp.asarray(sway, float), jnp.asarray(sway_rate, float)])
+
+
+def _linear_offset(p, L, times, jumps, ts):
+    """Closed form: x(t) = -L sum_i (da_i / g) (1 - cos omega (t - t_i)) for t > t_i."""
+    om = np.sqrt(float(p.gravity) / L)
+    d = np.asarray(ts)[:, None] - np.asarray(times)[None, :]
+    return -L * np.sum(np.where(d > 0, np.asarray(jumps) / float(p.gravity)
+                                * (1 - np.cos(om * d)), 0.0), axis=1)
+
+
+def _user_setup():
+    p = crane.CraneParams.scale_model()
+    return p, crane.HoistPlan.constant(p, 1.5), crane.TrolleyLimits.of(p)
+
+
+def test_design_metrics_run_on_a_user_model_against_the_closed_form():
+    """residual_after_stop, residual_rms and sway_metrics on a user AbstractCraneModel
+    subclass match the linear pendulum's closed-form response (and the default model is
+    still the four-bar)."""
+    p = crane.CraneParams.scale_model()
+    L = 1.5
+    plan = crane.HoistPlan.constant(p, L)
+    lim = crane.TrolleyLimits.of(p)
+    trolley = crane.PiecewiseConstantAcceleration([1.0, 3.0, 5.5, 7.5], [0.5, 0, -0.5, 0])
+    jumps = [0.5, -0.5, -0.5, 0.5]
+    model = _LinearPendulum()
+    r, stop = crane.residual_after_stop(p, trolley, plan, settle=1.0, window=4.0, n=200,
+                                        model=model)
+    ts = stop + 1.0 + np.linspace(0.0, 4.0, 200)
+    ref = np.max(np.abs(_linear_offset(p, L, [1.0, 3.0, 5.5, 7.5], jumps, ts)))
+    assert ref > 0.01 and abs(r[0] - ref) < 1e-6 * ref
+    rms = float(D.residual_rms(p, trolley, plan.profile, 7.5, 4.0, n=64, model=model))
+    x = _linear_offset(p, L, [1.0, 3.0, 5.5, 7.5], jumps, 7.5 + np.linspace(0, 4.0, 64))
+    assert abs(rms - np.sqrt(np.mean(x**2))) < 1e-6 * rms
+
+
+@pytest.mark.slow
+def test_optimizers_run_on_a_user_model():
+    """optimize_shaper and optimize_robust take a user AbstractCraneModel."""
+    p, plan, lim = _user_setup()
+    model = _LinearPendulum()
+    trolley = crane.PiecewiseConstantAcceleration([1.0, 3.0, 5.5, 7.5], [0.5, 0, -0.5, 0])
+    m = D.sway_metrics(p, trolley, plan.profile, 3.0, 5.5, 7.5, window=4.0, n=400,
+                       model=model)
+    assert m["solution"].ys.shape[1] == 2  # the user model's state was integrated
+    x = _linear_offset(p, 1.5, [1.0, 3.0, 5.5, 7.5], [0.5, -0.5, -0.5, 0.5],
+                       np.asarray(m["solution"].ts))
+    assert abs(m["transient"] - np.max(np.abs(x))) < 1e-6 * m["transient"]
+    four_bar, _ = crane.residual_after_stop(p, trolley, plan, settle=1.0, window=4.0, n=200)
+    mine, _ = crane.residual_after_stop(p, trolley, plan, settle=1.0, window=4.0, n=200,
+                                        model=model)
+    assert abs(four_bar[0] - mine[0]) > 1e-4 * mine[0]  # the default is another model
+    res = D.optimize_shaper(p, 5.0, plan, lim, steps=2, n=16, model=model)
+    assert np.all(np.isfinite(res["residual_rms"]))
+    rob = crane.optimize_robust(p, 5.0, plan, lim, crane.uncertainty_samples(p, [0.0]),
+                                steps=2, n=16, verify_n=50, model=model)
+    assert np.isfinite(rob["worst_residual"])
+
+
+def test_design_functions_reject_a_non_model():
+    p, plan, lim = _user_setup()
+    with pytest.raises(TypeError, match="optimize_shaper: model"):
+        D.optimize_shaper(p, 5.0, plan, lim, model="four-bar")
+    with pytest.raises(TypeError, match="residual_after_stop: model"):
+        crane.residual_after_stop(p, crane.PiecewiseConstantAcceleration([1.0, 2.0], [0.5, 0]),
+                                  plan, model=crane.ZV())

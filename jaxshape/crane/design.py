@@ -42,7 +42,7 @@ import optax
 import optimistix as optx
 
 from ..numerics import require_x64, sweep
-from .models import FourBar
+from .models import AbstractCraneModel, FourBar
 from .params import CraneParams
 from .profiles import PiecewiseConstantAcceleration
 from .shapers import (DoubleStep, HoistPlan, ShapedCommand, TrolleyLimits, linear_frequency,
@@ -106,21 +106,22 @@ LEVEL_MIN = 0.25  # lowest step level [fraction of a_max] the level optimisation
 
 
 # ------------------------------------------------------------------ metrics
-def _sim(params, trolley, hoist_profile, t_end, n, rtol):
+def _sim(params, trolley, hoist_profile, t_end, n, rtol, model):
     ts = jnp.linspace(0.0, t_end, n)
-    return simulate(FourBar(), params, trolley, hoist_profile, (0.0, t_end), saveat=ts,
+    return simulate(model, params, trolley, hoist_profile, (0.0, t_end), saveat=ts,
                     rtol=rtol, atol=rtol, check_limits=False, throw=False)
 
 
 def residual_rms(params, trolley, hoist_profile, stop, window, *, n=64, rtol=1e-8,
-                 adjoint=None):
+                 adjoint=None, model: AbstractCraneModel = FourBar()):  # noqa: B008
     """RMS of the payload's horizontal offset from the trolley [m] over
     [stop, stop + window] (n samples): a smooth residual-sway measure (sqrt 2 times it is
     the amplitude of a sinusoidal residual). ``adjoint``: passed to `simulate` (default:
     simulate's own, whose reverse mode is assembled from forward sensitivities for the few
-    switching times and levels of a design)."""
+    switching times and levels of a design). ``model``: the crane model simulated (any
+    `AbstractCraneModel`, default the four-bar `FourBar`)."""
     ts = stop + jnp.linspace(0.0, window, n)
-    sol = simulate(FourBar(), params, trolley, hoist_profile, (0.0, stop + window),
+    sol = simulate(model, params, trolley, hoist_profile, (0.0, stop + window),
                    saveat=ts, rtol=rtol, atol=rtol, check_limits=False, throw=False,
                    adjoint=adjoint)
     x = sol.payload_offset[:, 0]
@@ -128,12 +129,13 @@ def residual_rms(params, trolley, hoist_profile, stop, window, *, n=64, rtol=1e-
 
 
 def sway_metrics(params: CraneParams, trolley, hoist_profile, accel_end, decel_start, stop,
-                 *, window=20.0, n=1200, rtol=1e-9):
+                 *, window=20.0, n=1200, rtol=1e-9, model: AbstractCraneModel = FourBar()):  # noqa: B008
     """Simulate the four-bar model for a command and measure (concrete values, [m]):
     max |offset| between `accel_end` and `decel_start` (sway after the acceleration
     stage), max |offset| after `stop` over `window` s (residual), the transient maximum,
-    and the solution (for plots)."""
-    sol = _sim(params, trolley, hoist_profile, stop + window, n, rtol)
+    and the solution (for plots). ``model``: any `AbstractCraneModel` (default `FourBar`)."""
+    _check_model("sway_metrics", model)
+    sol = _sim(params, trolley, hoist_profile, stop + window, n, rtol, model)
     ts = np.asarray(sol.ts)
     x = np.asarray(sol.payload_offset[:, 0])
     mid = (ts > accel_end) & (ts < decel_start)
@@ -155,16 +157,17 @@ def robust_samples(params: CraneParams, cable_offsets, kbars):
 
 def robust_residuals(design: "TwoStepDesign", distance, hoist: HoistPlan,
                      limits: TrolleyLimits, samples, *, start=0.0, window=14.0, n=48,
-                     rtol=1e-8, mesh=None):
+                     rtol=1e-8, mesh=None, model: AbstractCraneModel = FourBar()):  # noqa: B008
     """RMS residual sway [m] of ``design`` for every sample of ``samples`` (stacked params,
     cable offsets, from `robust_samples`) over ``window`` [s] after the stop, and the stop
     time [s]: the vmapped robust-shaper sweep that `optimize_shaper` minimises. ``mesh``
-    shards it over devices and hosts (`numerics.sweep`)."""
+    shards it over devices and hosts (`numerics.sweep`); ``model``: any
+    `AbstractCraneModel` (default `FourBar`)."""
     require_x64("crane.design.robust_residuals")
     ps, dls = samples
     data = (ps, dls, hoist, jnp.asarray(distance, float), limits, jnp.asarray(start, float),
             jnp.asarray(window, float))
-    return _residuals(design, data, n, rtol, mesh)
+    return _residuals(design, data, n, rtol, mesh, model)
 
 
 def _shift_hoist(hoist: HoistPlan, dl):
@@ -176,7 +179,8 @@ def _shift_hoist(hoist: HoistPlan, dl):
 def optimize_shaper(params: CraneParams, distance, hoist: HoistPlan, limits: TrolleyLimits, *,
                     start=0.0, init: TwoStepDesign | None = None, samples=None,
                     time_weight=0.02, steps=30, learning_rate=0.02, window=None, n=48,
-                    rtol=1e-8, progress=None, method=None, levels=False, mesh=None):
+                    rtol=1e-8, progress=None, method=None, levels=False, mesh=None,
+                    model: AbstractCraneModel = FourBar()):  # noqa: B008
     """Optimise a two-step command by gradient through the four-bar simulation.
 
     ``samples`` = (stacked params, cable offsets) from `robust_samples` (vmapped expected
@@ -202,12 +206,15 @@ def optimize_shaper(params: CraneParams, distance, hoist: HoistPlan, limits: Tro
 
     ``mesh`` (a `jax.sharding.Mesh`, e.g. `jaxshape.numerics.batch_mesh()`) shards the
     robust-sample sweep over devices and hosts; the numbers do not depend on it.
+    ``model``: the crane model simulated (any `AbstractCraneModel`, e.g. a user's own
+    subclass; default the four-bar `FourBar`).
 
     Returns dict: design (TwoStepDesign), profile, initial, initial_residual_rms,
     residual_rms (per sample, [m]), total_time [s], history, method, num_steps.
     """
     require_x64("crane.design.optimize_shaper")
     fn = "optimize_shaper"
+    _check_model(fn, model)
     if not isinstance(levels, (bool, np.bool_)):
         raise ValueError(f"{fn}: levels = {levels!r} must be True or False")
     method = ("adam" if levels else "levenberg-marquardt") if method is None else method
@@ -245,7 +252,7 @@ def optimize_shaper(params: CraneParams, distance, hoist: HoistPlan, limits: Tro
 
     data = (ps, dls, hoist, jnp.asarray(distance, float), limits, jnp.asarray(start, float),
             jnp.asarray(window, float))
-    r0, t_ref = _residuals(init, data, n, rtol, mesh)
+    r0, t_ref = _residuals(init, data, n, rtol, mesh, model)
     r_ref = jnp.maximum(jnp.sqrt(jnp.mean(r0**2)), 0.01)
     weights = (r_ref, t_ref, jnp.asarray(time_weight, float))
 
@@ -255,9 +262,9 @@ def optimize_shaper(params: CraneParams, distance, hoist: HoistPlan, limits: Tro
 
     if method == "levenberg-marquardt":
         val0 = float(jnp.mean(r0**2) / r_ref**2 + weights[2])
-        u, result, nsteps = _lm_solve(init, data, weights, n, rtol, steps, mesh)
+        u, result, nsteps = _lm_solve(init, data, weights, n, rtol, steps, mesh, model)
         design = eqx.tree_at(lambda d: d.u, init, u)
-        r, stop = _residuals(design, data, n, rtol, mesh)
+        r, stop = _residuals(design, data, n, rtol, mesh, model)
         val = float(jnp.mean(r**2) / r_ref**2 + weights[2] * stop / t_ref)
         history = [record(0, val0, r0, t_ref), record(int(nsteps), val, r, stop)]
         if progress is not None:
@@ -281,7 +288,7 @@ def optimize_shaper(params: CraneParams, distance, hoist: HoistPlan, limits: Tro
         # cosine decay from lr0 to 0.05 lr0 over the run
         lr = jnp.asarray(lr0 * (0.05 + 0.95 * 0.5 * (1 + math.cos(math.pi * k / steps))))
         new, state, val, r, stop = _step(design, state, lr, free, data, weights, n, rtol,
-                                         mesh)
+                                         mesh, model)
         val = float(val)
         history.append(record(k, val, r, stop))
         if val < best[0]:
@@ -329,7 +336,7 @@ def _result_name(result):
 
 
 # Module-level (not closures) so that repeated optimisations share one compilation.
-def _offsets(design, data, n, rtol, adjoint=None, mesh=None):
+def _offsets(design, data, n, rtol, adjoint, mesh, model):
     """Payload offsets x_s(t_k) [m] at n times over the window after the stop, per sample."""
     ps, dls, hoist, distance, limits, start, window = data
     prof = design.profile(distance, limits, start)
@@ -337,7 +344,7 @@ def _offsets(design, data, n, rtol, adjoint=None, mesh=None):
     ts = stop + jnp.linspace(0.0, 1.0, n) * window
 
     def one(p, dl):
-        sol = simulate(FourBar(), p, prof, _shift_hoist(hoist, dl), (0.0, stop + window),
+        sol = simulate(model, p, prof, _shift_hoist(hoist, dl), (0.0, stop + window),
                        saveat=ts, rtol=rtol, atol=rtol, check_limits=False, throw=False,
                        adjoint=adjoint)
         return sol.payload_offset[:, 0]
@@ -346,8 +353,8 @@ def _offsets(design, data, n, rtol, adjoint=None, mesh=None):
     return sweep(lambda s: one(*s), (ps, dls), mesh=mesh), stop
 
 
-def _residuals_impl(design, data, n, rtol, mesh=None):
-    x, stop = _offsets(design, data, n, rtol, mesh=mesh)
+def _residuals_impl(design, data, n, rtol, mesh, model):
+    x, stop = _offsets(design, data, n, rtol, None, mesh, model)
     return jnp.sqrt(jnp.mean(x**2, axis=1)), stop
 
 
@@ -355,12 +362,12 @@ _residuals = eqx.filter_jit(_residuals_impl)
 
 
 @eqx.filter_jit
-def _lm_solve(init, data, weights, n, rtol, steps, mesh=None):
+def _lm_solve(init, data, weights, n, rtol, steps, mesh, model):
     r_ref, t_ref, w = weights
 
     def fn(u, args):
         x, stop = _offsets(eqx.tree_at(lambda d: d.u, init, u), data, n, rtol,
-                           diffrax.ForwardMode(), mesh)
+                           diffrax.ForwardMode(), mesh, model)
         return jnp.concatenate([x.ravel() / (r_ref * jnp.sqrt(x.size)),
                                 jnp.sqrt(w * stop / t_ref)[None]])
 
@@ -370,16 +377,16 @@ def _lm_solve(init, data, weights, n, rtol, steps, mesh=None):
     return sol.value, sol.result, sol.stats["num_steps"]
 
 
-def _loss(design, data, weights, n, rtol, mesh=None):
+def _loss(design, data, weights, n, rtol, mesh, model):
     r_ref, t_ref, w = weights
-    r, stop = _residuals_impl(design, data, n, rtol, mesh)
+    r, stop = _residuals_impl(design, data, n, rtol, mesh, model)
     return jnp.mean(r**2) / r_ref**2 + w * stop / t_ref, (r, stop)
 
 
 @eqx.filter_jit
-def _step(design, state, lr, free, data, weights, n, rtol, mesh=None):
+def _step(design, state, lr, free, data, weights, n, rtol, mesh, model):
     (val, (r, stop)), g = jax.value_and_grad(_loss, has_aux=True)(design, data, weights, n,
-                                                                  rtol, mesh)
+                                                                  rtol, mesh, model)
     upd, state = optax.scale_by_adam().update(g, state, design)
     new_u = design.u - lr * upd.u
     # projected step on the levels: the drive limit |a| <= a_max holds for every iterate
@@ -551,7 +558,7 @@ def _pad_profile(prof, multiple):
                                          prof.start_time)
 
 
-def _window_offsets(trolley, hoist_prof, samples, settle, window, n, rtol, adjoint=None):
+def _window_offsets(trolley, hoist_prof, samples, settle, window, n, rtol, model):
     """x_s(t_k) [m]: payload CG offset from the trolley at t_k = t_stop + settle + k W/(n-1)
     for each sample (vmapped four-bar simulations)."""
     stop = trolley.switch_times[-1]
@@ -561,9 +568,9 @@ def _window_offsets(trolley, hoist_prof, samples, settle, window, n, rtol, adjoi
         # from t = -1 s (at rest: nothing moves before the profiles' first switch): a switch
         # at the initial time t0 = 0 made the JVP through simulate non-finite (lineax
         # refused it) when a triangular hoist move was sampled
-        sol = simulate(FourBar(), p, trolley, _perturbed_hoist(hoist_prof, e, o),
+        sol = simulate(model, p, trolley, _perturbed_hoist(hoist_prof, e, o),
                        (-1.0, ts[-1]), saveat=ts, rtol=rtol, atol=rtol, check_limits=False,
-                       throw=False, adjoint=adjoint)
+                       throw=False)
         # a failed solve (NaN) must not read as a small residual
         x = sol.payload_offset[:, 0]
         # (the code's integer value: simulate's result enumeration extends diffrax's)
@@ -574,8 +581,8 @@ def _window_offsets(trolley, hoist_prof, samples, settle, window, n, rtol, adjoi
 
 
 @eqx.filter_jit
-def _window_offsets_jit(trolley, hoist_prof, samples, settle, window, n, rtol):
-    return _window_offsets(trolley, hoist_prof, samples, settle, window, n, rtol)
+def _window_offsets_jit(trolley, hoist_prof, samples, settle, window, n, rtol, model):
+    return _window_offsets(trolley, hoist_prof, samples, settle, window, n, rtol, model)
 
 
 def default_window(params: CraneParams, hoist: HoistPlan, samples: UncertaintySamples,
@@ -596,7 +603,8 @@ def default_window(params: CraneParams, hoist: HoistPlan, samples: UncertaintySa
 
 def residual_after_stop(params: CraneParams, trolley, hoist: HoistPlan,
                         samples: UncertaintySamples | None = None, *, settle=5.0,
-                        window=None, n=800, rtol=1e-9):
+                        window=None, n=800, rtol=1e-9,
+                        model: AbstractCraneModel = FourBar()):  # noqa: B008
     """Residual sway [m] of a trolley command, per uncertainty sample: the criterion metric
 
         r_s = max |x_s(t)| over t in [t_stop + settle, t_stop + settle + W],
@@ -609,9 +617,11 @@ def residual_after_stop(params: CraneParams, trolley, hoist: HoistPlan,
     hoist has stopped the sway is a free oscillation, so its maximum over two periods is
     its maximum for all later times). ``trolley``: a `PiecewiseConstantAcceleration` (e.g.
     ``command.trolley`` or ``design.profile(...)``); the hoist must have stopped by
-    t_stop + settle. Returns (r (N,) [m], t_stop [s]).
+    t_stop + settle. ``model``: the crane model simulated (any `AbstractCraneModel`,
+    default `FourBar`). Returns (r (N,) [m], t_stop [s]).
     """
     require_x64("crane.design.residual_after_stop")
+    _check_model("residual_after_stop", model)
     samples = uncertainty_samples(params) if samples is None else samples
     _check_pos("residual_after_stop", "settle", settle, zero_ok=True)
     if not (isinstance(n, int) and n >= 2):
@@ -625,14 +635,14 @@ def residual_after_stop(params: CraneParams, trolley, hoist: HoistPlan,
                          "defined once both have stopped")
     args = (_pad_profile(trolley, 16), _pad_profile(hoist.profile, 8))
     w = (jnp.asarray(settle, float), jnp.asarray(window, float))
-    x, stop = _window_offsets_jit(*args, samples, *w, n, rtol)
+    x, stop = _window_offsets_jit(*args, samples, *w, n, rtol, model)
     r = np.max(np.abs(np.asarray(x)), axis=1)
     for i in np.flatnonzero(~np.isfinite(r)):
         # a lane whose solve failed inside the vmapped batch (seen once, for one of 21
         # lanes that succeeds on its own): solved again alone at a 10x tighter rtol; still
         # failing stays inf (never read as a small residual)
         one = jax.tree_util.tree_map(lambda a, i=i: a[i:i + 1], samples)
-        xi, _ = _window_offsets_jit(*args, one, *w, n, rtol / 10)
+        xi, _ = _window_offsets_jit(*args, one, *w, n, rtol / 10, model)
         r[i] = np.max(np.abs(np.asarray(xi)))
     return r, float(stop)
 
@@ -649,16 +659,23 @@ def _check_pos(fn, name, value, *, zero_ok=False, upper=None):
     return v
 
 
+def _check_model(fn, model):
+    if not isinstance(model, AbstractCraneModel):
+        raise TypeError(f"{fn}: model must be a jaxshape.crane.AbstractCraneModel (FourBar, "
+                        f"DoublePendulum, SimplePendulum or your own), got "
+                        f"{type(model).__name__}")
+
+
 def _check_int(fn, name, value, lo):
     if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < lo:
         raise ValueError(f"{fn}: {name} = {value!r} is invalid: must be an integer >= {lo}")
     return int(value)
 
 
-def _robust_loss(design, data, n, rtol, temperature):
+def _robust_loss(design, data, n, rtol, temperature, model):
     (hoist_prof, samples, distance, limits, start, settle, window, tol, t_ref, mu) = data
     prof = design.profile(distance, limits, start)
-    x, stop = _window_offsets(prof, hoist_prof, samples, settle, window, n, rtol)
+    x, stop = _window_offsets(prof, hoist_prof, samples, settle, window, n, rtol, model)
     worst = smooth_max(x, temperature)
     excess = jax.nn.relu(worst / tol - 1.0)
     return stop / t_ref + mu * excess**2, (worst, stop, jnp.max(jnp.abs(x), axis=1))
@@ -668,9 +685,9 @@ _ADAM = optax.scale_by_adam()  # one instance: its functions are static jit argu
 
 
 @eqx.filter_jit
-def _robust_step(design, state, lr, data, n, rtol, temperature):
+def _robust_step(design, state, lr, data, n, rtol, temperature, model):
     (val, aux), g = jax.value_and_grad(_robust_loss, has_aux=True)(design, data, n, rtol,
-                                                                   temperature)
+                                                                   temperature, model)
     upd, new_state = _ADAM.update(g, state, design)
     # a failed solve (inf / NaN cost) must not move the design: keep the iterate
     ok = jnp.isfinite(val) & jnp.all(jnp.stack([jnp.all(jnp.isfinite(u))
@@ -684,16 +701,18 @@ def _robust_step(design, state, lr, data, n, rtol, temperature):
 def robust_objective(design, params: CraneParams, distance, hoist: HoistPlan,
                      limits: TrolleyLimits, samples: UncertaintySamples, *, start=0.0,
                      settle=5.0, window=None, tolerance=0.05, penalty=100.0,
-                     temperature=1e-3, n=48, rtol=1e-8):
+                     temperature=1e-3, n=48, rtol=1e-8,
+                     model: AbstractCraneModel = FourBar()):  # noqa: B008
     """The cost `optimize_robust` minimises, J = t_stop / t_ref + penalty
     max(0, R / tolerance - 1)^2, with R = `smooth_max` (temperature [m]) of the payload
     offsets x_s(t_k) over all samples s and n window times t_k in
     [t_stop + settle, t_stop + settle + W], and t_ref = the rigid-body move time [s].
-    Returns (J, R [m], t_stop [s]); differentiable in ``design`` (jax.grad)."""
+    ``model``: any `AbstractCraneModel` (default `FourBar`). Returns (J, R [m],
+    t_stop [s]); differentiable in ``design`` (jax.grad)."""
     window = default_window(params, hoist, samples) if window is None else window
     data = _robust_data(params, distance, hoist, limits, samples, start, settle, window,
                         tolerance, penalty)
-    J, (R, stop, _) = _robust_loss(design, data, n, rtol, temperature)
+    J, (R, stop, _) = _robust_loss(design, data, n, rtol, temperature, model)
     return J, R, stop
 
 
@@ -807,7 +826,7 @@ def optimize_robust(params: CraneParams, distance, hoist: HoistPlan, limits: Tro
                     samples: UncertaintySamples, *, start=0.0, tolerance=0.05, settle=5.0,
                     window=None, init=None, steps=80, learning_rate=0.05, penalty=100.0,
                     margin=0.1, temperature=None, n=48, rtol=1e-8, verify_n=600,
-                    progress=None):
+                    progress=None, model: AbstractCraneModel = FourBar()):  # noqa: B008
     """The fastest command whose worst-case residual over ``samples`` meets the criterion.
 
     Criterion: `residual_after_stop` <= ``tolerance`` [m] (default 50 mm) from ``settle``
@@ -827,6 +846,9 @@ def optimize_robust(params: CraneParams, distance, hoist: HoistPlan, limits: Tro
        from the fastest on by `residual_after_stop` (``verify_n`` window times, tighter
        rtol) and the first that meets the criterion at every sample is returned.
 
+    ``model``: the crane model simulated (any `AbstractCraneModel`, e.g. a user's own
+    subclass; default the four-bar `FourBar`). The initial design stays the linear one.
+
     Returns dict: design, profile, stop_time [s] (when the trolley stops), move_time [s]
     (trolley start to stop), worst_residual [m] (verified), residuals (N,) [m] (verified,
     per sample), feasible (bool: some iterate met the criterion; if False the least-bad
@@ -836,6 +858,7 @@ def optimize_robust(params: CraneParams, distance, hoist: HoistPlan, limits: Tro
     """
     require_x64("crane.design.optimize_robust")
     fn = "optimize_robust"
+    _check_model(fn, model)
     tolerance = _check_pos(fn, "tolerance", tolerance)
     settle = _check_pos(fn, "settle", settle, zero_ok=True)
     learning_rate = _check_pos(fn, "learning_rate", learning_rate)
@@ -870,7 +893,7 @@ def optimize_robust(params: CraneParams, distance, hoist: HoistPlan, limits: Tro
         out = None
         for retry in range(5):
             try:
-                out = _robust_step(design, state, lr, data, n, rtol, temperature)
+                out = _robust_step(design, state, lr, data, n, rtol, temperature, model)
                 break
             except (eqx.EquinoxRuntimeError, jax.errors.JaxRuntimeError):
                 # a simulation of this iterate failed inside the solver (its derivative met
@@ -904,11 +927,13 @@ def optimize_robust(params: CraneParams, distance, hoist: HoistPlan, limits: Tro
         cands = [(True, np.inf, 0, init)]
     cands.sort(key=lambda c: (c[0], c[1], c[2]))
     r0, t0_ = residual_after_stop(params, init.profile(distance, limits, start), hoist,
-                                  samples, settle=settle, window=window, n=verify_n)
+                                  samples, settle=settle, window=window, n=verify_n,
+                                  model=model)
     chosen = None
     for bad, _, k, d in cands[:8]:
         r, stop = residual_after_stop(params, d.profile(distance, limits, start), hoist,
-                                      samples, settle=settle, window=window, n=verify_n)
+                                      samples, settle=settle, window=window, n=verify_n,
+                                      model=model)
         if chosen is None:
             chosen = (d, r, stop, k)
         if not bad and np.max(r) <= tolerance:
@@ -953,12 +978,13 @@ class CraneDesign(eqx.Module):
         """Trolley start to stop [s]."""
         return float(self.trolley.switch_times[-1]) - self.start
 
-    def simulate(self, t_after=20.0, n=1200, **kw):
-        """The four-bar simulation (`simulate`) from t = 0 to ``t_after`` [s] after the stop
-        on ``n`` times; keyword arguments go to `simulate`."""
+    def simulate(self, t_after=20.0, n=1200, *, model: AbstractCraneModel = FourBar(), **kw):  # noqa: B008
+        """The simulation (`simulate`) of ``model`` (default the four-bar `FourBar`) from
+        t = 0 to ``t_after`` [s] after the stop on ``n`` times; keyword arguments go to
+        `simulate`."""
         t_end = float(self.trolley.switch_times[-1]) + t_after
         kw = dict(saveat=jnp.linspace(0.0, t_end, n), rtol=1e-9, atol=1e-9) | kw
-        return simulate(FourBar(), self.params, self.trolley, self.hoist.profile,
+        return simulate(model, self.params, self.trolley, self.hoist.profile,
                         (0.0, t_end), **kw)
 
     def residuals(self, samples=None, **kw):
