@@ -11,6 +11,7 @@ from .statics import (
     equilibrium_branches as equilibrium_branches,
     pull_in_map as pull_in_map,
 )
+from ._model import AbstractMirrorModel as AbstractMirrorModel
 from .lumped import LumpedMirror as LumpedMirror
 from . import modes as modes
 from .rom import (
@@ -27,18 +28,33 @@ from .frequencies import (
     frequency_grid as frequency_grid,
     internal_resonance_voltage as internal_resonance_voltage,
 )
-from . import resonance as resonance
-from .resonance import (
+from ._resonance.taylor import (
+    ALPHA_MONOMIALS as ALPHA_MONOMIALS,
+    gammas as gammas,
     taylor_coefficients as taylor_coefficients,
+)
+from ._resonance.checks import Case as ResonanceCase
+from ._resonance.multiple_scales import (
     modulation_equations as modulation_equations,
     ModulationEquations as ModulationEquations,
     effective_nonlinearity as effective_nonlinearity,
-    frequency_response as frequency_response,
-    force_response as force_response,
+    modulation_state_from_response as modulation_state_from_response,
+    modulation_equilibrium as modulation_equilibrium,
+    primary_closed_form as primary_closed_form,
+)
+from ._resonance.results import (
     FrequencyResponse as FrequencyResponse,
     ResponseBranch as ResponseBranch,
-    steady_state_amplitudes as steady_state_amplitudes,
+)
+from ._resonance.response import (
+    frequency_response as frequency_response,
+    force_response as force_response,
+    find_isolated_branches as find_isolated_branches,
+)
+from ._resonance.time_domain import (
     simulate as simulate,
+    steady_state_amplitudes as steady_state_amplitudes,
+    quasi_static_sweep as quasi_static_sweep,
 )
 from . import shaping as shaping
 from .shaping import (

@@ -92,7 +92,8 @@ class _Branch(eqx.Module):
         th, u, nu = _branch_point(r, self.problem, 16)
         v = self.voltage_of_nu(nu)
         if self.rom is None:
-            lm = LumpedMirror(self.params, exact_electrostatics=self.problem.theta_cr is not None)
+            lm = LumpedMirror(self.params, electrostatics="exact" if self.problem.theta_cr
+                              is not None else "small-angle")
             return v, lm.frequencies_at(jnp.stack([th, u]), v)
         g6 = nu / self.s_t
         x = self.rom.expand(th, u, g6)

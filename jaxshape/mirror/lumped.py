@@ -26,25 +26,29 @@ from jaxtyping import Array, Float
 
 from ..numerics import require_x64
 from ..numerics._x64 import concrete_values
+from ..numerics import newton_solve
 from . import electrostatics as es
+from ._model import AbstractMirrorModel, Electrostatics, check_electrostatics
 from .params import MirrorParams
 
 
-class LumpedMirror(eqx.Module):
-    """Lumped-mass model (7.8) of ``params``.
+class LumpedMirror(AbstractMirrorModel):
+    """Lumped-mass model (7.8) of ``params``: the mirror's torsion and bending as two
+    degrees of freedom, x = (theta, u) (nondimensional), model time t = tau / T.
 
     - `params`: the `MirrorParams`.
-    - `quality_factor`: (Q_1, Q_2), zero-voltage quality factors of torsion and bending;
-      ``None`` entries or ``inf`` mean undamped.
-    - `exact_electrostatics`: use the tan/sec forms (5.9) instead of (5.11).
+    - `quality_factor`: (Q_1, Q_2), zero-voltage quality factors of torsion and bending
+      (a scalar is used for both); ``inf`` means undamped.
+    - `electrostatics`: ``"small-angle"`` (the expansion (5.11), default) or ``"exact"``
+      (the tan/sec forms (5.9)).
     """
 
     params: MirrorParams
     quality_factor: Float[Array, "2"]
-    exact_electrostatics: bool = eqx.field(static=True, default=False)
+    electrostatics: str = eqx.field(static=True, default="small-angle")
 
     def __init__(self, params: MirrorParams, quality_factor=jnp.inf,
-                 exact_electrostatics: bool = False):
+                 electrostatics: Electrostatics = "small-angle"):
         qa = jnp.asarray(quality_factor, dtype=float)
         if qa.ndim > 1 or qa.size not in (1, 2):
             raise ValueError(f"quality_factor: expected a scalar or a (Q_1, Q_2) pair, got "
@@ -55,12 +59,63 @@ class LumpedMirror(eqx.Module):
             raise ValueError(
                 f"quality_factor = {qc} is invalid: each Q must be > 0 (use inf for none)"
             )
-        if not isinstance(exact_electrostatics, (bool, np.bool_)):
-            raise TypeError(f"exact_electrostatics = {exact_electrostatics!r}: must be True "
-                            "or False")
+        check_electrostatics(electrostatics, "LumpedMirror")
+        if not isinstance(params, MirrorParams):
+            raise TypeError(f"LumpedMirror: params must be a MirrorParams, got "
+                            f"{type(params).__name__}")
         self.params = params
         self.quality_factor = q
-        self.exact_electrostatics = exact_electrostatics
+        self.electrostatics = electrostatics
+
+    @property
+    def exact(self) -> bool:
+        return self.electrostatics == "exact"
+
+    @property
+    def size(self) -> int:
+        return 2
+
+    def with_params(self, params: MirrorParams) -> "LumpedMirror":
+        return LumpedMirror(params, self.quality_factor, self.electrostatics)
+
+    def mirror_state(self, x):
+        return x[0], x[1]
+
+    def rest_state(self):
+        """Equilibrium at V = 0: theta = 0, u = g_n (the gravity sag), exactly."""
+        p = self.params
+        return jnp.stack([jnp.zeros_like(p.gravity_load), p.gravity_load])
+
+    def equilibrium(self, voltage, guess=None):
+        """Stable equilibrium (6.8) at ``voltage`` [V] (below pull-in): with ``guess``,
+        Newton from it (cheap; the caller knows a point on the stable branch nearby),
+        else `static_equilibrium` (bracketed on the branch; NaN beyond pull-in)."""
+        p = self.params
+        if guess is None:
+            from .statics import static_equilibrium
+
+            eq = static_equilibrium(p, voltage, electrostatics=self.electrostatics,
+                                    throw=False)
+            return jnp.stack([eq.theta, eq.u])
+        nu = (voltage / p.voltage_scale) ** 2
+        tc = p.theta_cr if self.exact else None
+
+        def r(x, nu):
+            c_th, c_u = es.capacitance_gradient(x[0], x[1], p.alpha, p.beta, tc)
+            return jnp.stack([nu * c_th - x[0], nu * c_u / p.kappa + p.gravity_load - x[1]])
+
+        x, _ = newton_solve(r, jax.lax.stop_gradient(guess), nu)
+        return x
+
+    def energy(self, y, voltage):
+        """Total energy [J] of the lumped model at constant ``voltage`` [V] (conserved
+        when undamped): kinetic + elastic + electrostatic - gravity."""
+        p = self.params
+        w = self.metric
+        x, v = y[:2], y[2:]
+        mech = 0.5 * jnp.sum(w * (self.mass * v**2 + self.stiffness * x**2))
+        return (mech + es.energy(p, x[0], x[1], voltage, exact=self.exact)
+                - p.mirror_mass * p.gravity * p.gap * x[1])
 
     # -------------------------------------------------------------- matrices
     @property
@@ -82,7 +137,7 @@ class LumpedMirror(eqx.Module):
 
     def forcing(self, x: Float[Array, "2"], voltage) -> Float[Array, "2"]:
         """Right-hand side of (7.8): (M_e / theta_cr, (F_e + M g) / d) at x = (theta, u)."""
-        p, ex = self.params, self.exact_electrostatics
+        p, ex = self.params, self.exact
         m = es.moment(p, x[0], x[1], voltage, exact=ex) / p.theta_cr
         f = (es.force(p, x[0], x[1], voltage, exact=ex) + p.mirror_mass * p.gravity) / p.gap
         return jnp.stack([m, f])
@@ -108,9 +163,7 @@ class LumpedMirror(eqx.Module):
         from .statics import static_equilibrium
 
         require_x64("mirror.LumpedMirror.natural_frequencies")
-        eq = static_equilibrium(self.params, voltage,
-                                electrostatics="exact" if self.exact_electrostatics
-                                else "small-angle")
+        eq = static_equilibrium(self.params, voltage, electrostatics=self.electrostatics)
         return self.frequencies_at(jnp.stack([eq.theta, eq.u]), voltage)
 
     @property

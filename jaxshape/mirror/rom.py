@@ -52,6 +52,7 @@ from ..numerics import RESULTS, fold_point, newton_solve, require_x64
 from ..numerics.secular import rank2_eigvalsh
 from ..numerics._x64 import concrete_values
 from . import electrostatics as es
+from ._model import AbstractMirrorModel
 from .modes import BendingBasis, TorsionBasis, bending_basis, torsion_basis
 from .params import MirrorParams
 # The two-DOF static problem is shared with the exact statics: the condensed ROM is the
@@ -71,12 +72,14 @@ def _check_electrostatics(electrostatics):
     _Static.check_electrostatics(electrostatics)
 
 
-class GalerkinMirror(eqx.Module):
+class GalerkinMirror(AbstractMirrorModel):
     """The Galerkin reduced-order model of ``params`` with n torsion and m bending modes.
 
     Build it with `galerkin_model`. Fields: `params`; `torsion`, `bending` (the bases);
     `mass` (M = 2 M_L, see module docstring); `mass_cholesky` (lower Cholesky factor of
-    M); `damping` (C, zero unless modal damping ratios were given); `exact_electrostatics`.
+    M); `damping` (C, zero unless a quality factor was given); `quality_factor` (one per
+    mode, ascending zero-voltage frequency; inf: undamped); `electrostatics`
+    (``"small-angle"`` or ``"exact"``); `symmetric_only` (the basis choice).
 
     Coordinates x = (p_1..p_n, q_1..q_m); time is nondimensional, t = tau/T with
     T = `params.time_scale`.
@@ -88,7 +91,13 @@ class GalerkinMirror(eqx.Module):
     mass: Float[Array, "N N"]
     mass_cholesky: Float[Array, "N N"]
     damping: Float[Array, "N N"]
-    exact_electrostatics: bool = eqx.field(static=True, default=False)
+    quality_factor: Float[Array, " N"]
+    electrostatics: str = eqx.field(static=True, default="small-angle")
+    symmetric_only: bool = eqx.field(static=True, default=True)
+
+    @property
+    def exact(self) -> bool:
+        return self.electrostatics == "exact"
 
     @property
     def n_torsion(self) -> int:
@@ -120,7 +129,7 @@ class GalerkinMirror(eqx.Module):
         pr = self.params
         p, q = self.split(x)
         th, u = self.mirror_state(x)
-        tc = pr.theta_cr if self.exact_electrostatics else None
+        tc = pr.theta_cr if self.exact else None
         c = es.capacitance_function(th, u, pr.alpha, pr.beta, tc)
         return (jnp.sum(self.torsion.Lambda * p**2)
                 + pr.gamma_2 * jnp.sum(self.bending.Upsilon * q**2)
@@ -141,7 +150,7 @@ class GalerkinMirror(eqx.Module):
         pr = self.params
         p, q = self.split(x)
         th, u = self.mirror_state(x)
-        tc = pr.theta_cr if self.exact_electrostatics else None
+        tc = pr.theta_cr if self.exact else None
         c_th, c_u = es.capacitance_gradient(th, u, pr.alpha, pr.beta, tc)
         return jnp.concatenate([
             2.0 * self.torsion.Lambda * p - gamma_6 * c_th * self.torsion.mid,
@@ -167,6 +176,43 @@ class GalerkinMirror(eqx.Module):
         x, v = y[: self.size], y[self.size:]
         a = self.acceleration(x, v, self.gamma_6(args(t)))
         return jnp.concatenate([v, a])
+
+    # ------------------------------------------------ AbstractMirrorModel methods
+    def with_params(self, params: MirrorParams) -> "GalerkinMirror":
+        """The same basis, electrostatics and quality factors for other ``params`` (the
+        torsion basis depends only on its indices; mass, bending basis and damping are
+        rebuilt)."""
+        q = self.quality_factor
+        undamped = concrete_values(q)
+        q = None if undamped is not None and np.all(np.isinf(undamped)) else q
+        return _model_jit(_arrays(params), self.torsion, self.n_bending,
+                          self.symmetric_only, self.exact, q)
+
+    def rest_state(self):
+        """Coefficients of the equilibrium at V = 0 (theta = 0, gravity sag)."""
+        return self.expand(jnp.zeros(()), self.condensed_problem().gravity_load, jnp.zeros(()))
+
+    def equilibrium(self, voltage, guess=None):
+        """ROM equilibrium grad Pi = 0 at ``voltage`` [V]: with ``guess``, Newton from it
+        (implicit gradients with respect to the voltage and the parameters), else the
+        stable-branch solve of `rom_static_equilibrium` (NaN beyond pull-in)."""
+        if guess is None:
+            return _equilibrium(_prepare(self), voltage).x
+        x, _ = newton_solve(lambda x, a: a[0].residual(x, a[1]),
+                            jax.lax.stop_gradient(guess), (self, self.gamma_6(voltage)))
+        return x
+
+    def energy(self, y, voltage):
+        """Energy at constant ``voltage`` [V]: 1/2 xdot^T M xdot + Pi(x) (M = 2 M_L,
+        conserved when undamped; nondimensional units of (5.26))."""
+        n = self.size
+        x, v = y[:n], y[n:]
+        return 0.5 * v @ (self.mass @ v) + self.potential(x, self.gamma_6(voltage))
+
+    def natural_frequencies(self, voltage):
+        """Nondimensional natural frequencies (1/T, ascending) at the stable equilibrium
+        for ``voltage`` [V] (dense eigenproblem; NaN beyond pull-in)."""
+        return _modes(_prepare(self), voltage, self.inverse_cholesky()).frequencies
 
     # ---------------------------------------------------------------- eigen
     def inverse_cholesky(self):
@@ -219,8 +265,7 @@ class GalerkinMirror(eqx.Module):
 
     def _capacitance(self) -> _Static:
         # the electrostatic part of the static problem (its hess_c), this model's form
-        return _Static.of(self.params,
-                          "exact" if self.exact_electrostatics else "small-angle")
+        return _Static.of(self.params, self.electrostatics)
 
     def electrostatic_hessian(self, x, gamma_6):
         """S = gamma_6 Hess c(theta_m, u_m) (2x2) at coefficients x."""
@@ -239,14 +284,14 @@ class GalerkinMirror(eqx.Module):
     def condensed_problem(self) -> _Static:
         s_t, s_b = self.compliances
         pr = self.params
-        tc = jnp.asarray(pr.theta_cr) if self.exact_electrostatics else None
+        tc = jnp.asarray(pr.theta_cr) if self.exact else None
         return _Static(jnp.asarray(pr.alpha), jnp.asarray(pr.beta), s_t / s_b,
                        pr.gamma_5 * s_b, tc)
 
     def expand(self, theta_m, u_m, gamma_6):
         """Full (p, q) of the equilibrium whose mirror state is (theta_m, u_m)."""
         pr = self.params
-        tc = pr.theta_cr if self.exact_electrostatics else None
+        tc = pr.theta_cr if self.exact else None
         c_th, c_u = es.capacitance_gradient(theta_m, u_m, pr.alpha, pr.beta, tc)
         p = gamma_6 * c_th * self.torsion.mid / (2.0 * self.torsion.Lambda)
         q = ((pr.gamma_5 + gamma_6 * c_u) * self.bending.mid
@@ -319,7 +364,8 @@ def _check_modes(n_torsion, n_bending):
                          f"got the list {n_torsion!r}")
 
 
-def _model(params, tor: TorsionBasis, n_bending, symmetric_only, exact, damping_ratio):
+def _model(params, tor: TorsionBasis, n_bending, symmetric_only, exact: bool,
+           quality_factor):
     # The torsion basis enters as (traced) arrays, built outside jit by `torsion_basis`:
     # index sets of equal length share one compilation (e.g. n odd modes padded with
     # decoupled even ones, as the convergence studies do).
@@ -331,12 +377,16 @@ def _model(params, tor: TorsionBasis, n_bending, symmetric_only, exact, damping_
     mass = 2.0 * jsl.block_diag(top, bot)
     mass = 0.5 * (mass + mass.T)
     chol = jnp.linalg.cholesky(mass)
-    model = GalerkinMirror(params, tor, ben, mass, chol, jnp.zeros((n + m, n + m)), exact)
-    if damping_ratio is None:
+    q = (jnp.full((n + m,), jnp.inf) if quality_factor is None
+         else jnp.broadcast_to(jnp.asarray(quality_factor, float), (n + m,)))
+    model = GalerkinMirror(params, tor, ben, mass, chol, jnp.zeros((n + m, n + m)), q,
+                           "exact" if exact else "small-angle", symmetric_only)
+    if quality_factor is None:
         return model
     # Modal damping: C = M Phi diag(2 zeta_i omega_i) Phi^T M with the zero-voltage,
-    # M-orthonormal modes Phi, so that mode i of the unloaded mirror has ratio zeta_i.
-    zeta = jnp.broadcast_to(jnp.asarray(damping_ratio, float), (n + m,))
+    # M-orthonormal modes Phi, so that mode i of the unloaded mirror has ratio
+    # zeta_i = 1 / (2 Q_i).
+    zeta = 0.5 / q
     omega, Phi = model.modes_at(jnp.zeros(n + m), 0.0)
     MP = mass @ Phi
     C = MP @ jnp.diag(2.0 * zeta * omega) @ MP.T
@@ -346,7 +396,7 @@ def _model(params, tor: TorsionBasis, n_bending, symmetric_only, exact, damping_
 def galerkin_model(
     params: MirrorParams, n_torsion: int = 9, n_bending: int = 3, *,
     symmetric_only: bool = True, electrostatics: Electrostatics = "small-angle",
-    damping_ratio=None,
+    quality_factor=None,
 ) -> GalerkinMirror:
     """Build the reduced-order model (5.29)-(5.30).
 
@@ -357,33 +407,35 @@ def galerkin_model(
       They have psi(1/2) = phi(1/2) = 0, so by symmetry they decouple exactly from the
       mirror (no inertia coupling, no electrostatic load): they only add V-independent
       beam frequencies (i pi for even torsion). Statics never need them.
-    - ``damping_ratio``: None (undamped) or modal damping ratio(s) zeta of the zero-voltage
-      modes (scalar or one per mode, ascending frequency).
+    - ``electrostatics``: ``"small-angle"`` (5.11) or ``"exact"`` (5.9).
+    - ``quality_factor``: None (undamped) or the zero-voltage quality factor(s) Q of the
+      modes (a scalar for every mode, or one per mode, ascending frequency): modal
+      damping with ratio 1 / (2 Q_i); ``inf`` is undamped.
     """
     require_x64("mirror.galerkin_model")
     _check_modes(n_torsion, n_bending)
     _check_electrostatics(electrostatics)
     _check_bool("symmetric_only", symmetric_only)
-    if damping_ratio is not None:
-        z = concrete_values(damping_ratio)
-        if z is not None and (not np.all(np.isfinite(z)) or np.any(z < 0)):
-            raise ValueError(f"damping_ratio = {z!r} is invalid: must be finite and >= 0")
+    if quality_factor is not None:
+        z = concrete_values(quality_factor)
+        if z is not None and (np.any(np.isnan(z)) or np.any(z <= 0)):
+            raise ValueError(f"galerkin_model: quality_factor = {z!r} is invalid: each Q "
+                             "must be > 0 (inf: undamped)")
+        quality_factor = jnp.asarray(quality_factor, float)
     return _model_jit(_arrays(params), _torsion(n_torsion, symmetric_only),
-                      n_bending, symmetric_only,
-                      electrostatics == "exact",
-                      None if damping_ratio is None else jnp.asarray(damping_ratio, float))
+                      n_bending, symmetric_only, electrostatics == "exact", quality_factor)
 
 
 @eqx.filter_jit
-def _model_jit(params, tor, n_bending, symmetric_only, exact, damping_ratio):
+def _model_jit(params, tor, n_bending, symmetric_only, exact, quality_factor):
     # traced parameters are checked here (raise through equinox.error_if): a model
     # has no result code to carry a failure
     params, _ = _guard(params, True)
-    if damping_ratio is not None:
-        damping_ratio = eqx.error_if(
-            damping_ratio, ~jnp.all((damping_ratio >= 0) & (damping_ratio < jnp.inf)),
-            "galerkin_model: damping_ratio is invalid: must be finite and >= 0")
-    return _model(params, tor, n_bending, symmetric_only, exact, damping_ratio)
+    if quality_factor is not None:
+        quality_factor = eqx.error_if(
+            quality_factor, ~jnp.all(quality_factor > 0),
+            "galerkin_model: quality_factor is invalid: each Q must be > 0 (inf: undamped)")
+    return _model(params, tor, n_bending, symmetric_only, exact, quality_factor)
 
 
 # ------------------------------------------------------------------------- pull-in

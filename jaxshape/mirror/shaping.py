@@ -820,7 +820,7 @@ def _command_residual(params, q, levels, switch_s, x_guess):
 def _rom_model(params, modes, zeta):
     from .rom import galerkin_model
 
-    return galerkin_model(params, modes[0], modes[1], damping_ratio=zeta)
+    return galerkin_model(params, modes[0], modes[1], quality_factor=zeta)
 
 
 def _rom_zeta(quality_factor):
@@ -829,7 +829,7 @@ def _rom_zeta(quality_factor):
     q = float(np.asarray(quality_factor))  # one Q for every ROM mode
     if not q > 0:
         raise ValueError(f"quality_factor = {q} is invalid: must be > 0 (None: undamped)")
-    return 0.5 / q
+    return q  # (the ROM's quality factor: galerkin_model takes Q)
 
 
 def _rom_hamiltonian(model, y, voltage):
@@ -1320,8 +1320,9 @@ def simulate_command_rom(params: MirrorParams, levels, switch_times, *, t_end,
     if levels.shape[0] != ts.shape[0] + 1:
         raise ValueError(f"levels has {levels.shape[0]} entries: it must have one more than "
                          f"switch_times ({ts.shape[0]})")
-    zeta = None if quality_factor is None else 0.5 / float(quality_factor)
-    model = galerkin_model(params, n_torsion, n_bending, damping_ratio=zeta)
+    model = galerkin_model(params, n_torsion, n_bending,
+                           quality_factor=None if quality_factor is None
+                           else float(quality_factor))
     x0 = rom_static_equilibrium(params, start_voltage, n_torsion, n_bending).x
     y0 = jnp.concatenate([x0, jnp.zeros_like(x0)])
     if solver not in ("kvaerno5", "tsit5"):
