@@ -83,7 +83,7 @@ CASES = {
         "p = mirror.MirrorParams.table_6_1()",
         "mirror.frequency_response(p, 15.0, 0.2, 50.0)", None),
     "crane optimize_shaper (1 step)": (
-        "from jaxshape.crane.design import optimize_shaper\n"
+        "from jaxshape.crane import optimize_shaper\n"
         "P = crane.CraneParams.full_scale()\n"
         "plan, lim = crane.HoistPlan.constant(P, 20.0), crane.TrolleyLimits.of(P)",
         "optimize_shaper(P, 50.0, plan, lim, start=2.0, steps=1)['profile']", 10.0),

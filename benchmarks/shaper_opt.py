@@ -31,8 +31,7 @@ import numpy as np  # noqa: E402
 from jaxshape.crane import shapers as sh  # noqa: E402
 import diffrax  # noqa: E402
 
-from jaxshape.crane.design import (TwoStepDesign, residual_rms,  # noqa: E402
-                                   robust_samples)
+from jaxshape.crane import TwoStepDesign, residual_rms, robust_samples  # noqa: E402
 from jaxshape.crane.simulate import simulate  # noqa: E402
 from jaxshape.crane.models import FourBar  # noqa: E402
 from jaxshape.crane.params import CraneParams  # noqa: E402

@@ -90,7 +90,7 @@ _ROBUST = {}
 
 def _robust(n):
     from jaxshape.crane import CraneParams, DoubleStep, HoistPlan, TrolleyLimits
-    from jaxshape.crane.design import residual_rms
+    from jaxshape.crane import residual_rms
     from jaxshape.numerics import sweep
 
     if not _ROBUST:

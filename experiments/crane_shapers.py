@@ -27,7 +27,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxshape.crane import shapers as sh
-from jaxshape.crane.design import optimize_shaper, robust_samples
+from jaxshape.crane import optimize_shaper, robust_samples
 from jaxshape.crane.models import DoublePendulum, FourBar
 from jaxshape.crane.params import CraneParams
 from jaxshape.crane.profiles import PiecewiseConstantAcceleration

@@ -6,7 +6,6 @@ import numpy as np
 import pytest
 
 from jaxshape import crane
-from jaxshape.crane import design as D
 from jaxshape.cli import design_crane as CLI
 
 
@@ -159,17 +158,17 @@ def test_optimize_shaper_rejects_bad_options(kw, name):
     p = crane.CraneParams.full_scale()
     plan = crane.HoistPlan.constant(p, 20.0)
     with pytest.raises(ValueError, match=name):
-        D.optimize_shaper(p, 50.0, plan, crane.TrolleyLimits.of(p), **kw)
+        crane.optimize_shaper(p, 50.0, plan, crane.TrolleyLimits.of(p), **kw)
 
 
 def test_optimize_shaper_rejects_samples_too_short_or_mismatched():
     p = crane.CraneParams.full_scale()
     plan = crane.HoistPlan.constant(p, 20.0)
-    ps, dls = D.robust_samples(p, [-25.0, 0.0], [1.0])
+    ps, dls = crane.robust_samples(p, [-25.0, 0.0], [1.0])
     with pytest.raises(ValueError, match="too short"):
-        D.optimize_shaper(p, 50.0, plan, crane.TrolleyLimits.of(p), samples=(ps, dls))
+        crane.optimize_shaper(p, 50.0, plan, crane.TrolleyLimits.of(p), samples=(ps, dls))
     with pytest.raises(ValueError, match="leading size"):
-        D.optimize_shaper(p, 50.0, plan, crane.TrolleyLimits.of(p), samples=(ps, dls[:1]))
+        crane.optimize_shaper(p, 50.0, plan, crane.TrolleyLimits.of(p), samples=(ps, dls[:1]))
 
 
 @pytest.mark.parametrize("kw,name", [
@@ -357,7 +356,7 @@ def test_design_metrics_run_on_a_user_model_against_the_closed_form():
     ts = stop + 1.0 + np.linspace(0.0, 4.0, 200)
     ref = np.max(np.abs(_linear_offset(p, L, [1.0, 3.0, 5.5, 7.5], jumps, ts)))
     assert ref > 0.01 and abs(r[0] - ref) < 1e-6 * ref
-    rms = float(D.residual_rms(p, trolley, plan.profile, 7.5, 4.0, n=64, model=model))
+    rms = float(crane.residual_rms(p, trolley, plan.profile, 7.5, 4.0, n=64, model=model))
     x = _linear_offset(p, L, [1.0, 3.0, 5.5, 7.5], jumps, 7.5 + np.linspace(0, 4.0, 64))
     assert abs(rms - np.sqrt(np.mean(x**2))) < 1e-6 * rms
 
@@ -368,7 +367,7 @@ def test_optimizers_run_on_a_user_model():
     p, plan, lim = _user_setup()
     model = _LinearPendulum()
     trolley = crane.PiecewiseConstantAcceleration([1.0, 3.0, 5.5, 7.5], [0.5, 0, -0.5, 0])
-    m = D.sway_metrics(p, trolley, plan.profile, 3.0, 5.5, 7.5, window=4.0, n=400,
+    m = crane.sway_metrics(p, trolley, plan.profile, 3.0, 5.5, 7.5, window=4.0, n=400,
                        model=model)
     assert m["solution"].ys.shape[1] == 2  # the user model's state was integrated
     x = _linear_offset(p, 1.5, [1.0, 3.0, 5.5, 7.5], [0.5, -0.5, -0.5, 0.5],
@@ -378,7 +377,7 @@ def test_optimizers_run_on_a_user_model():
     mine, _ = crane.residual_after_stop(p, trolley, plan, settle=1.0, window=4.0, n=200,
                                         model=model)
     assert abs(four_bar[0] - mine[0]) > 1e-4 * mine[0]  # the default is another model
-    res = D.optimize_shaper(p, 5.0, plan, lim, steps=2, n=16, model=model)
+    res = crane.optimize_shaper(p, 5.0, plan, lim, steps=2, n=16, model=model)
     assert np.all(np.isfinite(res["residual_rms"]))
     rob = crane.optimize_robust(p, 5.0, plan, lim, crane.uncertainty_samples(p, [0.0]),
                                 steps=2, n=16, verify_n=50, model=model)
@@ -388,7 +387,7 @@ def test_optimizers_run_on_a_user_model():
 def test_design_functions_reject_a_non_model():
     p, plan, lim = _user_setup()
     with pytest.raises(TypeError, match="optimize_shaper: model"):
-        D.optimize_shaper(p, 5.0, plan, lim, model="four-bar")
+        crane.optimize_shaper(p, 5.0, plan, lim, model="four-bar")
     with pytest.raises(TypeError, match="residual_after_stop: model"):
         crane.residual_after_stop(p, crane.PiecewiseConstantAcceleration([1.0, 2.0], [0.5, 0]),
                                   plan, model=crane.ZV())

@@ -148,7 +148,7 @@ def test_ds_variants_share_one_solve(params, limits, ds_hoist):
 def test_two_step_design_levels(limits):
     # With free levels the profile still covers S, reaches v_max, ends at rest, stays in
     # |a| <= a_max; levels None is the same profile as levels = 1.
-    from jaxshape.crane.design import TwoStepDesign
+    from jaxshape.crane import TwoStepDesign
     u = jnp.array([2.5, 1.4, 2.4, 1.3])
     p1 = TwoStepDesign(u).profile(50.0, limits, 2.0)
     p2 = TwoStepDesign(u).with_levels(1.0).profile(50.0, limits, 2.0)
@@ -165,7 +165,7 @@ def test_two_step_design_levels(limits):
     np.testing.assert_allclose(np.asarray(prof.levels)[[0, 2, 4, 6]],
                                0.5 * np.array([0.6, 0.9, -0.8, -0.45]), rtol=1e-15)
     # drive-limit enforcement is by projection in Adam only: LM refuses free levels
-    from jaxshape.crane.design import optimize_shaper
+    from jaxshape.crane import optimize_shaper
     from jaxshape.crane.params import CraneParams
     p = CraneParams.full_scale()
     with pytest.raises(ValueError, match="levels=True needs method='adam'"):

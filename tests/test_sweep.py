@@ -83,7 +83,7 @@ _SCRIPT = textwrap.dedent("""
     diffs.append(float(np.max(np.abs(a0 - a1))))
     # robust-shaper samples (four-bar DAE per sample), a short transfer
     from jaxshape.crane import CraneParams, DoubleStep, HoistPlan, TrolleyLimits
-    from jaxshape.crane.design import TwoStepDesign, robust_residuals, robust_samples
+    from jaxshape.crane import TwoStepDesign, robust_residuals, robust_samples
     cp = CraneParams.full_scale()
     plan = HoistPlan.constant(cp, 20.0)
     lim = TrolleyLimits.of(cp)

@@ -16,7 +16,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ..crane.design import (
+from ..crane import (
     CraneDesign, load_design, optimize_robust, optimize_shaper, residual_after_stop,
     robust_samples, save_design, sway_metrics, uncertainty_samples,
 )

@@ -69,15 +69,29 @@ from ._compare import (
     ShaperComparison as ShaperComparison,
     plot_shaper_comparison as plot_shaper_comparison,
 )
-from .design import (
-    MultiPulseDesign as MultiPulseDesign,
+from ._design.two_step import (
+    TwoStepDesign as TwoStepDesign,
+    LEVEL_MIN as LEVEL_MIN,
+    optimize_shaper as optimize_shaper,
+    residual_rms as residual_rms,
+    sway_metrics as sway_metrics,
+    robust_samples as robust_samples,
+    robust_residuals as robust_residuals,
+)
+from ._design.samples import (
     UncertaintySamples as UncertaintySamples,
     uncertainty_samples as uncertainty_samples,
     residual_after_stop as residual_after_stop,
+    default_window as default_window,
+)
+from ._design.robust import (
+    MultiPulseDesign as MultiPulseDesign,
     optimize_robust as optimize_robust,
     robust_objective as robust_objective,
     robust_initial_design as robust_initial_design,
     smooth_max as smooth_max,
+)
+from ._design.persistence import (
     CraneDesign as CraneDesign,
     save_design as save_design,
     load_design as load_design,
