@@ -6,7 +6,8 @@ import numpy as np
 import pytest
 
 from jaxshape.mirror import LumpedMirror, MirrorParams
-from jaxshape.mirror import resonance as R
+from jaxshape import mirror
+from jaxshape.mirror._resonance.time_domain import _grad_c_small_angle, _vf_forced
 
 P = MirrorParams.table_6_1()
 V_DC = 15.0
@@ -14,12 +15,12 @@ V_DC = 15.0
 
 @pytest.fixture(scope="module")
 def coeffs():
-    return R.taylor_coefficients(P, V_DC)
+    return mirror.taylor_coefficients(P, V_DC)
 
 
 @pytest.fixture(scope="module")
 def eqs():
-    return R.modulation_equations(P, V_DC, 50.0)
+    return mirror.modulation_equations(P, V_DC, 50.0)
 
 
 def test_alpha_matches_closed_form_log_capacitance(coeffs):
@@ -36,8 +37,8 @@ def test_alpha_matches_closed_form_log_capacitance(coeffs):
         return (jnp.log(s - a * y[0]) - jnp.log(s - b * y[0])) / y[0]
 
     cc = monomial_coefficients_jet(c_log, x_s, 4)
-    ref = np.array([[(e[0] + 1) * cc[(e[0] + 1, e[1])] for e in R.ALPHA_MONOMIALS],
-                    [(e[1] + 1) * cc[(e[0], e[1] + 1)] for e in R.ALPHA_MONOMIALS]])
+    ref = np.array([[(e[0] + 1) * cc[(e[0] + 1, e[1])] for e in mirror.ALPHA_MONOMIALS],
+                    [(e[1] + 1) * cc[(e[0], e[1] + 1)] for e in mirror.ALPHA_MONOMIALS]])
     assert float(x_s[0]) > 0.1  # closed form well conditioned here
     assert np.allclose(np.asarray(alpha), ref, rtol=1e-10, atol=0)
 
@@ -45,32 +46,32 @@ def test_alpha_matches_closed_form_log_capacitance(coeffs):
 def test_taylor_series_matches_exact_forcing(coeffs):
     """Gamma_i V^2 sum_j alpha_ij y^j against the exact (7.8) forcing: error ~ |y|^4."""
     alpha, gamma, x_s = coeffs
-    mirror = LumpedMirror(P, 50.0)
+    lm = LumpedMirror(P, 50.0)
     d = jnp.array([0.8, 0.6]) * jnp.array([1.0, 0.3])
 
     def series(y):
-        mon = jnp.stack([y[0] ** a * y[1] ** b for a, b in R.ALPHA_MONOMIALS])
+        mon = jnp.stack([y[0] ** a * y[1] ** b for a, b in mirror.ALPHA_MONOMIALS])
         return gamma * V_DC**2 * (alpha @ mon)
 
-    grav = mirror.forcing(x_s, 0.0)
+    grav = lm.forcing(x_s, 0.0)
     errs = []
     for h in (0.02, 0.01):
         y = h * d
-        exact = mirror.forcing(x_s + y, V_DC) - grav
+        exact = lm.forcing(x_s + y, V_DC) - grav
         errs.append(float(jnp.max(jnp.abs((series(y) - exact) / exact))))
     assert errs[1] < 1e-5
     assert 13.0 < errs[0] / errs[1] < 19.0
     # alpha_11, alpha_21 balance the springs at the static equilibrium, (6.8)
-    stat = gamma * V_DC**2 * alpha[:, 0] + grav - mirror.stiffness * x_s
-    assert np.allclose(stat / (mirror.stiffness * x_s), 0.0, atol=1e-9)
+    stat = gamma * V_DC**2 * alpha[:, 0] + grav - lm.stiffness * x_s
+    assert np.allclose(stat / (lm.stiffness * x_s), 0.0, atol=1e-9)
 
 
 def test_linear_frequencies_89(coeffs, eqs):
     """omega_n: the printed characteristic equation (8.9) with the autodiff alpha_ij,
     the modulation equations and LumpedMirror.frequencies_at must agree."""
     alpha, gamma, x_s = coeffs
-    mirror = LumpedMirror(P, 50.0)
-    (m11, m22), (k11, k22) = mirror.mass, mirror.stiffness
+    lm = LumpedMirror(P, 50.0)
+    (m11, m22), (k11, k22) = lm.mass, lm.stiffness
     g1, g2 = gamma
     a12, a13, a22, a23 = alpha[0, 1], alpha[0, 2], alpha[1, 1], alpha[1, 2]
     v2 = V_DC**2
@@ -78,7 +79,7 @@ def test_linear_frequencies_89(coeffs, eqs):
     C = (v2**2 * g1 * g2 * (a23 * a12 - a13 * a22) - v2 * (k11 * g2 * a23 + k22 * g1 * a12)
          + k11 * k22) / (m11 * m22)
     w2 = np.sort(np.roots([1.0, float(B), float(C)]).real)
-    ref = np.asarray(mirror.frequencies_at(x_s, V_DC))
+    ref = np.asarray(lm.frequencies_at(x_s, V_DC))
     assert np.allclose(np.sqrt(w2), ref, rtol=1e-10)
     assert np.allclose(np.asarray(eqs.omega), ref, rtol=1e-10)
     # (8.8)-(8.9): k_n = alpha_22 Gamma_2 V^2 / (k22 - V^2 alpha_23 Gamma_2 - m22 omega_n^2)
@@ -90,16 +91,16 @@ def test_lagrangian_structure_of_internal_resonance():
     """(9.10): the coefficient of conj(A1) A2 in the first equation is twice that of A1^2
     in the second once both are divided by their mode's 'mass' 2 omega_n Lambda_n1
     normalisation in energy units (S_15 = 2 S_25)."""
-    e = R.modulation_equations(P, 13.2, 250.0, case="internal-first")
+    e = mirror.modulation_equations(P, 13.2, 250.0, case="internal-first")
     c1 = float(e.coefficient(0, (0, 1, 1, 0, 0, 0)))
     c2 = float(e.coefficient(1, (2, 0, 0, 0, 0, 0)))
     assert abs(c1 - 2.0 * c2) < 1e-9 * abs(c1)
 
 
 def test_primary_continuation_matches_826_and_832(eqs):
-    fr = R.frequency_response(P, V_DC, 0.2, 50.0, sigma_range=(-1.5e-3, 5e-4))
+    fr = mirror.frequency_response(P, V_DC, 0.2, 50.0, sigma_range=(-1.5e-3, 5e-4))
     b = fr.branches[0]
-    mu, nu, f = (float(v) for v in R.primary_closed_form(eqs, 0.2))
+    mu, nu, f = (float(v) for v in mirror.primary_closed_form(eqs, 0.2))
     a, s = b.amplitudes[:, 0], b.parameter
     res = (mu * a) ** 2 + (s * a - nu * a**3) ** 2 - f**2
     assert np.max(np.abs(res)) < 1e-9 * f**2
@@ -115,8 +116,8 @@ def test_force_response_folds_closed_form(eqs):
     V_ac: with s = a^2, V_ac^2 f'^2 = mu^2 s + s (sigma - nu s)^2, folds at
     3 nu^2 s^2 - 4 sigma nu s + sigma^2 + mu^2 = 0."""
     sigma = -0.00025
-    fr = R.force_response(P, V_DC, sigma, 50.0, v_ac_range=(0.01, 0.6))
-    mu, nu, f1 = (float(v) for v in R.primary_closed_form(eqs, 1.0))
+    fr = mirror.force_response(P, V_DC, sigma, 50.0, v_ac_range=(0.01, 0.6))
+    mu, nu, f1 = (float(v) for v in mirror.primary_closed_form(eqs, 1.0))
     roots = np.roots([3 * nu**2, -4 * sigma * nu, sigma**2 + mu**2]).real
     expect = sorted(np.sqrt(mu**2 * r + r * (sigma - nu * r) ** 2) / f1 for r in roots)
     got = sorted(q.p for q in fr.folds())
@@ -125,15 +126,15 @@ def test_force_response_folds_closed_form(eqs):
 
 def test_bad_input():
     with pytest.raises(ValueError, match="quality_factor"):
-        R.modulation_equations(P, V_DC, 0.0)
+        mirror.modulation_equations(P, V_DC, 0.0)
     with pytest.raises(ValueError, match="pull-in"):
-        R.frequency_response(P, 17.5, 0.3, 50.0)
+        mirror.frequency_response(P, 17.5, 0.3, 50.0)
     with pytest.raises(ValueError, match="pull-in"):
-        R.modulation_equations(P, 18.0, 50.0)
+        mirror.modulation_equations(P, 18.0, 50.0)
     with pytest.raises(ValueError, match="case"):
-        R.modulation_equations(P, V_DC, 50.0, case="nope")
+        mirror.modulation_equations(P, V_DC, 50.0, case="nope")
     with pytest.raises(ValueError, match="method"):
-        R.frequency_response(P, V_DC, 0.2, 50.0, method="grid")
+        mirror.frequency_response(P, V_DC, 0.2, 50.0, method="grid")
 
 
 @pytest.mark.slow
@@ -143,14 +144,14 @@ def test_shooting_matches_long_time_integration():
     from jaxshape.numerics import periodic_orbit
 
     q = 5.0
-    e = R.modulation_equations(P, V_DC, q)
+    e = mirror.modulation_equations(P, V_DC, q)
     w = float(e.omega[0]) - 2e-4
     period = 2 * np.pi / w
-    mirror = LumpedMirror(P, q)
-    args = (mirror, jnp.asarray(V_DC), jnp.asarray(0.2), jnp.asarray(w))
+    lm = LumpedMirror(P, q)
+    args = (lm, jnp.asarray(V_DC), jnp.asarray(0.2), jnp.asarray(w))
     y0 = jnp.concatenate([e.x_s, jnp.zeros(2)])
-    orbit = periodic_orbit(R._vf_forced, y0, period, args, num_steps=64)
-    ts, ys = R.simulate(P, V_DC, 0.2, w, q, t_end=60 * period, ts=[60 * period])
+    orbit = periodic_orbit(_vf_forced, y0, period, args, num_steps=64)
+    ts, ys = mirror.simulate(P, V_DC, 0.2, w, q, t_end=60 * period, ts=[60 * period])
     assert np.allclose(ys[-1], orbit.y0, rtol=1e-6, atol=1e-9 * float(np.abs(orbit.y0).max()))
     assert np.all(np.abs(np.asarray(orbit.multipliers)) < 1.0)
 
@@ -163,7 +164,7 @@ def test_closed_form_capacitance_gradient_matches_autodiff():
 
     th = jnp.array([-0.3, -1e-3, 0.0, 1e-9, 0.0588, 0.0589, 0.2, 0.42, 0.6])
     u = jnp.linspace(0.0, 0.1, th.size)
-    mine = np.array([np.asarray(R._grad_c_small_angle(a, b, P.alpha, P.beta))
+    mine = np.array([np.asarray(_grad_c_small_angle(a, b, P.alpha, P.beta))
                      for a, b in zip(th, u)])
     ref = np.array([np.asarray(jnp.stack(jax.grad(
         lambda x: es.capacitance_function(x[0], x[1], P.alpha, P.beta))(jnp.stack([a, b]))))
@@ -179,7 +180,7 @@ def test_modulation_state_from_response_inverts_reconstitution(eqs):
     period = 2 * np.pi / (float(eqs.omega[0]) + sigma)
     ts = np.arange(400) * 4 * period / 400
     ys = np.asarray(eqs.response(x, sigma, 0.2, ts)).T
-    got = np.asarray(R.modulation_state_from_response(eqs, ts, ys, sigma))
+    got = np.asarray(mirror.modulation_state_from_response(eqs, ts, ys, sigma))
     assert np.allclose(got, np.asarray(x), rtol=0, atol=1e-9)
-    xe, ok, stable = R.modulation_equilibrium(eqs, got, sigma, 0.2)
+    xe, ok, stable = mirror.modulation_equilibrium(eqs, got, sigma, 0.2)
     assert ok and np.max(np.abs(np.asarray(eqs.rate(xe, sigma, 0.2)))) < 1e-12

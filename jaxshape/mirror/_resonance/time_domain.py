@@ -1,0 +1,219 @@
+"""Long-time integration of the forced lumped mirror (7.8): one simulation, vmapped
+steady-state amplitudes over many frequencies, and a quasi-static V_ac sweep."""
+
+from typing import Literal
+
+import diffrax
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from ...numerics import require_x64
+from ...numerics._x64 import concrete_values
+from ...numerics.periodic import flow
+from .._static_problem import _arrays
+from ..lumped import LumpedMirror
+from ..params import MirrorParams
+from .checks import _check_integration, _check_q, _check_voltages
+from .taylor import gammas
+
+
+def _vf_forced(t, y, args):
+    mirror, v_dc, v_ac, omega = args
+    v = v_dc + v_ac * jnp.cos(omega * t)
+    return jnp.concatenate([y[2:], mirror.acceleration(y[:2], y[2:], v)])
+
+
+
+# ------------------------------------------------------------------ long-time integration
+@eqx.filter_jit
+def _simulate_core(mirror, v_dc, v_ac, omega, y0, t_end, num_steps, ts):
+    return flow(_vf_forced, y0, 0.0, t_end, (mirror, v_dc, v_ac, omega),
+                num_steps=num_steps, saveat=diffrax.SaveAt(ts=ts))
+
+
+def simulate(params: MirrorParams, v_dc, v_ac, omega, quality_factor=50.0, *, t_end,
+             y0=None, steps_per_period: int = 64, ts=None):
+    """Long-time integration of (7.8) under V = V_dc + V_ac cos(omega t) (t in units of
+    T), from the static equilibrium at rest unless ``y0`` is given; diffrax Tsit5 with
+    ``steps_per_period`` equal steps per forcing period. Returns (ts, ys), ys (len(ts), 4)
+    = (theta, u, theta', u')."""
+    require_x64("mirror.simulate")
+    _check_q(quality_factor)
+    _check_integration(omega=omega, t_end=t_end, steps_per_period=steps_per_period)
+    x_s = _check_voltages(params, v_dc, v_ac)
+    params = _arrays(params)
+    mirror = LumpedMirror(params, quality_factor)
+    if y0 is None:
+        y0 = jnp.concatenate([x_s, jnp.zeros(2)])
+    omega = float(omega)
+    n = int(np.ceil(float(t_end) * omega / (2 * np.pi) * steps_per_period))
+    ts = jnp.linspace(0.0, t_end, 2001) if ts is None else jnp.asarray(ts)
+    ys = _simulate_core(mirror, jnp.asarray(float(v_dc)), jnp.asarray(float(v_ac)),
+                        jnp.asarray(omega), jnp.asarray(y0, dtype=float),
+                        jnp.asarray(float(t_end)), n, ts)
+    return np.asarray(ts), np.asarray(ys)
+
+
+_H_SERIES_RADIUS = 0.05
+_H_TERMS = 12  # 0.05**12 < 3e-16: the truncated series is exact to rounding
+
+
+def _h_and_slope(x):
+    """h(x) = -log(1 - x)/x and h'(x) = [x/(1 - x) + log(1 - x)]/x^2, both written out.
+
+    Hand-written (no library provides it) because it is the inner loop of the vmapped
+    long-time integration: one log and a few divisions instead of autodiff through the
+    10-node quadrature of `electrostatics._h` (3.5x fewer operations per right-hand side,
+    measured). Near 0 the quotients cancel (relative error ~ eps/x^2), so for
+    |x| < 0.05 the Taylor series h = sum x^k/(k+1), h' = sum k x^(k-1)/(k+1) is summed by
+    Horner's rule (unrolled: no loop primitive). Tested against autodiff of
+    `electrostatics.capacitance_function`."""
+    small = jnp.abs(x) < _H_SERIES_RADIUS
+    xs = jnp.where(small, x, 0.0)
+    h_ser, d_ser = 0.0, 0.0
+    for k in range(_H_TERMS, 0, -1):
+        h_ser = h_ser * xs + 1.0 / (k + 1)
+        d_ser = d_ser * xs + k / (k + 1.0)
+    h_ser = h_ser * xs + 1.0
+    xl = jnp.where(small, 0.5, x)
+    lg = jnp.log1p(-xl)
+    h = -lg / xl
+    d = (xl / (1.0 - xl) + lg) / (xl * xl)
+    return jnp.where(small, h_ser, h), jnp.where(small, d_ser, d)
+
+
+def _grad_c_small_angle(theta, u, alpha, beta):
+    """(dc/dtheta, dc/du) of the small-angle capacitance (5.11),
+    c = (1/s) G(z), s = 1 - u, z = theta/s, G(z) = beta h(beta z) - alpha h(alpha z):
+    dc/dtheta = G'(z)/s^2, dc/du = [G(z) + z G'(z)]/s^2, G' = beta^2 h'(beta z) -
+    alpha^2 h'(alpha z)."""
+    s = 1.0 - u
+    z = theta / s
+    hb, db = _h_and_slope(beta * z)
+    ha, da = _h_and_slope(alpha * z)
+    g = beta * hb - alpha * ha
+    gp = beta**2 * db - alpha**2 * da
+    return jnp.stack([gp, g + z * gp]) / s**2
+
+
+def _vf_forced_fast(t, y, args):
+    """(7.8) written directly on the capacitance gradient, Gamma_i V^2 grad c + gravity
+    (the same function as `LumpedMirror.forcing`, tested), with the gradient in closed
+    form (`_grad_c_small_angle`) and without the dimensional moment/force round trip:
+    fewer operations per right-hand-side evaluation, which is what vmapped long-time
+    integration spends its time on."""
+    mirror, v_dc, v_ac, omega = args
+    p = mirror.params
+    v = v_dc + v_ac * jnp.cos(omega * t)
+    g = gammas(p)
+    dc = _grad_c_small_angle(y[0], y[1], p.alpha, p.beta)
+    f = g * v**2 * dc + jnp.stack([0.0, p.mirror_mass * p.gravity / p.gap])
+    acc = (f - mirror.damping * y[2:] - mirror.stiffness * y[:2]) / mirror.mass
+    return jnp.concatenate([y[2:], acc])
+
+
+_SOLVERS = {"tsit5": diffrax.Tsit5, "dopri8": diffrax.Dopri8}
+
+
+def _steady_amplitude_one(mirror, v_dc, v_ac, omega, y0, n_periods, steps_per_period,
+                          n_sample, solver="tsit5"):
+    period = 2.0 * jnp.pi / omega
+    t_end = n_periods * period
+    ts = t_end - period + period * jnp.arange(n_sample) / n_sample
+    ys = flow(_vf_forced_fast, y0, 0.0, t_end, (mirror, v_dc, v_ac, omega),
+              num_steps=n_periods * steps_per_period, saveat=diffrax.SaveAt(ts=ts),
+              solver=_SOLVERS[solver]())
+    th = ys[:, 0]
+    Y = jnp.mean(th * jnp.exp(-1j * omega * ts))
+    return 2.0 * jnp.abs(Y), 0.5 * (jnp.max(th) - jnp.min(th))
+
+
+@eqx.filter_jit
+def _steady_sweep(mirror, v_dc, v_ac, omegas, y0, n_periods, steps_per_period, n_sample,
+                  chunk=None, mesh=None, solver="tsit5"):
+    from ...numerics import sweep
+
+    return sweep(lambda w: _steady_amplitude_one(mirror, v_dc, v_ac, w, y0, n_periods,
+                                                 steps_per_period, n_sample, solver),
+                 omegas,
+                 chunk=chunk, mesh=mesh)
+
+
+def steady_state_amplitudes(params: MirrorParams, v_dc, v_ac, omegas, quality_factor=50.0,
+                            *, n_periods: int = 400, steps_per_period: int = 64,
+                            n_sample: int = 64, chunk: int | None = None, mesh=None,
+                            solver: Literal["tsit5", "dopri8"] = "tsit5"):
+    """Steady amplitude of theta after ``n_periods`` forcing periods, for every excitation
+    frequency in ``omegas`` [1/T] at once (vmapped diffrax through `numerics.sweep`),
+    each from the static equilibrium at rest, with ``steps_per_period`` equal steps of
+    ``solver`` (diffrax Tsit5, 5th order, or Dopri8, 8th order: for the same accuracy
+    Dopri8 needs about a third of the steps). Returns (first-harmonic amplitude,
+    half peak-to-peak) of theta over the last period, arrays like ``omegas``.
+    ``chunk`` bounds memory; ``mesh`` (a `jax.sharding.Mesh`, e.g.
+    `jaxshape.numerics.batch_mesh()`) shards the batch over devices and hosts
+    (`numerics.sweep`); the numbers do not depend on it."""
+    require_x64("mirror.steady_state_amplitudes")
+    if solver not in _SOLVERS:
+        raise ValueError(f"solver = {solver!r}: valid values are {tuple(_SOLVERS)}")
+    _check_q(quality_factor)
+    _check_integration(n_periods=n_periods, steps_per_period=steps_per_period,
+                       n_sample=n_sample, chunk=chunk)
+    om_c = concrete_values(omegas)
+    if om_c is not None and not np.all((om_c > 0) & (om_c < np.inf)):
+        raise ValueError(f"omegas = {omegas!r} is invalid: each must be finite and > 0 "
+                         "(1/T)")
+    x_s = _check_voltages(params, v_dc, v_ac)
+    params = _arrays(params)
+    mirror = LumpedMirror(params, quality_factor)
+    y0 = jnp.concatenate([x_s, jnp.zeros(2)])
+    a1, pp = _steady_sweep(mirror, jnp.asarray(float(v_dc)), jnp.asarray(float(v_ac)),
+                           jnp.asarray(omegas, dtype=float), y0, n_periods,
+                           steps_per_period, n_sample, chunk, mesh, solver)
+    return np.asarray(a1), np.asarray(pp)
+
+
+@eqx.filter_jit
+def _quasi_static_core(mirror, v_dc, omega, vacs, y0, n_periods, steps_per_period,
+                       n_sample):
+    period = 2.0 * jnp.pi / omega
+
+    def step(y, vac):
+        t_end = n_periods * period
+        ts = t_end - period + period * jnp.arange(n_sample) / n_sample
+        ys = flow(_vf_forced, y, 0.0, t_end, (mirror, v_dc, vac, omega),
+                  num_steps=n_periods * steps_per_period,
+                  saveat=diffrax.SaveAt(ts=jnp.concatenate([ts, t_end[None]])))
+        th = ys[:-1, 0]
+        amp = 2.0 * jnp.abs(jnp.mean(th * jnp.exp(-1j * omega * ts)))
+        # t_end is a whole number of periods: the phase of the forcing restarts at 0.
+        return ys[-1], amp
+
+    _, amps = jax.lax.scan(step, y0, vacs)
+    return amps
+
+
+def quasi_static_sweep(params: MirrorParams, v_dc, omega, v_acs, quality_factor=50.0, *,
+                       n_periods: int = 150, steps_per_period: int = 64,
+                       n_sample: int = 64, y0=None):
+    """Slow sweep of V_ac through ``v_acs`` [V] at the fixed frequency ``omega`` [1/T],
+    as an experiment would: at each V_ac integrate (7.8) ``n_periods`` forcing periods
+    starting from the final state of the previous V_ac (`jax.lax.scan` of diffrax solves).
+    Returns the first-harmonic theta amplitude at the end of each step; a jump between
+    consecutive steps is a saddle-node of the response (Fig 8.4)."""
+    require_x64("mirror.quasi_static_sweep")
+    _check_q(quality_factor)
+    _check_integration(omega=omega, n_periods=n_periods, steps_per_period=steps_per_period,
+                       n_sample=n_sample)
+    v_acs = np.asarray(v_acs, dtype=float)
+    if v_acs.ndim != 1 or v_acs.size < 1 or not np.all((v_acs >= 0) & (v_acs < np.inf)):
+        raise ValueError(f"v_acs = {v_acs!r} is invalid: a non-empty 1-D array of finite "
+                         "amplitudes >= 0 V")
+    x_s = _check_voltages(params, v_dc, float(np.max(v_acs)))
+    mirror = LumpedMirror(_arrays(params), quality_factor)
+    y0 = jnp.concatenate([x_s, jnp.zeros(2)]) if y0 is None else jnp.asarray(y0)
+    return np.asarray(_quasi_static_core(mirror, jnp.asarray(float(v_dc)),
+                                         jnp.asarray(float(omega)), jnp.asarray(v_acs), y0,
+                                         n_periods, steps_per_period, n_sample))
+
