@@ -378,3 +378,141 @@ def test_property_ei_family_valid_inputs(z, v, cls):
 def test_property_bad_omega_raises(bad, cls):
     with pytest.raises(ValueError, match="omega"):
         cls().impulses(bad)
+
+
+# ------------------------------------------------------------------ several modes
+def test_convolved_shaper_is_the_product_of_its_factors():
+    """ConvolvedShaper: unity gain, sorted positive impulses, the factors' durations added,
+    and its residual the product of the factors' residuals (the published closed forms
+    |cos(pi r / 2)| for ZV and cos^2(pi r / 2) for ZVD, undamped), zero at both modes."""
+    w1, w2 = 0.9, 3.1
+    s = crane.convolve(ZV(), ZVD(), ratios=(1.0, w2 / w1))
+    assert s.name == "ZV*ZVD" and isinstance(s, crane.ConvolvedShaper)
+    A, t = (np.asarray(x) for x in s.impulses(w1))
+    assert A.shape == t.shape == (6,) and abs(A.sum() - 1) < 1e-15 and np.all(A > 0)
+    assert t[0] == 0 and np.all(np.diff(t) >= 0)
+    assert abs(t[-1] - (np.pi / w1 + 2 * np.pi / w2)) < 1e-12
+    w = np.linspace(0.05, 6.0, 301)
+    ref = np.abs(np.cos(np.pi * w / (2 * w1))) * np.cos(np.pi * w / (2 * w2)) ** 2
+    got = np.asarray(crane.residual_vibration(s, w1, jnp.asarray(w)))
+    np.testing.assert_allclose(got, ref, rtol=0, atol=1e-13)
+    np.testing.assert_allclose(V_np(A, t, w, 0.0), ref, rtol=0, atol=1e-13)
+    assert float(crane.residual_vibration(s, w1, w2)) < 1e-14
+    # damped: each factor's damping ratio, the Singer-Seering residual factorises exactly
+    z = 0.05
+    sd = crane.convolve(ZV(), ZV(), ratios=(1.0, w2 / w1), zetas=(z, z))
+    Ad, td = sd.impulses(w1)
+    for wi in (0.5, w1, 2.0, w2):
+        prod = (float(crane.residual_vibration(ZV(), w1, wi, z))
+                * float(crane.residual_vibration(ZV(), w2, wi, z)))
+        assert abs(V_np(Ad, td, wi, z) - prod) < 1e-13
+    # any frequency shape, jit and grad through the base frequency
+    assert s.impulses(jnp.array([0.9, 1.0]))[1].shape == (6, 2)
+    g = jax.grad(lambda om: jax.jit(s.impulses)(om)[1][-1])(w1)
+    assert abs(float(g) + np.pi / w1**2 + 2 * np.pi * w1 / w2 / w1**2) < 1e-12
+
+
+def test_convolved_shaper_bad_input():
+    with pytest.raises(TypeError, match="factors"):
+        crane.ConvolvedShaper((crane.DoubleStep(),))
+    with pytest.raises(TypeError, match="factors"):
+        crane.convolve()
+    with pytest.raises(ValueError, match="1 ratios for 2 factors"):
+        crane.convolve(ZV(), ZV(), ratios=(1.0,))
+    with pytest.raises(ValueError, match="ratios"):
+        crane.convolve(ZV(), ZV(), ratios=(1.0, -2.0))
+    with pytest.raises(ValueError, match="omega"):
+        crane.convolve(ZV(), ZV()).impulses(-1.0)
+
+
+# ------------------------------------------------------------------ comparison over ranges
+def _rigid_envelope(params, distance, w):
+    """|sum_k b_k e^{-i w t_k}| / w^2 [m]: the undamped residual amplitude of the
+    minimum-time rigid-body move (bang-coast-bang at the drive limits), in numpy."""
+    a, v = params.max_trolley_acceleration, params.max_trolley_velocity
+    vp = min(v, math.sqrt(distance * a))
+    ta, tc = vp / a, distance / vp - vp / a
+    tk = np.array([0.0, ta, ta + tc, 2 * ta + tc])
+    bk = np.array([a, -a, -a, a])
+    w = np.asarray(w, float)[:, None]
+    return np.abs(np.sum(bk * np.exp(-1j * w * tk), axis=1)) / w[:, 0] ** 2
+
+
+def test_compare_shapers_over_a_frequency_range():
+    """frequency_range: every shaper's residual against the closed-form residual vibration
+    (ZV |cos(pi r / 2)|, ZVD cos^2, EI and MZV from their published impulses) times the
+    rigid-body move's residual, and the recommendation the fastest meeting 250 mm."""
+    params = crane.CraneParams.full_scale()
+    f0 = 0.12
+    cands = {"ZV": ZV(), "MZV": MZV(), "ZVD": ZVD(), "EI": EI(),
+             "ZV*ZV": crane.convolve(ZV(), ZV())}
+    cmp = crane.compare_shapers(params, None, design_frequency=f0, frequency_range=(0.114, 0.126),
+                                num=25, distance=40.0, candidates=cands, max_residual=0.25)
+    assert cmp.axis == "frequency" and np.all(np.isnan(np.asarray(cmp.cable_length)))
+    f = np.linspace(0.114, 0.126, 25)
+    np.testing.assert_allclose(cmp.frequency_hz, f, rtol=1e-15)
+    r = f / f0
+    A_ei, t_ei = _published("EI", 0.05)
+    A_mzv = [1 - 1 / math.sqrt(2), math.sqrt(2) - 1, 1 - 1 / math.sqrt(2)]
+    V = {"ZV": np.abs(np.cos(np.pi * r / 2)), "ZVD": np.cos(np.pi * r / 2) ** 2,
+         "EI": V_np(A_ei, np.asarray(t_ei) / f0, 2 * np.pi * f, 0.0),
+         "MZV": V_np(A_mzv, np.array([0, 3 / 8, 3 / 4]) / f0, 2 * np.pi * f, 0.0),
+         "ZV*ZV": np.cos(np.pi * r / 2) ** 2}
+    unshaped = _rigid_envelope(params, 40.0, 2 * np.pi * f)
+    np.testing.assert_allclose(cmp.unshaped_residual_m, unshaped, rtol=1e-10)
+    for i, n in enumerate(cmp.names):
+        np.testing.assert_allclose(cmp.residual_fraction[i], V[n], rtol=0, atol=1e-12)
+        np.testing.assert_allclose(cmp.residual_m[i], V[n] * unshaped, rtol=0, atol=1e-10)
+    worst = np.array([np.max(V[n] * unshaped) for n in cmp.names])
+    meets = worst <= 0.25
+    np.testing.assert_array_equal(cmp.meets, meets)
+    assert meets.any() and not meets.all()
+    durations = {"ZV": 0.5, "MZV": 0.75, "ZVD": 1.0, "EI": 1.0, "ZV*ZV": 1.0}  # periods
+    np.testing.assert_allclose(cmp.duration_s, [durations[n] / f0 for n in cmp.names],
+                               rtol=1e-14)
+    fastest = min((n for n, m in zip(cmp.names, meets) if m), key=lambda n: durations[n])
+    assert cmp.recommended == fastest == "MZV"
+    text = repr(cmp)
+    assert "sway frequency 0.114 .. 0.126 Hz" in text and "design frequency 0.12 Hz" in text
+
+
+def test_compare_shapers_over_a_cable_length_range_and_its_figure():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    params = crane.CraneParams.full_scale(damping=0.01)
+    cmp = crane.compare_shapers(params, 20.0, cable_length_range=(15.0, 25.0), num=11,
+                                candidates=[ZV(), ZVD()], settle_time=5.0)
+    assert cmp.axis == "cable_length"
+    L = np.linspace(15.0, 25.0, 11)
+    np.testing.assert_allclose(cmp.cable_length, L, rtol=1e-15)
+    np.testing.assert_allclose(cmp.length_error, L / 20.0 - 1, rtol=1e-14)
+    # the frequencies are the crane's linear ones (3.22) at those lengths, and the
+    # fractions the Singer-Seering V (numpy, from the definition) of the damped designs
+    w0 = float(crane.compare_shapers(params, 20.0, num=2).design_frequency_hz) * 2 * np.pi
+    z0 = 0.01 / (2 * w0)
+    for j in (0, 5, 10):
+        wj = 2 * np.pi * float(cmp.frequency_hz[j])
+        A, t = ZVD().impulses(w0, z0)
+        assert abs(float(cmp.residual_fraction[1, j]) - V_np(A, t, wj, 0.01 / (2 * wj))) < 1e-12
+    fig = crane.plot_shaper_comparison(cmp)
+    assert fig.axes[0].get_xlabel() == "cable length [m]"
+    plt.close(fig)
+    fig = crane.plot_shaper_comparison(crane.compare_shapers(
+        params, 20.0, frequency_range=(0.1, 0.2), num=5, candidates=[ZV()]))
+    assert fig.axes[0].get_xlabel() == "sway frequency [Hz]"
+    plt.close(fig)
+    with pytest.raises(ValueError, match="one of length_error, cable_length_range"):
+        crane.compare_shapers(params, 20.0, length_error=0.1, frequency_range=(0.1, 0.2))
+    with pytest.raises(ValueError, match="frequency_range"):
+        crane.compare_shapers(params, 20.0, frequency_range=(0.2, 0.1))
+    with pytest.raises(ValueError, match="cable_length_range"):
+        crane.compare_shapers(params, 20.0, cable_length_range=(0.1, 30.0))
+    with pytest.raises(ValueError, match="design_frequency"):
+        crane.compare_shapers(params, None, frequency_range=(0.1, 0.2))
+    with pytest.raises(ValueError, match="design_frequency"):
+        crane.compare_shapers(params, 20.0, design_frequency=-1.0, frequency_range=(0.1, 0.2))
+    with pytest.raises(ValueError, match="only valid with a frequency_range"):
+        crane.compare_shapers(params, None, design_frequency=0.1)

@@ -64,6 +64,7 @@ from .shapers import (
     rigid_body_command as rigid_body_command,
 )
 from ._impulse import EIDesign as EIDesign
+from ._convolve import ConvolvedShaper as ConvolvedShaper, convolve as convolve
 from ._compare import (
     compare_shapers as compare_shapers,
     ShaperComparison as ShaperComparison,

@@ -1,6 +1,7 @@
 """A shaper-comparison view (issue 19): every candidate impulse shaper's residual sway
-against cable-length error with its move time, and the recommended one (the fastest that
-meets a stated criterion). Klipper's calibrate-and-plot workflow, for a crane.
+against cable-length error, against cable length over a range, or against sway frequency
+over a range, with its move time, and the recommended one (the fastest that meets a stated
+criterion). Klipper's calibrate-and-plot workflow, for a crane.
 
 Model (stated, for speed): the payload is the LINEAR pendulum of the crane's sway mode,
 
@@ -36,9 +37,15 @@ class ShaperComparison(eqx.Module):
     """What `compare_shapers` returns (SI units; arrays over shapers k and cable lengths m).
 
     - `names` (k,): the candidate shapers' names.
-    - `length_error` (m,): relative cable-length error e [1] (true L = L_design (1 + e)).
-    - `cable_length` (m,): the true cable lengths [m]; `design_cable_length` [m].
-    - `frequency_hz` (m,), `design_frequency_hz`: linear sway frequencies (3.22) [Hz].
+    - `axis`: what was varied, ``"length_error"`` (default), ``"cable_length"``
+      (``cable_length_range``) or ``"frequency"`` (``frequency_range``); the plot's x axis.
+    - `length_error` (m,): relative cable-length error e [1] (true L = L_design (1 + e));
+      NaN over a frequency range.
+    - `cable_length` (m,): the true cable lengths [m] (NaN over a frequency range);
+      `design_cable_length` [m].
+    - `frequency_hz` (m,): the true sway frequencies [Hz] (linear, (3.22), at the cable
+      lengths, or the sampled range); `design_frequency_hz` [Hz]: the shapers' design
+      frequency.
     - `residual_fraction` (k, m): the Singer-Seering residual vibration of each shaper
       (`residual_vibration`), a fraction of the unshaped residual.
     - `residual_m` (k, m): the residual sway amplitude [m] of the shaped transfer,
@@ -72,6 +79,7 @@ class ShaperComparison(eqx.Module):
     max_residual_m: Array
     settle_time_s: Array
     damping: Array
+    axis: str = eqx.field(static=True, default="length_error")
 
     @property
     def recommended(self) -> str | None:
@@ -82,10 +90,19 @@ class ShaperComparison(eqx.Module):
     def __repr__(self) -> str:
         try:
             e = 100 * np.asarray(self.length_error)
-            head = (f"ShaperComparison: {float(self.distance_m):g} m transfer, design cable "
-                    f"length {float(self.design_cable_length):g} m "
-                    f"({float(self.design_frequency_hz):.4g} Hz), cable-length error "
-                    f"{e[0]:+.3g} % .. {e[-1]:+.3g} % ({e.size} lengths); criterion: residual "
+            L, f = np.asarray(self.cable_length), np.asarray(self.frequency_hz)
+            span = {"length_error": f"cable-length error {e[0]:+.3g} % .. {e[-1]:+.3g} % "
+                                    f"({e.size} lengths)",
+                    "cable_length": f"cable length {L[0]:.4g} .. {L[-1]:.4g} m ({L.size} "
+                                    "lengths)",
+                    "frequency": f"sway frequency {f[0]:.4g} .. {f[-1]:.4g} Hz ({f.size} "
+                                 "frequencies)"}[self.axis]
+            Ld = float(self.design_cable_length)
+            fd = float(self.design_frequency_hz)
+            head = (f"ShaperComparison: {float(self.distance_m):g} m transfer, design "
+                    + (f"cable length {Ld:g} m ({fd:.4g} Hz)" if np.isfinite(Ld)
+                       else f"frequency {fd:.4g} Hz")
+                    + f", {span}; criterion: residual "
                     f"sway <= {1e3 * float(self.max_residual_m):g} mm "
                     + (f"{float(self.settle_time_s):g} s after the stop"
                        if float(self.settle_time_s) else "at the stop") + " (linear pendulum)")
@@ -176,52 +193,101 @@ def _core(trains, bt, bj, w, c, ts):
     return jnp.stack(res), jnp.stack(fracs), jnp.stack(dur), jnp.stack(move), unshaped
 
 
-def compare_shapers(params: CraneParams, cable_length: ArrayLike, *,
-                    length_error: float = 0.1, num: int = 41, distance: float = 40.0,
+def compare_shapers(params: CraneParams, cable_length: ArrayLike | None, *,
+                    length_error: float | None = None, num: int = 41, distance: float = 40.0,
                     limits: TrolleyLimits | None = None,
                     candidates: Mapping[str, AbstractImpulseShaper]
                     | Sequence[AbstractImpulseShaper] | None = None,
-                    max_residual: float = 0.05, settle_time: float = 0.0) -> ShaperComparison:
-    """Compare impulse shapers for one crane transfer over a cable-length uncertainty and
-    recommend the fastest one whose residual sway meets the criterion (linear pendulum
-    model: see the module docstring; SI units).
+                    max_residual: float = 0.05, settle_time: float = 0.0,
+                    cable_length_range: tuple[float, float] | None = None,
+                    frequency_range: tuple[float, float] | None = None,
+                    design_frequency: float | None = None) -> ShaperComparison:
+    """Compare impulse shapers for one crane transfer over a cable-length uncertainty, a
+    cable-length range or a sway-frequency range, and recommend the fastest one whose
+    residual sway meets the criterion (linear pendulum model: see the module docstring;
+    SI units).
 
     - `params`: the crane (`CraneParams`); its `damping` c [1/s] damps the sway mode, and
-      each shaper is designed for the damping ratio c / (2 omega) at the design length.
+      each shaper is designed for the damping ratio c / (2 omega) at the design frequency.
     - `cable_length` [m]: the design (nominal) cable length; every shaper is designed for
-      its linear sway frequency (3.22).
-    - `length_error` [1]: the true cable length ranges over L (1 + e) for `num` values of
-      e in [-length_error, +length_error] (0 <= length_error < 1; 2 <= num <= 10001).
+      its linear sway frequency (3.22). May be None when `design_frequency` is given.
+    - `design_frequency` [Hz] (> 0): design the shapers for this sway frequency instead
+      (e.g. a measured one, or the mode of a model of your own); default the linear
+      frequency at `cable_length`.
+    - What varies (one of, `num` values, 2 <= num <= 10001):
+      `length_error` [1] (default 0.1): the true cable length ranges over L (1 + e) for e
+      in [-length_error, +length_error] (0 <= length_error < 1);
+      `cable_length_range` = (L_lo, L_hi) [m]: the true cable length over [L_lo, L_hi]
+      (both longer than the geometry's minimum, L_lo < L_hi), e.g. the lengths a hoist
+      passes through;
+      `frequency_range` = (f_lo, f_hi) [Hz] (0 < f_lo < f_hi): the true sway frequency over
+      [f_lo, f_hi], for a mode that is not the crane's pendulum (a hook and payload's
+      second mode, a measured resonance); ``cable_length`` is then only used for the
+      default design frequency.
     - `distance` [m] (> 0) with `limits` (default `TrolleyLimits.of(params)`, finite): the
       transfer, commanded as the minimum-time rigid-body move convolved with each shaper.
     - `candidates`: a dict name -> shaper or a sequence of shapers (default: the whole
       catalogue ZV, ZVD, ZVDD, MZV, EI, 2-hump EI, 3-hump EI).
     - `max_residual` [m] (> 0; default 0.05 = 50 mm) and `settle_time` [s] (>= 0): the
       criterion "the residual sway amplitude `settle_time` after the trolley stops is at
-      most `max_residual` at every sampled cable length".
+      most `max_residual` at every sampled cable length (or frequency)".
 
     Returns a `ShaperComparison` (its repr is a table); `plot_shaper_comparison` draws it.
     """
     require_x64("crane.compare_shapers")
     names, shapers = _candidates(candidates)
-    L0 = _positive("cable_length", cable_length, lambda v: v > 0, "finite and > 0 [m]")
-    err = _positive("length_error", length_error, lambda v: (v >= 0) & (v < 1),
-                    "0 <= length_error < 1 (a relative error)")
+    given = [k for k, v in (("length_error", length_error),
+                            ("cable_length_range", cable_length_range),
+                            ("frequency_range", frequency_range)) if v is not None]
+    if len(given) > 1:
+        raise ValueError(f"compare_shapers: give one of length_error, cable_length_range, "
+                         f"frequency_range (got {', '.join(given)})")
+    axis = {"cable_length_range": "cable_length", "frequency_range": "frequency"}.get(
+        given[0] if given else "", "length_error")
+    if cable_length is None and design_frequency is None:
+        raise ValueError("compare_shapers: cable_length = None needs a design_frequency [Hz]")
+    if cable_length is None and axis != "frequency":
+        raise ValueError("compare_shapers: cable_length = None is only valid with a "
+                         "frequency_range (the other views vary the cable length about it)")
+    L0 = None if cable_length is None else _positive(
+        "cable_length", cable_length, lambda v: v > 0, "finite and > 0 [m]")
+    err = _positive("length_error", 0.1 if length_error is None else length_error,
+                    lambda v: (v >= 0) & (v < 1), "0 <= length_error < 1 (a relative error)")
+    f_design = None if design_frequency is None else _positive(
+        "design_frequency", design_frequency, lambda v: v > 0, "finite and > 0 [Hz]")
     S = _positive("distance", distance, lambda v: v > 0, "finite and > 0 [m]")
     vmax = _positive("max_residual", max_residual, lambda v: v > 0, "finite and > 0 [m]")
     ts = _positive("settle_time", settle_time, lambda v: v >= 0, "finite and >= 0 [s]")
     if isinstance(num, bool) or not isinstance(num, (int, np.integer)) or not 2 <= num <= 10001:
         raise ValueError(f"compare_shapers: num = {num!r} is invalid: must be an integer "
                          "with 2 <= num <= 10001")
-    e = jnp.linspace(-err, err, int(num))
-    L = L0 * (1 + e)
-    params.check_cable_length(np.asarray(L), "compare_shapers: cable_length (1 - length_error)")
+    if L0 is not None:
+        params.check_cable_length(L0, "compare_shapers: cable_length")
+    if axis == "length_error":
+        e = jnp.linspace(-err, err, int(num))
+        L = L0 * (1 + e)
+        params.check_cable_length(np.asarray(L),
+                                  "compare_shapers: cable_length (1 - length_error)")
+    elif axis == "cable_length":
+        lo, hi = _range("cable_length_range", cable_length_range, "[m]")
+        params.check_cable_length(lo, "compare_shapers: cable_length_range[0]")
+        L = jnp.linspace(lo, hi, int(num))
+        e = L / L0 - 1
+    else:
+        lo, hi = _range("frequency_range", frequency_range, "[Hz]")
+        L = e = jnp.full((int(num),), jnp.nan)
     limits = TrolleyLimits.of(params) if limits is None else limits
     c = jnp.asarray(params.damping, float)
 
-    w0 = linear_frequency(params, L0)
-    w = jax.vmap(lambda l: linear_frequency(params, l))(L)
+    w0 = linear_frequency(params, L0) if f_design is None else jnp.asarray(2 * np.pi * f_design)
+    if axis == "frequency":
+        w = 2 * jnp.pi * jnp.linspace(lo, hi, int(num))
+    else:
+        w = jax.vmap(lambda l: linear_frequency(params, l))(L)
     zeta_design = float(np.asarray(c / (2 * w0)))
+    if not zeta_design < 1:
+        raise ValueError(f"compare_shapers: the design mode is overdamped (damping "
+                         f"{float(c):g} 1/s, design frequency {float(w0) / (2 * np.pi):g} Hz)")
     bt, bj = rigid_body_command(S, limits, 0.0)
     t_rigid = bt[-1]
 
@@ -232,10 +298,22 @@ def compare_shapers(params: CraneParams, cable_length: ArrayLike, *,
     order = np.argsort(np.asarray(move), kind="stable")
     ok = [int(i) for i in order if bool(meets[i])]
     return ShaperComparison(
-        names, e, L, jnp.asarray(L0), w / (2 * jnp.pi), w0 / (2 * jnp.pi), fracs,
-        res, unshaped, dur, move, t_rigid, worst, meets,
+        names, e, L, jnp.asarray(np.nan if L0 is None else L0), w / (2 * jnp.pi),
+        w0 / (2 * jnp.pi), fracs, res, unshaped, dur, move, t_rigid, worst, meets,
         jnp.asarray(ok[0] if ok else -1), jnp.asarray(S), jnp.asarray(vmax), jnp.asarray(ts),
-        c)
+        c, axis)
+
+
+def _range(name, rng, unit):
+    try:
+        lo, hi = (float(v) for v in rng)
+    except (TypeError, ValueError):
+        raise ValueError(f"compare_shapers: {name} = {rng!r} is invalid: must be a pair "
+                         f"(low, high) {unit}") from None
+    if not (np.isfinite(lo) and np.isfinite(hi) and 0 < lo < hi):
+        raise ValueError(f"compare_shapers: {name} = {rng!r} is invalid: must be finite with "
+                         f"0 < low < high {unit}")
+    return lo, hi
 
 
 def plot_shaper_comparison(comparison: ShaperComparison, *, ylim_factor: float = 4.0):
@@ -247,7 +325,9 @@ def plot_shaper_comparison(comparison: ShaperComparison, *, ylim_factor: float =
     import matplotlib.pyplot as plt
 
     cmp = comparison
-    e = 100 * np.asarray(cmp.length_error)
+    e, xlabel = {"length_error": (100 * np.asarray(cmp.length_error), "cable-length error [%]"),
+                 "cable_length": (np.asarray(cmp.cable_length), "cable length [m]"),
+                 "frequency": (np.asarray(cmp.frequency_hz), "sway frequency [Hz]")}[cmp.axis]
     lim_mm = 1e3 * float(cmp.max_residual_m)
     rec = cmp.recommended
     fig, (ax, bx) = plt.subplots(1, 2, figsize=(11.5, 4.4), width_ratios=[1.6, 1],
@@ -263,12 +343,14 @@ def plot_shaper_comparison(comparison: ShaperComparison, *, ylim_factor: float =
                 textcoords="offset points", fontsize=8)
     ax.set_ylim(0, ylim_factor * lim_mm)
     ax.set_xlim(e[0], e[-1])
-    ax.set_xlabel("cable-length error [%]")
+    ax.set_xlabel(xlabel)
     ts = float(cmp.settle_time_s)
     ax.set_ylabel("residual sway " + (f"{ts:g} s after the stop" if ts else "at the stop")
                   + " [mm]")
-    ax.set_title(f"{float(cmp.distance_m):g} m transfer, design L = "
-                 f"{float(cmp.design_cable_length):g} m ({float(cmp.design_frequency_hz):.3g} Hz)",
+    Ld = float(cmp.design_cable_length)
+    ax.set_title(f"{float(cmp.distance_m):g} m transfer, design "
+                 + (f"L = {Ld:g} m (" if np.isfinite(Ld) else "frequency ")
+                 + f"{float(cmp.design_frequency_hz):.3g} Hz" + (")" if np.isfinite(Ld) else ""),
                  fontsize=10)
     ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(0.0, -0.16), ncol=3,
               frameon=False)
