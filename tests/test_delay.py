@@ -193,3 +193,134 @@ def test_step_budget_refused_up_front():
     sol = solve_delay(_retarded, 0.0, 2.0, jnp.array([1.0]), 1.0, steps_per_delay=8,
                       max_steps=16)
     assert sol.ys.shape == (17, 1)
+
+
+# --- several constant delays (numerics.solve_multi_delay) ---------------------------------
+
+def _exact_multi(a, b, d, g, n_pieces):
+    """y'(t) = sum_j a_j y(t - d_j g) + b_j y'(t - d_j g), y = 1 for t <= 0, exactly: a
+    polynomial on each [k g, (k + 1) g] (d_j integers), by the method of steps."""
+    pieces = []
+
+    def piece(k):
+        return P([1.0]) if k < 0 else pieces[k]
+
+    for k in range(n_pieces):
+        rhs = P([0.0])
+        for aj, bj, dj in zip(a, b, d):
+            prev = piece(k - dj)
+            shift = P([-dj * g, 1.0])  # t - d_j g
+            rhs = rhs + aj * prev(shift) + bj * prev.deriv()(shift)
+        integ = rhs.integ()
+        start = k * g
+        pieces.append(integ + (piece(k - 1)(start) - integ(start)))
+
+    def y(t):
+        return pieces[min(int(np.floor(t / g + 1e-12)), n_pieces - 1)](t)
+
+    return y
+
+
+def _multi_field(t, y, yd, dyd, args):
+    a, b = args
+    return a @ yd + b @ dyd
+
+
+def _multi_errors(a, b, delays, g, span, ns):
+    from jaxshape.numerics import solve_multi_delay
+
+    d = [round(tau / g) for tau in delays]
+    y_ex = _exact_multi(a, b, d, g, round(span / g))
+    errs = []
+    for n in ns:
+        sol = solve_multi_delay(_multi_field, 0.0, span, jnp.array([1.0]), delays,
+                                (jnp.asarray(a), jnp.asarray(b)),
+                                steps_per_delay=n)
+        ts = np.asarray(sol.ts)
+        ref = np.array([y_ex(t) for t in ts])
+        errs.append(np.max(np.abs(np.asarray(sol.ys[:, 0]) - ref)))
+    return np.array(errs), np.log2(errs[:-1] / np.array(errs[1:]))
+
+
+def test_multi_delay_exact_and_order_retarded():
+    """y' = -a y(t - 1) - b y(t - 2), y = 1 before 0: exact piecewise polynomials on
+    [0, 6]; errors at h = 1/4, 1/8, 1/16; the estimated order is RK4's 4 (within 0.3)."""
+    errs, orders = _multi_errors([-1.0, -0.5], [0.0, 0.0], [1.0, 2.0], 1.0, 6.0, (4, 8, 16))
+    assert np.all(np.abs(orders - 4.0) < 0.3), (errs, orders)
+    assert errs[-1] < 1e-6, errs
+
+
+def test_multi_delay_exact_and_order_neutral():
+    """y' = -y(t - 1) + 0.3 y'(t - 1.5) (neutral; the derivative jump at 0 propagates to
+    every multiple of 0.5 for ever), exact on [0, 5]; order within 0.3 of 4."""
+    errs, orders = _multi_errors([-1.0, 0.0], [0.0, 0.3], [1.0, 1.5], 0.5, 5.0, (4, 8, 16))
+    assert np.all(np.abs(orders - 4.0) < 0.3), (errs, orders)
+    assert errs[-1] < 1e-6, errs
+
+
+def test_multi_delay_one_delay_is_solve_delay():
+    from jaxshape.numerics import solve_multi_delay
+
+    a, b = -1.0, 0.5
+    one = solve_delay(_neutral, 0.0, 4.0, jnp.array([1.0]), 1.0, (a, b), steps_per_delay=16)
+    multi = solve_multi_delay(lambda t, y, yd, dyd, args: a * yd[0] + b * dyd[0], 0.0, 4.0,
+                              jnp.array([1.0]), [1.0], steps_per_delay=16)
+    for f in ("ys", "dys_left", "dys_right", "ts"):
+        assert np.max(np.abs(np.asarray(getattr(one, f)) - np.asarray(getattr(multi, f)))) \
+            < 1e-13, f
+
+
+def test_multi_delay_traced_delays_grad_and_vmap():
+    """Delays scaled together (traced, delay_steps static): grad vs central differences;
+    vmap over the scale; a traced delay off the grid is an error under jit."""
+    import equinox as eqx
+
+    from jaxshape.numerics import solve_multi_delay
+
+    def final(c):
+        sol = solve_multi_delay(_multi_field, 0.0, None, _cos_history, c * jnp.array([1.0, 2.0]),
+                                (jnp.array([-0.8, -0.3]), jnp.array([0.0, 0.2])),
+                                steps_per_delay=8, delay_steps=(8, 16), n_blocks=4)
+        return sol.evaluate(3.3)[0]
+
+    g = jax.grad(final)(0.9)
+    fd = central_difference(final, 0.9, 1e-5)
+    assert abs(float(g) - float(fd)) < 1e-6 * max(1.0, abs(float(fd))), (g, fd)
+    out = jax.vmap(final)(jnp.array([0.8, 0.9]))
+    assert abs(float(out[1]) - float(final(0.9))) < 1e-13
+
+    @eqx.filter_jit
+    def off(tau2):
+        return solve_multi_delay(_multi_field, 0.0, None, jnp.array([1.0]),
+                                 jnp.stack([1.0, tau2]), (jnp.array([-1.0, 0.0]),
+                                                          jnp.zeros(2)),
+                                 delay_steps=(8, 16), n_blocks=2).ys[-1]
+
+    with pytest.raises(eqx.EquinoxRuntimeError, match="common step"):
+        off(2.05).block_until_ready()
+
+
+def test_multi_delay_bad_input():
+    from jaxshape.numerics import solve_multi_delay
+
+    f = _multi_field
+    args = (jnp.array([-1.0, -0.5]), jnp.zeros(2))
+    y = jnp.array([1.0])
+    for bad in ([1.0, 0.0], [1.0, -2.0], [np.nan, 1.0]):
+        with pytest.raises(ValueError, match="delays must be finite and > 0"):
+            solve_multi_delay(f, 0.0, 2.0, y, bad, args)
+    with pytest.raises(ValueError, match=r"not integer multiples.*steps_per_delay=33"):
+        solve_multi_delay(f, 0.0, 2.0, y, [0.3, 0.7], args)
+    with pytest.raises(ValueError, match="1-D sequence"):
+        solve_multi_delay(f, 0.0, 2.0, y, [[1.0]], args)
+    with pytest.raises(ValueError, match="delay_steps must be 2 positive integers"):
+        solve_multi_delay(f, 0.0, 2.0, y, [1.0, 2.0], args, delay_steps=(8,))
+    with pytest.raises(ValueError, match="not delay_steps"):
+        solve_multi_delay(f, 0.0, 2.0, y, [1.0, 2.0], args, delay_steps=(8, 15))
+    with pytest.raises(ValueError, match="over the budget"):
+        solve_multi_delay(f, 0.0, 20.0, y, [1e-6, 2e-6], args)
+    with pytest.raises(TypeError, match="vector_field must be callable"):
+        solve_multi_delay(None, 0.0, 2.0, y, [1.0, 2.0], args)
+    with pytest.raises(RuntimeError, match="non-finite"):
+        solve_multi_delay(lambda t, y, yd, dyd, a: 1e300 * y * y, 0.0, 3.0, y, [1.0], None,
+                          steps_per_delay=2)

@@ -15,6 +15,15 @@ from ._optimize import (
 )
 from .secular import rank2_eigvalsh as rank2_eigvalsh
 from .delay import solve_delay as solve_delay, DDESolution as DDESolution
+from ._multi_delay import solve_multi_delay as solve_multi_delay
+from ._linear_delay import (
+    LinearDelaySystem as LinearDelaySystem,
+    AbstractDelayModel as AbstractDelayModel,
+    DelayStabilityChart as DelayStabilityChart,
+    delay_rightmost_root as delay_rightmost_root,
+    delay_stability_chart as delay_stability_chart,
+    maximize_decay_rate as maximize_decay_rate,
+)
 from .taylor import (
     taylor_tensors as taylor_tensors,
     taylor_eval as taylor_eval,
