@@ -32,12 +32,22 @@ def test_report_files(tmp_path):
     assert "| `a/b/d` |" in md and "held out" in md
 
 
-def test_reproduce_is_deterministic(tmp_path):
-    """Two runs of an experiment give byte-identical report.json numbers."""
+def test_reproduce_is_deterministic(tmp_path, jax_cache_env):
+    """Two runs of an experiment give byte-identical report.json numbers: one in this
+    process, one in two spawned worker processes (``jaxshape reproduce --jobs 2``)."""
+    import functools
+
+    from jaxshape.cli import _worker_setup
+
+    setup = functools.partial(_worker_setup, "JAXSHAPE_CACHE" in jax_cache_env,
+                              jax_cache_env.get("JAXSHAPE_CACHE"))
     outs = []
     for k in range(2):
         d = tmp_path / f"run{k}"
-        rows, status = run_experiments(d, ["table-6.4"], verbose=False)
+        # "table-6.4" selects table-6.4 and table-6.4-rom: two experiments, two workers
+        rows, status = run_experiments(d, ["table-6.4"], verbose=False, jobs=1 + k,
+                                       worker_setup=setup)
+        assert sorted(s["name"] for s in status) == ["table-6.4", "table-6.4-rom"]
         assert status[0]["error"] is None and len(rows) >= 3
         write_report(d, rows, status, {})
         outs.append((d / "report.json").read_bytes())
@@ -47,6 +57,12 @@ def test_reproduce_is_deterministic(tmp_path):
     vp = next(r for r in data if r["id"] == "table-6.4/exact/V_p")
     assert vp["reference"] == "held out" and vp["verdict"] == "computed (held out)"
     assert 10.0 < vp["value"] < 100.0
+
+
+def test_run_experiments_rejects_bad_jobs(tmp_path):
+    for bad in (0, -1, 1.5, True):
+        with pytest.raises(ValueError, match="jobs"):
+            run_experiments(tmp_path, ["table-6.4"], jobs=bad)
 
 
 def test_only_selects_names_modules_and_dash_suffixes_not_number_prefixes():

@@ -35,7 +35,7 @@ def _argparse_error(self, message):  # for the delegated parsers (design crane/m
 @contextlib.contextmanager
 def _one_line_argparse_errors():
     # `design crane` / `design mirror` build their own argparse parsers (in
-    # jaxshape/crane/design.py, jaxshape/mirror/design.py); while they run from here their
+    # jaxshape/cli/design_crane.py, jaxshape/cli/design_mirror.py); while they run from here their
     # usage errors are one line too.
     old = argparse.ArgumentParser.error
     argparse.ArgumentParser.error = _argparse_error
@@ -59,6 +59,25 @@ def _setup_jax(args) -> None:
             print(f"jaxshape: compilation cache disabled ({exc})", file=sys.stderr)
 
 
+def _worker_setup(cache: bool, cache_dir) -> None:
+    # a `reproduce --jobs` worker process: the same JAX setup as the parent
+    import argparse as _ap
+
+    _setup_jax(_ap.Namespace(cache=cache, cache_dir=cache_dir))
+
+
+def _jobs(value: str) -> int:
+    if value == "auto":
+        return max(1, min(os.cpu_count() or 1, 4))
+    try:
+        n = int(value)
+    except ValueError:
+        n = 0
+    if n < 1:
+        raise argparse.ArgumentTypeError(f"invalid value {value!r}: an integer >= 1 or 'auto'")
+    return n
+
+
 def _reproduce(args) -> int:
     _setup_jax(args)
     import jax
@@ -75,14 +94,20 @@ def _reproduce(args) -> int:
         _selected(load_experiments(), args.only)  # unknown names: error before any work
     out = Path(args.out)
     t0 = time.perf_counter()
-    rows, status = run_experiments(out, args.only, quick=args.quick)
+    import functools
+
+    setup = functools.partial(_worker_setup, getattr(args, "cache", True),
+                              getattr(args, "cache_dir", None))
+    rows, status = run_experiments(out, args.only, quick=args.quick, jobs=args.jobs,
+                                   worker_setup=setup)
     wall = time.perf_counter() - t0
     from .. import __version__
 
     meta = {
         "jaxshape": __version__, "jax": jax.__version__,
         "backend": jax.default_backend(), "float64": bool(jax.config.jax_enable_x64),
-        "experiments": len(status), "wall time (s)": f"{wall:.1f}",
+        "experiments": len(status), "worker processes": args.jobs,
+        "wall time (s)": f"{wall:.1f}",
     }
     write_report(out, rows, status, meta)
     n_fail = sum(s["error"] is not None for s in status)
@@ -95,7 +120,7 @@ def _reproduce(args) -> int:
 def _design(args) -> int:
     _setup_jax(args)
     if args.system == "mirror":
-        from ..mirror import design as mod
+        from . import design_mirror as mod
     else:
         from . import design_crane as mod
     main = getattr(mod, "cli_main", None)
@@ -140,6 +165,9 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--out", default="results", help="output folder (default: results/)")
     p.add_argument("--quick", action="store_true", help="coarser grids (for smoke tests)")
     p.add_argument("--list", action="store_true", help="list the registered experiments")
+    p.add_argument("--jobs", "-j", type=_jobs, default="auto", metavar="N",
+                   help="worker processes (default: auto = the CPU count, at most 4; the "
+                        "values do not depend on it; each process needs ~2 GB)")
     _cache_options(p)
 
     d = sub.add_parser("design", help="gradient-based design (crane shapers, mirror redesign)",

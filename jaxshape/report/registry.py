@@ -155,37 +155,104 @@ def _selected(exps: dict[str, Experiment], only: list[str] | None) -> list[Exper
     return [e for e in exps.values() if any(_matches(e, o) for o in only)]
 
 
+def _run_one(e: Experiment, ctx: Context, verbose: bool) -> tuple[list[Row], dict]:
+    ctx.current = e.name
+    t0 = time.perf_counter()
+    n_fig = len(ctx.figures)
+    try:
+        new = e.fn(ctx)
+        err = None
+    except Exception as exc:  # an experiment failure is reported, not hidden
+        new = []
+        err = "".join(traceback.format_exception_only(type(exc), exc)).strip()
+        print(f"  !! {e.name} failed: {err}", flush=True)
+        if verbose:
+            traceback.print_exc()
+    dt = time.perf_counter() - t0
+    # Free the experiment's compiled executables: a full run compiles thousands of
+    # XLA programs in one process, and keeping them all crossed the kernel's limit on
+    # memory maps (LLVM "Cannot allocate memory", then a crash in sec-10-opt, with
+    # 17 GB free). Compilation is deterministic, so no value changes.
+    _release_compiled()
+    return list(new), dict(name=e.name, title=e.title, seconds=round(dt, 2), rows=len(new),
+                           error=err, figures=ctx.figures[n_fig:])
+
+
+def _run_named(name: str, out_dir: Path, quick: bool, verbose: bool):
+    # in a worker process: the experiments register on import there too
+    e = load_experiments()[name]
+    return _run_one(e, Context(out_dir, quick=quick, verbose=verbose), verbose)
+
+
+_TIMINGS = ".timings.json"  # seconds per experiment of the last run in that folder
+
+
+def _order(exps: list[Experiment], out_dir: Path) -> list[Experiment]:
+    """Longest first (by the last run's timings in ``out_dir``), so that the workers
+    finish together; the report keeps the registration order whatever runs first."""
+    import json
+
+    try:
+        last = json.loads((Path(out_dir) / _TIMINGS).read_text())
+    except (OSError, ValueError):
+        return exps
+    return sorted(exps, key=lambda e: -float(last.get(e.name, 0.0)))
+
+
 def run_experiments(
     out_dir: Path, only: list[str] | None = None, *, quick: bool = False,
-    verbose: bool = True,
+    verbose: bool = True, jobs: int = 1, worker_setup: Callable[[], None] | None = None,
 ) -> tuple[list[Row], list[dict]]:
-    """Run the selected experiments; returns (rows, per-experiment status records)."""
+    """Run the selected experiments; returns (rows, per-experiment status records).
+
+    ``jobs`` > 1 runs them in that many worker processes (spawned, each set up by
+    ``worker_setup``, e.g. float64 and the compilation cache: the library itself never
+    changes JAX's configuration). The rows and status come back in registration order
+    and every value is the same as in one process (each experiment computes from its own
+    inputs only; XLA's CPU compilation is deterministic).
+    """
+    import json
+
+    if isinstance(jobs, bool) or not isinstance(jobs, int) or jobs < 1:
+        raise ValueError(f"run_experiments: jobs = {jobs!r} is invalid: must be an integer "
+                         ">= 1")
     exps = _selected(load_experiments(), only)
-    ctx = Context(out_dir, quick=quick, verbose=verbose)
+    results: dict[str, tuple[list[Row], dict]] = {}
+    if jobs == 1 or len(exps) == 1:
+        ctx = Context(out_dir, quick=quick, verbose=verbose)
+        for i, e in enumerate(exps, 1):
+            if verbose:
+                print(f"[{i}/{len(exps)}] {e.name}: {e.title}", flush=True)
+            results[e.name] = _run_one(e, ctx, verbose)
+    else:
+        import concurrent.futures as cf
+        import multiprocessing as mp
+
+        # spawn, not fork: a forked JAX runtime can deadlock
+        with cf.ProcessPoolExecutor(min(jobs, len(exps)), mp.get_context("spawn"),
+                                    initializer=worker_setup) as pool:
+            futures = {pool.submit(_run_named, e.name, Path(out_dir), quick, verbose): e
+                       for e in _order(exps, out_dir)}
+            for done, fut in enumerate(cf.as_completed(futures), 1):
+                e = futures[fut]
+                results[e.name] = fut.result()
+                if verbose:
+                    st = results[e.name][1]
+                    print(f"[{done}/{len(exps)} done] {e.name}: {e.title} "
+                          f"({st['seconds']:.1f} s{', FAILED' if st['error'] else ''})",
+                          flush=True)
     rows: list[Row] = []
     status = []
-    for i, e in enumerate(exps, 1):
-        ctx.current = e.name
-        if verbose:
-            print(f"[{i}/{len(exps)}] {e.name}: {e.title}", flush=True)
-        t0 = time.perf_counter()
-        n_fig = len(ctx.figures)
-        try:
-            new = e.fn(ctx)
-            err = None
-        except Exception as exc:  # an experiment failure is reported, not hidden
-            new = []
-            err = "".join(traceback.format_exception_only(type(exc), exc)).strip()
-            print(f"  !! {e.name} failed: {err}", flush=True)
-            if verbose:
-                traceback.print_exc()
-        dt = time.perf_counter() - t0
-        # Free the experiment's compiled executables: a full run compiles thousands of
-        # XLA programs in one process, and keeping them all crossed the kernel's limit on
-        # memory maps (LLVM "Cannot allocate memory", then a crash in sec-10-opt, with
-        # 17 GB free). Compilation is deterministic, so no value changes.
-        _release_compiled()
+    for e in exps:
+        new, st = results[e.name]
         rows.extend(new)
-        status.append(dict(name=e.name, title=e.title, seconds=round(dt, 2),
-                           rows=len(new), error=err, figures=ctx.figures[n_fig:]))
+        status.append(st)
+    try:
+        path = Path(out_dir) / _TIMINGS
+        old = json.loads(path.read_text()) if path.exists() else {}
+        old.update({st["name"]: st["seconds"] for st in status})
+        Path(out_dir).mkdir(parents=True, exist_ok=True)
+        path.write_text(json.dumps(old, indent=0, sort_keys=True))
+    except (OSError, ValueError):
+        pass  # timings only order the next run
     return rows, status
