@@ -283,11 +283,12 @@ def test_multi_delay_traced_delays_grad_and_vmap():
                                 steps_per_delay=8, delay_steps=(8, 16), n_blocks=4)
         return sol.evaluate(3.3)[0]
 
+    final_jit = jax.jit(final)
     g = jax.grad(final)(0.9)
-    fd = central_difference(final, 0.9, 1e-5)
+    fd = central_difference(final_jit, 0.9, 1e-5)
     assert abs(float(g) - float(fd)) < 1e-6 * max(1.0, abs(float(fd))), (g, fd)
     out = jax.vmap(final)(jnp.array([0.8, 0.9]))
-    assert abs(float(out[1]) - float(final(0.9))) < 1e-13
+    assert abs(float(out[1]) - float(final_jit(0.9))) < 1e-13
 
     @eqx.filter_jit
     def off(tau2):

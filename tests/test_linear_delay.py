@@ -140,6 +140,8 @@ def test_maximize_decay_rate_beats_the_grid():
     fine = numerics.delay_stability_chart(model, best[0] + np.linspace(-0.1, 0.1, 8),
                                           best[1] + np.linspace(-0.1, 0.1, 12), nodes=24)
     assert float(jnp.min(fine.real_part)) > float(res.value) - 2e-3
+    numerics.maximize_decay_rate(model, p0, [0.0, 0.05], [6.0, 4.0], nodes=24, steps=2,
+                                 progress=True)
     with pytest.raises(TypeError, match="maximize_decay_rate: progress"):
         numerics.maximize_decay_rate(model, p0, 0.0, 6.0, progress=3)
     with pytest.raises(ValueError, match="lower <= upper"):
