@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 from numpy.polynomial import Polynomial as P
 
-from jaxshape.numerics.delay import solve_delay
+from jaxshape.numerics import solve_delay
 from helpers import central_difference
 
 

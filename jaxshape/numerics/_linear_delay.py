@@ -202,7 +202,7 @@ def _roots(system: LinearDelaySystem, nodes: int, count: int, newton_steps: int)
         df = jnp.where(jnp.abs(df) > 0, df, 1.0)
         return s0 - system.characteristic_function(s0) / df + f / df
 
-    return jnp.where(far, jnp.nan + 0j, jax.vmap(implicit)(s))
+    return jnp.where(far, jnp.nan + 0j, jax.vmap(implicit)(s)), lam
 
 
 def delay_rightmost_root(system: LinearDelaySystem, *, nodes: int = 32, count: int = 4,
@@ -213,9 +213,11 @@ def delay_rightmost_root(system: LinearDelaySystem, *, nodes: int = 32, count: i
 
     The ``count`` rightmost eigenvalues of a Chebyshev collocation of the generator on
     ``nodes`` + 1 nodes (spectral accuracy; see the module docstring) are polished by
-    ``newton_steps`` Newton steps on det Delta(s); the rightmost polished root is returned
-    (NaN if every Newton run left its starting eigenvalue: raise ``nodes``). Differentiable
-    (implicit function theorem), vmappable, jit-able.
+    ``newton_steps`` Newton steps on det Delta(s); the rightmost polished root is returned.
+    A Newton run that leaves its eigenvalue (by more than 5 % of 1 + |s|) is not trusted:
+    the result is NaN if no run is trusted or an untrusted eigenvalue lies right of the
+    answer (raise ``nodes``). Differentiable (implicit function theorem), vmappable,
+    jit-able.
     """
     require_x64("numerics.delay_rightmost_root")
     if not isinstance(system, LinearDelaySystem):
@@ -226,10 +228,14 @@ def delay_rightmost_root(system: LinearDelaySystem, *, nodes: int = 32, count: i
         if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < lo:
             raise ValueError(f"delay_rightmost_root: {name} must be an integer >= {lo}, got "
                              f"{v!r}")
-    r = _roots(system, int(nodes), int(count), int(newton_steps))
-    re = jnp.where(jnp.isnan(jnp.real(r)), -jnp.inf, jnp.real(r))
+    r, lam = _roots(system, int(nodes), int(count), int(newton_steps))
+    bad = jnp.isnan(jnp.real(r))
+    re = jnp.where(bad, -jnp.inf, jnp.real(r))
     i = jnp.argmax(re)
-    return jnp.where(jnp.all(jnp.isnan(jnp.real(r))), jnp.nan + 0j, r[i])
+    # never a wrong root marked valid: NaN if no Newton run was trusted, or if an untrusted
+    # eigenvalue lies right of the answer (it may be the true rightmost, poorly resolved)
+    unsure = jnp.all(bad) | jnp.any(bad & (jnp.real(lam) > re[i]))
+    return jnp.where(unsure, jnp.nan + 0j, r[i])
 
 
 class DelayStabilityChart(eqx.Module):

@@ -79,7 +79,8 @@ class DDESolution(eqx.Module):
     - ``ys`` (M+1, n): the solution at ``ts``;
     - ``dys_right`` (M+1, n): y'(t_k+) (the last row: y'(t_M-));
     - ``dys_left`` (M+1, n): y'(t_k-) (the first row: the history's derivative at t0);
-    - ``delay``, ``step``; ``result``: `RESULTS.successful` or `RESULTS.nonfinite`.
+    - ``delay`` (`solve_multi_delay`: the (k,) delays), ``step``; ``result``:
+      `RESULTS.successful` or `RESULTS.nonfinite`.
 
     ``evaluate(t)`` interpolates (cubic Hermite, same order as the scheme) inside [t0, t_M].
     """
