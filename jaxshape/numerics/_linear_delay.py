@@ -56,8 +56,9 @@ def _check(name, x, bad_fn, what):
 class LinearDelaySystem(eqx.Module):
     """x'(t) = A x(t) + sum_k B[k] x(t - delays[k]): a linear delay system (t in s).
 
-    - ``A`` (n, n) [1/s]: the undelayed part (plant and undelayed feedback);
-    - ``B`` (k, n, n) [1/s] (or one (n, n) matrix for k = 1): the delayed feedback terms;
+    - ``A`` (n, n): the undelayed part (plant and undelayed feedback); entry (i, j) in
+      [unit of x_i / (unit of x_j x s)], e.g. 1/s or (m/s^2)/m;
+    - ``B`` (k, n, n) (or one (n, n) matrix for k = 1): the delayed terms, same units;
     - ``delays`` (k,) [s] (or a scalar for k = 1): the constant delays tau_k > 0.
 
     Shapes are checked when built; non-finite entries and delays <= 0 raise a ValueError
@@ -130,6 +131,7 @@ class AbstractDelayModel(eqx.Module):
 
     @abc.abstractmethod
     def system(self, p) -> LinearDelaySystem:
+        """The closed loop `LinearDelaySystem` at the design parameters ``p`` (1-D)."""
         raise NotImplementedError
 
 
@@ -253,10 +255,12 @@ class DelayStabilityChart(eqx.Module):
 
     @property
     def stable(self):
+        """(n1, n2) bool: every root in Re s < 0 (NaN where the root is unresolved: False)."""
         return self.real_part < 0
 
     @property
     def decay_rate(self):
+        """(n1, n2) [1/s]: -Re of the rightmost root (negative where unstable)."""
         return -self.real_part
 
 
