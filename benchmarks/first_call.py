@@ -81,7 +81,7 @@ CASES = {
         "mirror.pull_in_map(p, al, be)[2]", None),
     "mirror.frequency_response": (
         "p = mirror.MirrorParams.table_6_1()",
-        "mirror.frequency_response(p, 15.0, 0.2, 50.0)", None),
+        "mirror.frequency_response(mirror.LumpedMirror(p, 50.0), 15.0, 0.2)", None),
     "crane optimize_shaper (1 step)": (
         "from jaxshape.crane import optimize_shaper\n"
         "P = crane.CraneParams.full_scale()\n"

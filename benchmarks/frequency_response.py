@@ -40,7 +40,7 @@ def _numpy_rhs(params, q):
     m11, m22 = (float(x) for x in m.mass)
     k11, k22 = (float(x) for x in m.stiffness)
     c1, c2 = (float(x) for x in m.damping)
-    g1, g2 = (float(x) for x in mirror.gammas(params))
+    g1, g2 = (float(x) for x in mirror.gammas(m))
     a, b = float(params.alpha), float(params.beta)
     grav = float(params.mirror_mass * params.gravity / params.gap)
 
@@ -77,14 +77,15 @@ def main(quick: bool = False) -> dict:
     p = MirrorParams.table_6_1()
     vdc, vac, q = 15.0, 0.2, 50.0
     n_freq, n_periods = 200, 300
-    eqs = mirror.modulation_equations(p, vdc, q)
+    model = LumpedMirror(p, quality_factor=q)
+    eqs = mirror.modulation_equations(model, vdc)
     w1 = float(eqs.omega[0])
     omegas = w1 + np.linspace(-1.5e-3, 5e-4, n_freq)
 
     def run():
-        return mirror.steady_state_amplitudes(p, vdc, vac, omegas, q, n_periods=n_periods,
-                                         steps_per_period=SPP, n_sample=N_SAMPLE,
-                                         solver=SOLVER)[0]
+        return mirror.steady_state_amplitudes(model, vdc, vac, omegas, n_periods=n_periods,
+                                              steps_per_period=SPP, n_sample=N_SAMPLE,
+                                              solver=SOLVER)[0]
 
     t0 = time.perf_counter()
     a1 = run()
@@ -100,7 +101,7 @@ def main(quick: bool = False) -> dict:
     shoot_s = None
     if not quick:
         t0 = time.perf_counter()
-        fr = mirror.frequency_response(p, vdc, vac, q, method="shooting", num_steps=64, ds=0.1)
+        fr = mirror.frequency_response(model, vdc, vac, method="shooting", num_steps=64, ds=0.1)
         shoot_s = time.perf_counter() - t0
         n_pts = sum(len(b.parameter) for b in fr.branches)
     # baseline: same equations, same start, same sampling, scipy's RK45 at rtol 1e-8

@@ -116,11 +116,11 @@ def _robust(n):
 
 
 def _response(n):
-    from jaxshape.mirror import steady_state_amplitudes
+    from jaxshape.mirror import LumpedMirror, steady_state_amplitudes
 
     om = np.linspace(0.0055, 0.0065, n)
-    steady_state_amplitudes(MirrorParams.table_6_1(), 15.0, 0.2, om, 50.0, n_periods=100,
-                            steps_per_period=64, chunk=min(512, n))
+    steady_state_amplitudes(LumpedMirror(MirrorParams.table_6_1(), 50.0), 15.0, 0.2, om,
+                            n_periods=100, steps_per_period=64, chunk=min(512, n))
 
 
 SWEEPS = {

@@ -7,10 +7,17 @@ is in units of 1/T; both modes share the quality factor Q. Table 6.1 parameters.
 import numpy as np
 
 from jaxshape import mirror
-from jaxshape.mirror import MirrorParams
+from jaxshape.mirror import LumpedMirror, MirrorParams
 from jaxshape.report import compare, experiment, figure_style
 
 P = MirrorParams.table_6_1()
+
+
+def _lumped(q, params=P):
+    """The lumped model (7.8) with quality factor q for both modes (Q = 50 in Chapter 8,
+    250 in Chapter 9), built when an experiment runs (after x64 is on)."""
+    return LumpedMirror(params, quality_factor=q)
+
 SIG = "sigma [1/T]"
 
 
@@ -60,7 +67,7 @@ def fig_8_1(ctx):
     rows = []
     colors = plt.cm.viridis(np.linspace(0, 0.85, len(vdcs)))
     for vdc, c in zip(vdcs, colors):
-        fr = mirror.frequency_response(P, vdc, 0.2, 50.0, sigma_range=(-1.5e-3, 5e-4))
+        fr = mirror.frequency_response(_lumped(50.0), vdc, 0.2, sigma_range=(-1.5e-3, 5e-4))
         for b in fr.branches:
             _plot_branch(ax, b.parameter, b.amplitudes[:, 0], b.stable, c,
                          f"$V_{{dc}}$ = {vdc:g} V (multiple scales)")
@@ -76,8 +83,9 @@ def fig_8_1(ctx):
                             float(np.max(fr.branches[0].amplitudes[:, 0]))))
         ctx.progress(f"V_dc = {vdc} V: {len(fr.branches[0].parameter)} points")
         if vdc == 15.0 and not ctx.quick:
-            fs = mirror.frequency_response(P, vdc, 0.2, 50.0, sigma_range=(-1.5e-3, 5e-4),
-                                      method="shooting", num_steps=64, ds=0.1)
+            fs = mirror.frequency_response(_lumped(50.0), vdc, 0.2,
+                                           sigma_range=(-1.5e-3, 5e-4), method="shooting",
+                                           num_steps=64, ds=0.1)
             for k, b in enumerate(fs.branches):
                 _plot_branch(ax, b.parameter, b.amplitudes[:, 0], b.stable, "tab:red",
                              "15 V shooting (7.8)" if k == 0 else None, lw=1.0)
@@ -102,15 +110,14 @@ def fig_8_1(ctx):
 
 @experiment("fig-8.2", title="Effective nonlinearity of mode 1 vs V_dc (and Fig 9.2)")
 def fig_8_2(ctx):
-    from jaxshape.mirror import LumpedMirror
-
     plt = figure_style()
     vp = float(mirror.static_equilibrium(P, 1.0).pull_in_voltage)
     vs = np.linspace(1.0, 0.995 * vp, 40 if ctx.quick else 120)
     single, two = [], []
     for v in vs:
-        single.append(float(mirror.modulation_equations(P, v, 50.0).effective_nonlinearity()))
-        two.append(float(mirror.modulation_equations(P, v, 250.0, case="internal-first")
+        single.append(float(mirror.modulation_equations(_lumped(50.0), v)
+                            .effective_nonlinearity()))
+        two.append(float(mirror.modulation_equations(_lumped(250.0), v, case="internal-first")
                          .effective_nonlinearity()))
     single, two = np.array(single), np.array(two)
     # 2:1 crossing of the lumped model: omega_2 - 2 omega_1 = 0
@@ -155,7 +162,8 @@ def fig_8_2(ctx):
                 reason="model difference: the lumped model (7.8) crosses 2:1 at this voltage; "
                 "the text's 13.2 V comes from its reduced-order-model frequencies (Fig 9.1)"),
         compare("fig-8.2/single-mode/nu_e_at_15V", "nu_e at 15 V", float(
-            mirror.modulation_equations(P, 15.0, 50.0).effective_nonlinearity()), unit="1/T"),
+            mirror.modulation_equations(_lumped(50.0), 15.0).effective_nonlinearity()),
+            unit="1/T"),
     ]
 
 
@@ -166,7 +174,7 @@ def fig_8_3(ctx):
     rows = []
     vacs = [0.05, 0.1, 0.2, 0.3]
     for vac, c in zip(vacs, plt.cm.plasma(np.linspace(0, 0.8, len(vacs)))):
-        fr = mirror.frequency_response(P, 15.0, vac, 50.0, sigma_range=(-2.5e-3, 5e-4))
+        fr = mirror.frequency_response(_lumped(50.0), 15.0, vac, sigma_range=(-2.5e-3, 5e-4))
         b = fr.branches[0]
         _plot_branch(ax, b.parameter, b.amplitudes[:, 0], b.stable, c, f"$V_{{ac}}$ = {vac} V")
         rows.append(compare(f"fig-8.3/V_ac={vac:g}/n_folds", "number of folds",
@@ -189,7 +197,7 @@ def _jumps(vs, amps):
 def fig_8_4(ctx):
     plt = figure_style()
     sigma = -0.00025
-    mms = mirror.force_response(P, 15.0, sigma, 50.0, v_ac_range=(0.01, 0.6))
+    mms = mirror.force_response(_lumped(50.0), 15.0, sigma, v_ac_range=(0.01, 0.6))
     folds = sorted(q.p for q in mms.folds())
     rows = [
         compare("fig-8.4/multiple-scales/V_ac_jump_up", "jump-up V_ac (saddle-node)",
@@ -202,8 +210,8 @@ def fig_8_4(ctx):
     for b in mms.branches:
         _plot_branch(ax, b.parameter, b.amplitudes[:, 0], b.stable, "tab:blue",
                      "multiple scales (8.26)")
-    sh = mirror.force_response(P, 15.0, sigma, 50.0, v_ac_range=(0.05, 0.55), method="shooting",
-                          num_steps=64, ds=0.1)
+    sh = mirror.force_response(_lumped(50.0), 15.0, sigma, v_ac_range=(0.05, 0.55),
+                               method="shooting", num_steps=64, ds=0.1)
     sfolds = sorted(q.p for b in sh.branches for q in b.points if q.kind == "fold")
     ctx.progress(f"shooting folds {sfolds}")
     why = ("model difference: the text's values are those of the second-order perturbation "
@@ -225,11 +233,11 @@ def fig_8_4(ctx):
     omega = float(mms.omega[0]) + sigma
     step = 0.01 if ctx.quick else 0.005
     up = np.arange(0.1, 0.45 + 1e-9, step)
-    a_up = mirror.quasi_static_sweep(P, 15.0, omega, up, 50.0, n_periods=150)
+    a_up = mirror.quasi_static_sweep(_lumped(50.0), 15.0, omega, up, n_periods=150)
     down = up[::-1]
     # start the down sweep on the large-amplitude orbit reached at the end of the up sweep
-    a_down = mirror.quasi_static_sweep(P, 15.0, omega, np.concatenate([up, down]), 50.0,
-                                  n_periods=150)[len(up):]
+    a_down = mirror.quasi_static_sweep(_lumped(50.0), 15.0, omega, np.concatenate([up, down]),
+                                       n_periods=150)[len(up):]
     vj_up, _ = _jumps(up, a_up)
     vj_down, _ = _jumps(down, a_down)
     rows += [compare("fig-8.4/simulation/V_ac_jump_up", "jump-up V_ac, slow sweep of (7.8)",
@@ -262,11 +270,12 @@ def fig_8_5(ctx):
                                           else {"alpha": 0.05, "beta": v}))
             vp = float(mirror.static_equilibrium(p, 1.0).pull_in_voltage)
             vs = np.linspace(1.0, 0.99 * vp, n)
-            nu = np.array([float(mirror.modulation_equations(p, x, 50.0).effective_nonlinearity())
+            model = _lumped(50.0, p)
+            nu = np.array([float(mirror.modulation_equations(model, x).effective_nonlinearity())
                            for x in vs])
             ax.semilogy(vs, np.abs(nu), label=f"{name} = {v} ($V_p$ = {vp:.2f} V)")
             rows.append(compare(f"fig-8.5/{name}={v}/nu_e_at_0.8Vp", "nu_e at 0.8 V_p",
-                                float(mirror.modulation_equations(p, 0.8 * vp, 50.0)
+                                float(mirror.modulation_equations(model, 0.8 * vp)
                                       .effective_nonlinearity()), unit="1/T"))
         ax.set_xlabel("$V_{dc}$ [V]")
         ax.set_ylabel(r"$|\nu_e|$ [1/T]")
@@ -320,9 +329,9 @@ def _fig_9_4_shooting(ctx, axs, vdc, fr):
     """Periodic orbits of (7.8) itself near the 2:1 resonance (period 2 pi/Omega: mode 1
     at Omega, mode 2 at 2 Omega), continued in sigma_1 with Floquet stability, against
     the equilibria of (9.13)."""
-    fs = mirror.frequency_response(P, vdc, 0.1, 250.0, sigma_range=(-1e-3, 4e-4),
-                              method="shooting", case="internal-first", num_steps=64,
-                              ds=0.1, steps=600)
+    fs = mirror.frequency_response(_lumped(250.0), vdc, 0.1, sigma_range=(-1e-3, 4e-4),
+                                   method="shooting", case="internal-first", num_steps=64,
+                                   ds=0.1, steps=600)
     rows = []
     for k, b in enumerate(fs.branches):
         for j in range(2):
@@ -359,8 +368,8 @@ def fig_9_4(ctx):
     fig, axs = plt.subplots(3, 2, figsize=(10, 9))
     rows = []
     for i, vdc in enumerate([11.0, 13.2, 15.0]):
-        fr = mirror.frequency_response(P, vdc, 0.1, 250.0, sigma_range=(-1e-3, 4e-4),
-                                  case="internal-first", ds=0.1, steps=1200)
+        fr = mirror.frequency_response(_lumped(250.0), vdc, 0.1, sigma_range=(-1e-3, 4e-4),
+                                       case="internal-first", ds=0.1, steps=1200)
         for b in fr.branches:
             for j in range(2):
                 _plot_branch(axs[i, j], b.parameter, b.amplitudes[:, j], b.stable,
@@ -401,8 +410,8 @@ def fig_9_6(ctx):
     rows = []
     refs = {13.2: (-0.000073, 0.000058), 15.0: (-0.0006, -0.00055)}
     for i, vdc in enumerate([11.0, 13.2, 15.0]):
-        fr = mirror.frequency_response(P, vdc, 0.1, 250.0, sigma_range=(-1.5e-3, 6e-4),
-                                  case="internal-second", ds=0.1, steps=1200)
+        fr = mirror.frequency_response(_lumped(250.0), vdc, 0.1, sigma_range=(-1.5e-3, 6e-4),
+                                       case="internal-second", ds=0.1, steps=1200)
         for b in fr.branches:
             for j in range(2):
                 _plot_branch(axs[i, j], b.parameter, b.amplitudes[:, j], b.stable,
@@ -439,8 +448,8 @@ def fig_9_6(ctx):
 @experiment("fig-9.10", title="Force response, Omega ~ omega_2, V_dc = 13.2 V, sigma_1 = -0.00002")
 def fig_9_10(ctx):
     plt = figure_style()
-    fr = mirror.force_response(P, 13.2, -0.00002, 250.0, v_ac_range=(1e-3, 0.5),
-                          case="internal-second", ds=0.1, steps=1200)
+    fr = mirror.force_response(_lumped(250.0), 13.2, -0.00002, v_ac_range=(1e-3, 0.5),
+                               case="internal-second", ds=0.1, steps=1200)
     rows = []
     bps = sorted(q.p for q in fr.branches[0].points if q.kind == "branch-point")
     folds = sorted(q.p for b in fr.branches for q in b.points if q.kind == "fold")
@@ -472,7 +481,6 @@ def fig_9_10(ctx):
 def fig_9_3(ctx):
     plt = figure_style()
     rows = []
-    q = 250.0
     n_per = 1200 if ctx.quick else 2500
     cases = [("fig-9.3", 13.21, -0.0002, "internal-first"),
              ("fig-9.5", 11.0, 0.0, "internal-first"),
@@ -483,12 +491,12 @@ def fig_9_3(ctx):
              ("fig-9.9", 15.0, 0.0, "internal-second")]
     fig, axs = plt.subplots(len(cases), 2, figsize=(11, 2.4 * len(cases)))
     for i, (fid, vdc, s1, case) in enumerate(cases):
-        eqs = mirror.modulation_equations(P, vdc, q, case=case)
+        eqs = mirror.modulation_equations(_lumped(250.0), vdc, case=case)
         w_exc = float(eqs.omega[eqs.resonant]) + s1
         period = 2 * np.pi / w_exc
         t_end = n_per * period
         ts = np.linspace(t_end - 40 * period, t_end, 4000)
-        _, ys = mirror.simulate(P, vdc, 0.1, w_exc, q, t_end=t_end, ts=ts)
+        _, ys = mirror.simulate(_lumped(250.0), vdc, 0.1, w_exc, t_end=t_end, ts=ts)
         th = ys[:, 0]
         # envelope modulation over the last 40 periods: periodic if ~0
         # (window: one response period, two forcing periods when mode 1 answers at Omega/2)

@@ -5,22 +5,23 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from jaxshape.mirror import LumpedMirror, MirrorParams
 from jaxshape import mirror
+from jaxshape.mirror import LumpedMirror, MirrorParams
 from jaxshape.mirror._resonance.time_domain import _grad_c_small_angle, _vf_forced
 
 P = MirrorParams.table_6_1()
 V_DC = 15.0
+M50 = LumpedMirror(P, quality_factor=50.0)
 
 
 @pytest.fixture(scope="module")
 def coeffs():
-    return mirror.taylor_coefficients(P, V_DC)
+    return mirror.taylor_coefficients(LumpedMirror(P), V_DC)
 
 
 @pytest.fixture(scope="module")
 def eqs():
-    return mirror.modulation_equations(P, V_DC, 50.0)
+    return mirror.modulation_equations(M50, V_DC)
 
 
 def test_alpha_matches_closed_form_log_capacitance(coeffs):
@@ -91,14 +92,14 @@ def test_lagrangian_structure_of_internal_resonance():
     """(9.10): the coefficient of conj(A1) A2 in the first equation is twice that of A1^2
     in the second once both are divided by their mode's 'mass' 2 omega_n Lambda_n1
     normalisation in energy units (S_15 = 2 S_25)."""
-    e = mirror.modulation_equations(P, 13.2, 250.0, case="internal-first")
+    e = mirror.modulation_equations(LumpedMirror(P, 250.0), 13.2, case="internal-first")
     c1 = float(e.coefficient(0, (0, 1, 1, 0, 0, 0)))
     c2 = float(e.coefficient(1, (2, 0, 0, 0, 0, 0)))
     assert abs(c1 - 2.0 * c2) < 1e-9 * abs(c1)
 
 
 def test_primary_continuation_matches_826_and_832(eqs):
-    fr = mirror.frequency_response(P, V_DC, 0.2, 50.0, sigma_range=(-1.5e-3, 5e-4))
+    fr = mirror.frequency_response(M50, V_DC, 0.2, sigma_range=(-1.5e-3, 5e-4))
     b = fr.branches[0]
     mu, nu, f = (float(v) for v in mirror.primary_closed_form(eqs, 0.2))
     a, s = b.amplitudes[:, 0], b.parameter
@@ -116,7 +117,7 @@ def test_force_response_folds_closed_form(eqs):
     V_ac: with s = a^2, V_ac^2 f'^2 = mu^2 s + s (sigma - nu s)^2, folds at
     3 nu^2 s^2 - 4 sigma nu s + sigma^2 + mu^2 = 0."""
     sigma = -0.00025
-    fr = mirror.force_response(P, V_DC, sigma, 50.0, v_ac_range=(0.01, 0.6))
+    fr = mirror.force_response(M50, V_DC, sigma, v_ac_range=(0.01, 0.6))
     mu, nu, f1 = (float(v) for v in mirror.primary_closed_form(eqs, 1.0))
     roots = np.roots([3 * nu**2, -4 * sigma * nu, sigma**2 + mu**2]).real
     expect = sorted(np.sqrt(mu**2 * r + r * (sigma - nu * r) ** 2) / f1 for r in roots)
@@ -126,15 +127,72 @@ def test_force_response_folds_closed_form(eqs):
 
 def test_bad_input():
     with pytest.raises(ValueError, match="quality_factor"):
-        mirror.modulation_equations(P, V_DC, 0.0)
+        LumpedMirror(P, 0.0)
+    with pytest.raises(ValueError, match="quality_factor"):  # undamped: no response
+        mirror.modulation_equations(LumpedMirror(P), V_DC)
+    with pytest.raises(ValueError, match="quality_factor"):
+        mirror.frequency_response(LumpedMirror(P, (50.0, np.inf)), V_DC, 0.2)
     with pytest.raises(ValueError, match="pull-in"):
-        mirror.frequency_response(P, 17.5, 0.3, 50.0)
+        mirror.frequency_response(M50, 17.5, 0.3)
     with pytest.raises(ValueError, match="pull-in"):
-        mirror.modulation_equations(P, 18.0, 50.0)
+        mirror.modulation_equations(M50, 18.0)
     with pytest.raises(ValueError, match="case"):
-        mirror.modulation_equations(P, V_DC, 50.0, case="nope")
+        mirror.modulation_equations(M50, V_DC, case="nope")
     with pytest.raises(ValueError, match="method"):
-        mirror.frequency_response(P, V_DC, 0.2, 50.0, method="grid")
+        mirror.frequency_response(M50, V_DC, 0.2, method="grid")
+    with pytest.raises(ValueError, match="small-angle"):
+        mirror.modulation_equations(LumpedMirror(P, 50.0, electrostatics="exact"), V_DC)
+
+
+def test_every_capability_takes_the_lumped_model():
+    """The resonance functions take a `LumpedMirror`; any other mirror model (the
+    Galerkin ROM) or bare parameters are a TypeError saying what is needed."""
+    rom = mirror.galerkin_model(P, 2, 1, quality_factor=50.0)
+    calls = {
+        "taylor_coefficients": lambda m: mirror.taylor_coefficients(m, V_DC),
+        "gammas": lambda m: mirror.gammas(m),
+        "modulation_equations": lambda m: mirror.modulation_equations(m, V_DC),
+        "effective_nonlinearity": lambda m: mirror.effective_nonlinearity(m, V_DC),
+        "frequency_response": lambda m: mirror.frequency_response(m, V_DC, 0.2),
+        "force_response": lambda m: mirror.force_response(m, V_DC, 0.0),
+        "simulate": lambda m: mirror.simulate(m, V_DC, 0.1, 0.006, t_end=10.0),
+        "steady_state_amplitudes": lambda m: mirror.steady_state_amplitudes(
+            m, V_DC, 0.1, [0.006]),
+        "quasi_static_sweep": lambda m: mirror.quasi_static_sweep(m, V_DC, 0.006, [0.1]),
+    }
+    for call in calls.values():
+        with pytest.raises(TypeError, match="LumpedMirror.*GalerkinMirror"):
+            call(rom)
+        with pytest.raises(TypeError, match="MirrorParams"):
+            call(P)
+
+
+def test_quality_factor_is_the_models():
+    """One Q broadcast to both modes is the pair (Q, Q); the damping enters c_eff, the
+    effective nonlinearity does not depend on it (an undamped model is accepted)."""
+    a = mirror.modulation_equations(M50, V_DC)
+    b = mirror.modulation_equations(LumpedMirror(P, (50.0, 50.0)), V_DC)
+    c = mirror.modulation_equations(LumpedMirror(P, (25.0, 50.0)), V_DC)
+    assert np.array_equal(np.asarray(a.c_eff), np.asarray(b.c_eff))
+    assert np.allclose(np.asarray(c.c_eff), 2.0 * np.asarray(a.c_eff), rtol=1e-14)
+    nu = float(mirror.effective_nonlinearity(LumpedMirror(P), V_DC))
+    assert nu == float(a.effective_nonlinearity())
+
+
+def test_simulate_uses_the_models_electrostatics():
+    """With V_ac = 0 the mirror stays at its static equilibrium, for the small-angle and
+    the exact (tan/sec) electrostatics: the simulation uses the model's forcing (the
+    small-angle equilibrium is not one of the exact model: it drifts)."""
+    exact = LumpedMirror(P, 50.0, electrostatics="exact")
+    x_e = mirror.static_equilibrium(P, V_DC, electrostatics="exact")
+    x_s = mirror.static_equilibrium(P, V_DC)
+    assert abs(float(x_e.theta) - float(x_s.theta)) > 1e-4
+    for model, eq in ((exact, x_e), (M50, x_s)):
+        _, ys = mirror.simulate(model, V_DC, 0.0, 0.006, t_end=200.0, ts=[0.0, 200.0])
+        assert np.allclose(ys[-1, :2], [float(eq.theta), float(eq.u)], rtol=0, atol=1e-10)
+    _, drift = mirror.simulate(exact, V_DC, 0.0, 0.006, t_end=200.0, ts=[200.0],
+                               y0=jnp.array([float(x_s.theta), float(x_s.u), 0.0, 0.0]))
+    assert abs(drift[-1, 0] - float(x_s.theta)) > 1e-5
 
 
 @pytest.mark.slow
@@ -144,14 +202,14 @@ def test_shooting_matches_long_time_integration():
     from jaxshape.numerics import periodic_orbit
 
     q = 5.0
-    e = mirror.modulation_equations(P, V_DC, q)
+    e = mirror.modulation_equations(LumpedMirror(P, q), V_DC)
     w = float(e.omega[0]) - 2e-4
     period = 2 * np.pi / w
     lm = LumpedMirror(P, q)
     args = (lm, jnp.asarray(V_DC), jnp.asarray(0.2), jnp.asarray(w))
     y0 = jnp.concatenate([e.x_s, jnp.zeros(2)])
     orbit = periodic_orbit(_vf_forced, y0, period, args, num_steps=64)
-    ts, ys = mirror.simulate(P, V_DC, 0.2, w, q, t_end=60 * period, ts=[60 * period])
+    ts, ys = mirror.simulate(lm, V_DC, 0.2, w, t_end=60 * period, ts=[60 * period])
     assert np.allclose(ys[-1], orbit.y0, rtol=1e-6, atol=1e-9 * float(np.abs(orbit.y0).max()))
     assert np.all(np.abs(np.asarray(orbit.multipliers)) < 1.0)
 

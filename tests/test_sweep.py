@@ -69,7 +69,7 @@ _SCRIPT = textwrap.dedent("""
     # Public sweeps whose jitted core passes `mesh` to the traced sweep (GSPMD sharding
     # constraints): stability chart, eigen (frequency) sweep, frequency-response grid.
     from jaxshape.crane import stability_chart
-    from jaxshape.mirror import frequency_sweep, steady_state_amplitudes
+    from jaxshape.mirror import LumpedMirror, frequency_sweep, steady_state_amplitudes
     Ks, gs = np.linspace(0.05, 0.6, 4), np.linspace(0.05, 0.5, 2)
     c0, c1 = stability_chart(0.0033, Ks, gs), stability_chart(0.0033, Ks, gs, mesh=mesh)
     diffs.append(float(np.max(np.abs(np.asarray(c0.sigma) - np.asarray(c1.sigma)))))
@@ -78,7 +78,7 @@ _SCRIPT = textwrap.dedent("""
     f0, f1 = (frequency_sweep(p, vs, model="lumped", mesh=m)[0] for m in (None, mesh))
     diffs.append(float(np.max(np.abs(np.asarray(f0) - np.asarray(f1)))))
     om = np.linspace(0.0055, 0.0065, 4)
-    a0, a1 = (steady_state_amplitudes(p, 10.0, 0.05, om, 20.0, n_periods=20,
+    a0, a1 = (steady_state_amplitudes(LumpedMirror(p, 20.0), 10.0, 0.05, om, n_periods=20,
                                       steps_per_period=32, mesh=m)[0] for m in (None, mesh))
     diffs.append(float(np.max(np.abs(a0 - a1))))
     # robust-shaper samples (four-bar DAE per sample), a short transfer

@@ -4,6 +4,7 @@ and the multiple-scales cases."""
 from fractions import Fraction
 from typing import Literal
 
+import equinox as eqx
 import jax.numpy as jnp
 import numpy as np
 
@@ -21,15 +22,57 @@ _CASES = {
 }
 
 
+def _lumped(model, where: str, *, small_angle: bool = False):
+    """``model`` if it is a `LumpedMirror`, else a `TypeError` saying what is needed.
 
-def _check_q(quality_factor):
-    q = np.asarray(quality_factor, dtype=float)
+    The resonance analysis of Chapters 8-9 (Taylor coefficients, multiple scales, the
+    shooting and time-domain responses) is built on the lumped two-degree-of-freedom model
+    (7.8): a `GalerkinMirror` (or another `AbstractMirrorModel`) has no such form. With
+    ``small_angle``, also a `ValueError` unless ``model.electrostatics`` is
+    ``"small-angle"``: the Taylor expansion (8.2) is of the small-angle capacitance (5.11)."""
+    from .._model import AbstractMirrorModel
+    from ..lumped import LumpedMirror
+    from ..params import MirrorParams
+
+    if not isinstance(model, LumpedMirror):
+        if isinstance(model, AbstractMirrorModel):
+            raise TypeError(
+                f"{where} needs the lumped 2-DOF model LumpedMirror (the resonance analysis "
+                f"of Chapters 8-9 is built on (7.8)); got a {type(model).__name__}: use "
+                "LumpedMirror(model.params, quality_factor=Q)")
+        if isinstance(model, MirrorParams):
+            raise TypeError(
+                f"{where}: the first argument is a mirror model, got MirrorParams: pass "
+                "LumpedMirror(params, quality_factor=Q)")
+        raise TypeError(f"{where}: model must be a LumpedMirror, got "
+                        f"{type(model).__name__}")
+    if small_angle and model.electrostatics != "small-angle":
+        raise ValueError(
+            f"{where}: model.electrostatics = {model.electrostatics!r} is not supported: the "
+            "multiple-scales expansion (8.2) is of the small-angle capacitance (5.11); use "
+            "LumpedMirror(params, quality_factor=Q, electrostatics='small-angle')")
+    return model
+
+
+def _prepared(model):
+    """``model`` with its parameters as float device arrays (`_arrays`; normally the same
+    object), so that the jitted cores neither retrace nor transfer per call."""
+    p = _arrays(model.params)
+    return model if p is model.params else eqx.tree_at(lambda m: m.params, model, p)
+
+
+def _check_q(model, where: str = "the resonance analysis"):
+    """Both quality factors of ``model`` finite and > 0 (the responses need damping)."""
+    q = np.asarray(model.quality_factor, dtype=float)
     if not np.all(np.isfinite(q)) or np.any(q <= 0):
-        raise ValueError(f"quality_factor = {quality_factor!r} is invalid: Q must be finite "
-                         "and > 0 (the resonance analysis needs damping)")
+        raise ValueError(f"{where}: quality_factor = {q.tolist()!r} is invalid: Q must be "
+                         "finite and > 0 (the resonance analysis needs damping): "
+                         "LumpedMirror(params, quality_factor=50.0)")
 
 
-def _check_voltages(params, v_dc, v_ac=0.0):
+def _check_voltages(model, v_dc, v_ac=0.0):
+    """x_s = (theta_s, u_s) at ``v_dc`` [V]; ValueError naming V_p unless
+    0 < v_dc, 0 <= v_ac and v_dc + v_ac < V_p (for the model's electrostatics)."""
     vdc, vac = float(v_dc), float(v_ac)
     if not np.isfinite(vdc) or vdc <= 0:
         raise ValueError(f"v_dc = {v_dc!r} V is invalid: must be > 0 (the AC forcing of "
@@ -37,7 +80,7 @@ def _check_voltages(params, v_dc, v_ac=0.0):
     if not np.isfinite(vac) or vac < 0:
         raise ValueError(f"v_ac = {v_ac!r} V is invalid: must be >= 0")
     # static_equilibrium raises (naming V and V_p) for v_dc beyond pull-in.
-    eq = static_equilibrium(_arrays(params), vdc)
+    eq = static_equilibrium(_arrays(model.params), vdc, electrostatics=model.electrostatics)
     vp = float(eq.pull_in_voltage)
     if vdc + vac >= vp:
         raise ValueError(f"v_dc + v_ac = {vdc + vac:.6g} V is at or beyond the pull-in voltage "

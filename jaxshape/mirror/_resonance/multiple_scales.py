@@ -74,11 +74,9 @@ import jax.numpy as jnp
 import numpy as np
 
 from ...numerics import require_x64
-from .._static_problem import _arrays
 from ..lumped import LumpedMirror
-from ..params import MirrorParams
-from .checks import _CASES, Case, _check_q, _check_voltages
-from .taylor import _alpha_dict, _tensor, gammas
+from .checks import _CASES, Case, _check_q, _check_voltages, _lumped, _prepared
+from .taylor import _alpha_dict, _gammas, _tensor
 
 
 # ------------------------------------------------------------------ modal data
@@ -98,7 +96,7 @@ class _Linear(eqx.Module):
 
 
 def _linear(mirror: LumpedMirror, v_dc, x_s) -> _Linear:
-    g = gammas(mirror.params)
+    g = _gammas(mirror.params)
     ad = _alpha_dict(mirror.params, x_s)
     coef = {e: g * a for e, a in ad.items()}  # rows of (7.8) per V^2
     J = _tensor(coef, 1)
@@ -331,32 +329,44 @@ def _build(mirror: LumpedMirror, v_dc, x_s, case: str) -> ModulationEquations:
 
 
 @eqx.filter_jit
-def _build_core(params, quality_factor, v_dc, x_s, case):
-    mirror = LumpedMirror(params, quality_factor)
+def _build_core(mirror, v_dc, x_s, case):
     return _build(mirror, v_dc, x_s, case)
 
 
-def modulation_equations(params: MirrorParams, v_dc, quality_factor=50.0, *,
-                         case: Case = "primary", v_ac=0.0) -> ModulationEquations:
-    """Second-order multiple-scales modulation equations of (7.8) at ``v_dc`` [V].
-
-    ``case``: ``"primary"`` (Chapter 8, (8.24)), ``"internal-first"`` ((9.13)) or
-    ``"internal-second"`` ((9.15)); see the module docstring. Differentiable in the
-    parameters and V_dc (everything is autodiff and linear algebra).
-    """
-    require_x64("mirror.modulation_equations")
+def _modulation(model, v_dc, case, v_ac, where, damped):
     if case not in _CASES:
         raise ValueError(f"case = {case!r}: valid values are {tuple(_CASES)}")
-    _check_q(quality_factor)
-    x_s = _check_voltages(params, v_dc, v_ac)
-    return _build_core(_arrays(params), jnp.asarray(quality_factor, dtype=float),
-                       jnp.asarray(v_dc, dtype=float), x_s, case)
+    model = _prepared(_lumped(model, where, small_angle=True))
+    if damped:
+        _check_q(model, where)
+    x_s = _check_voltages(model, v_dc, v_ac)
+    return _build_core(model, jnp.asarray(v_dc, dtype=float), x_s, case)
 
 
-def effective_nonlinearity(params: MirrorParams, v_dc, *, case: Case = "primary"):
-    """nu_e [1/T] of mode 1 (Fig 8.2; with ``case="internal-first"`` the two-mode value
-    whose single-mode counterpart is singular at omega_2 = 2 omega_1, Fig 9.2)."""
-    return modulation_equations(params, v_dc, 50.0, case=case).effective_nonlinearity()
+def modulation_equations(model: LumpedMirror, v_dc, *, case: Case = "primary",
+                         v_ac=0.0) -> ModulationEquations:
+    """Second-order multiple-scales modulation equations of the lumped mirror (7.8) at
+    ``v_dc`` [V] (``model``: a `LumpedMirror` with small-angle electrostatics and finite
+    quality factors, e.g. ``LumpedMirror(params, quality_factor=50.0)``).
+
+    ``case``: ``"primary"`` (Chapter 8, (8.24)), ``"internal-first"`` ((9.13)) or
+    ``"internal-second"`` ((9.15)); see `ResonanceCase`. ``v_ac`` [V] only enters the
+    check that V_dc + V_ac stays below pull-in. Differentiable in the parameters and V_dc
+    (everything is autodiff and linear algebra). A `GalerkinMirror` is a `TypeError`:
+    the expansion is derived for the 2-DOF model.
+    """
+    require_x64("mirror.modulation_equations")
+    return _modulation(model, v_dc, case, v_ac, "mirror.modulation_equations", True)
+
+
+def effective_nonlinearity(model: LumpedMirror, v_dc, *, case: Case = "primary"):
+    """nu_e [1/T] of mode 1 of the lumped ``model`` at ``v_dc`` [V] (Fig 8.2; with
+    ``case="internal-first"`` the two-mode value whose single-mode counterpart is
+    singular at omega_2 = 2 omega_1, Fig 9.2). Independent of the damping: an undamped
+    model (the default ``quality_factor=inf``) is accepted."""
+    require_x64("mirror.effective_nonlinearity")
+    eqs = _modulation(model, v_dc, case, 0.0, "mirror.effective_nonlinearity", False)
+    return eqs.effective_nonlinearity()
 
 
 def modulation_state_from_response(eqs: ModulationEquations, ts, ys, sigma):

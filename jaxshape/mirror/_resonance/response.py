@@ -11,8 +11,8 @@ import numpy as np
 from ...numerics import require_x64
 from ...numerics.continuation import continuation, switch_branch
 from .._static_problem import _check_real
-from ..params import MirrorParams
-from .checks import Case, _check_continuation, _check_q
+from ..lumped import LumpedMirror
+from .checks import Case, _check_continuation, _check_q, _lumped, _prepared
 from .multiple_scales import modulation_equations
 from .results import FrequencyResponse, ResponseBranch
 from .shooting import _shooting_response
@@ -194,14 +194,14 @@ def find_isolated_branches(fr: FrequencyResponse, v_ac, sigmas, *,
     return found, int(ok.sum()), n_off
 
 
-
-def frequency_response(params: MirrorParams, v_dc, v_ac, quality_factor=50.0, *,
-                       sigma_range=(-1.5e-3, 5e-4), method: Literal["multiple-scales",
-                                                                    "shooting"]
-                       = "multiple-scales", case: Case = "primary", ds: float = 0.05,
-                       steps: int = 800, a_max: float = 0.6, num_steps: int = 128,
+def frequency_response(model: LumpedMirror, v_dc, v_ac, *, sigma_range=(-1.5e-3, 5e-4),
+                       method: Literal["multiple-scales", "shooting"] = "multiple-scales",
+                       case: Case = "primary", ds: float = 0.05, steps: int = 800,
+                       a_max: float = 0.6, num_steps: int = 128,
                        branch_switch: bool = True) -> FrequencyResponse:
-    """Frequency-response curves of the mirror under V = V_dc + V_ac cos(Omega t).
+    """Frequency-response curves of the lumped mirror ``model`` (a `LumpedMirror` with
+    finite quality factors and small-angle electrostatics) under V = V_dc + V_ac
+    cos(Omega t), ``v_dc``, ``v_ac`` in V.
 
     ``sigma_range`` [1/T]: detuning interval, Omega = omega_r + sigma (omega_r = omega_1
     for ``case`` "primary"/"internal-first", omega_2 for "internal-second"). The branch is
@@ -215,57 +215,62 @@ def frequency_response(params: MirrorParams, v_dc, v_ac, quality_factor=50.0, *,
     mode 1 responds at Omega/2), continued in sigma, stability from Floquet multipliers;
     amplitudes are the modal harmonic amplitudes (theta-normalised like (8.22)).
 
-    Raises ValueError for Q <= 0, v_dc <= 0 or v_dc + v_ac >= V_p, RuntimeError when the
-    continuation fails (no silently truncated curve).
+    Raises TypeError for a model other than `LumpedMirror`, ValueError for an infinite
+    Q, v_dc <= 0 or v_dc + v_ac >= V_p, RuntimeError when the continuation fails (no
+    silently truncated curve).
     """
     require_x64("mirror.frequency_response")
+    where = "mirror.frequency_response"
+    model = _prepared(_lumped(model, where, small_angle=True))
     if method not in ("multiple-scales", "shooting"):
         raise ValueError(f"method = {method!r}: valid values are 'multiple-scales' and "
                          "'shooting'")
-    _check_q(quality_factor)
+    _check_q(model, where)
     _check_continuation(ds, steps, a_max, num_steps, branch_switch)
     s0, s1 = map(float, sigma_range)
     if not (np.isfinite(s0) and np.isfinite(s1) and s0 < s1):
         raise ValueError(f"sigma_range = {sigma_range!r}: must be finite and increasing")
-    eqs = modulation_equations(params, v_dc, quality_factor, case=case, v_ac=v_ac)
+    eqs = modulation_equations(model, v_dc, case=case, v_ac=v_ac)
     omega = np.asarray(eqs.omega)
     w_r = float(omega[eqs.resonant])
-    p_scale = w_r / (2.0 * float(np.max(np.atleast_1d(quality_factor))))
+    p_scale = w_r / (2.0 * float(np.max(np.asarray(model.quality_factor))))
     vac = jnp.asarray(float(v_ac))
     if method == "multiple-scales":
         brs = _mms_branches(eqs, _mod_res_sigma, s0, s1, (eqs, vac), 0.05, p_scale, ds,
                             steps, a_max, branch_switch)
         return FrequencyResponse("multiple-scales", case, brs, omega, eqs)
-    return _shooting_response(params, v_dc, quality_factor, eqs, "sigma", s0, s1, vac,
-                              None, p_scale, ds, steps, a_max, num_steps)
+    return _shooting_response(model, v_dc, eqs, "sigma", s0, s1, vac, None, p_scale, ds,
+                              steps, a_max, num_steps)
 
 
-def force_response(params: MirrorParams, v_dc, sigma, quality_factor=50.0, *,
-                   v_ac_range=(1e-3, 0.6), method: Literal["multiple-scales",
-                                                          "shooting"] = "multiple-scales",
+def force_response(model: LumpedMirror, v_dc, sigma, *, v_ac_range=(1e-3, 0.6),
+                   method: Literal["multiple-scales", "shooting"] = "multiple-scales",
                    case: Case = "primary", ds: float = 0.05, steps: int = 800,
                    a_max: float = 0.6, num_steps: int = 128,
                    branch_switch: bool = True) -> FrequencyResponse:
-    """Force-response curves (amplitude vs V_ac [V]) at fixed detuning ``sigma`` [1/T]
-    (Fig 8.4, Fig 9.10); folds are the jump voltages. See `frequency_response`."""
+    """Force-response curves (amplitude vs V_ac [V]) of the lumped ``model`` at ``v_dc``
+    [V] and fixed detuning ``sigma`` [1/T] (Fig 8.4, Fig 9.10); folds are the jump
+    voltages. See `frequency_response`."""
     require_x64("mirror.force_response")
+    where = "mirror.force_response"
+    model = _prepared(_lumped(model, where, small_angle=True))
     if method not in ("multiple-scales", "shooting"):
         raise ValueError(f"method = {method!r}: valid values are 'multiple-scales' and "
                          "'shooting'")
-    _check_q(quality_factor)
+    _check_q(model, where)
     _check_continuation(ds, steps, a_max, num_steps, branch_switch)
     _check_real("sigma", sigma)
     v0, v1 = map(float, v_ac_range)
     if not (0 <= v0 < v1 < np.inf):
         raise ValueError(f"v_ac_range = {v_ac_range!r}: must satisfy 0 <= start < end")
-    eqs = modulation_equations(params, v_dc, quality_factor, case=case, v_ac=v1)
+    eqs = modulation_equations(model, v_dc, case=case, v_ac=v1)
     omega = np.asarray(eqs.omega)
     sig = jnp.asarray(float(sigma))
     if method == "multiple-scales":
         brs = _mms_branches(eqs, _mod_res_vac, v0, v1, (eqs, sig), 0.05, 0.05, ds, steps,
                             a_max, branch_switch)
         return FrequencyResponse("multiple-scales", case, brs, omega, eqs)
-    return _shooting_response(params, v_dc, quality_factor, eqs, "v_ac", v0, v1, None,
-                              sig, 0.05, ds, steps, a_max, num_steps)
+    return _shooting_response(model, v_dc, eqs, "v_ac", v0, v1, None, sig, 0.05, ds,
+                              steps, a_max, num_steps)
 
 

@@ -8,8 +8,6 @@ import numpy as np
 
 from ...numerics.continuation import continuation
 from ...numerics.periodic import ShootingResidual, flow
-from .._static_problem import _arrays
-from ..lumped import LumpedMirror
 from .results import FrequencyResponse, ResponseBranch
 from .time_domain import _vf_forced
 
@@ -63,11 +61,10 @@ def _mms_guess_state(eqs, x_mod, sigma, v_ac, n_per, period):
 
 
 
-def _shooting_response(params, v_dc, quality_factor, eqs, which, p0, p1, vac, sigma,
-                       p_scale, ds, steps, a_max, num_steps, both_ends=True):
+def _shooting_response(mirror, v_dc, eqs, which, p0, p1, vac, sigma, p_scale, ds, steps,
+                       a_max, num_steps, both_ends=True):
     from ...numerics import newton_solve
 
-    mirror = LumpedMirror(_arrays(params), quality_factor)
     w_r = eqs.omega[eqs.resonant]
     n_per = 2 if eqs.case == "internal-second" else 1
     vdc = jnp.asarray(float(v_dc))

@@ -14,6 +14,7 @@ from ..electrostatics import capacitance_function
 from ..lumped import LumpedMirror
 from ..params import MirrorParams
 from ..statics import static_equilibrium
+from .checks import _lumped
 
 ALPHA_MONOMIALS = ((0, 0), (1, 0), (0, 1), (1, 1), (2, 0), (0, 2), (1, 2), (2, 1), (3, 0),
                    (0, 3))
@@ -34,9 +35,16 @@ def _c_small_angle(y, alpha, beta):
     return capacitance_function(y[0], y[1], alpha, beta)
 
 
-def gammas(params: MirrorParams):
-    """(Gamma_1, Gamma_2) of (8.3): eps_0 b / (2 theta_cr^3), eps_0 b / (2 d^2 theta_cr),
-    so that the rows of (7.8) read Gamma_i V^2 dc/dtheta, Gamma_i V^2 dc/du."""
+def gammas(model: LumpedMirror):
+    """(Gamma_1, Gamma_2) of (8.3) for the lumped ``model`` [N m / V^2, N / V^2 per unit
+    of the nondimensional rows]: eps_0 b / (2 theta_cr^3), eps_0 b / (2 d^2 theta_cr), so
+    that the rows of (7.8) read Gamma_i V^2 dc/dtheta, Gamma_i V^2 dc/du."""
+    model = _lumped(model, "mirror.gammas")
+    return _gammas(_arrays(model.params))
+
+
+def _gammas(params: MirrorParams):
+    """`gammas` of the parameters."""
     eb = params.permittivity * params.electrode_length
     return jnp.stack([eb / (2.0 * params.theta_cr**3),
                       eb / (2.0 * params.gap**2 * params.theta_cr)])
@@ -55,9 +63,10 @@ def _alpha_dict(params, x_s):
     return out
 
 
-
-def taylor_coefficients(params: MirrorParams, v_dc, *, method: str = "jet"):
-    """alpha_ij of (8.2) by autodiff about the static equilibrium at ``v_dc`` [V].
+def taylor_coefficients(model: LumpedMirror, v_dc, *, method: str = "jet"):
+    """alpha_ij of (8.2) by autodiff about the static equilibrium at ``v_dc`` [V] of the
+    lumped ``model`` (a `LumpedMirror` with small-angle electrostatics; its quality factor
+    does not enter).
 
     Returns ``(alpha, gamma, x_s)``: ``alpha`` (2, 10), row i the Taylor coefficients of
     dc/dtheta (i = 1) and dc/du (i = 2) about x_s in the order of `ALPHA_MONOMIALS`
@@ -70,15 +79,16 @@ def taylor_coefficients(params: MirrorParams, v_dc, *, method: str = "jet"):
     (an independent check; slow to compile).
     """
     require_x64("mirror.taylor_coefficients")
-    params = _arrays(params)
+    model = _lumped(model, "mirror.taylor_coefficients", small_angle=True)
+    params = _arrays(model.params)
     eq = static_equilibrium(params, v_dc)
     x_s = jnp.stack([eq.theta, eq.u])
-    g = gammas(params)
+    g = _gammas(params)
     if method == "jet":
         d = _alpha_core(params, x_s)
         alpha = jnp.stack([d[e] for e in ALPHA_MONOMIALS], axis=1)
     elif method == "nested":
-        mirror = LumpedMirror(params, jnp.inf)
+        mirror = LumpedMirror(params, jnp.inf)  # the forcing does not depend on Q
         coef = monomial_coefficients(lambda x: _f_per_v2(mirror)(x), x_s, 3)
         alpha = jnp.stack([coef[e] for e in ALPHA_MONOMIALS], axis=1) / g[:, None]
     else:
@@ -89,7 +99,6 @@ def taylor_coefficients(params: MirrorParams, v_dc, *, method: str = "jet"):
 @eqx.filter_jit
 def _alpha_core(params, x_s):
     return _alpha_dict(params, x_s)
-
 
 
 def _tensor(coef: dict, k: int):

@@ -12,18 +12,15 @@ import numpy as np
 from ...numerics import require_x64
 from ...numerics._x64 import concrete_values
 from ...numerics.periodic import flow
-from .._static_problem import _arrays
 from ..lumped import LumpedMirror
-from ..params import MirrorParams
-from .checks import _check_integration, _check_q, _check_voltages
-from .taylor import gammas
+from .checks import _check_integration, _check_q, _check_voltages, _lumped, _prepared
+from .taylor import _gammas
 
 
 def _vf_forced(t, y, args):
     mirror, v_dc, v_ac, omega = args
     v = v_dc + v_ac * jnp.cos(omega * t)
     return jnp.concatenate([y[2:], mirror.acceleration(y[:2], y[2:], v)])
-
 
 
 # ------------------------------------------------------------------ long-time integration
@@ -33,18 +30,18 @@ def _simulate_core(mirror, v_dc, v_ac, omega, y0, t_end, num_steps, ts):
                 num_steps=num_steps, saveat=diffrax.SaveAt(ts=ts))
 
 
-def simulate(params: MirrorParams, v_dc, v_ac, omega, quality_factor=50.0, *, t_end,
-             y0=None, steps_per_period: int = 64, ts=None):
-    """Long-time integration of (7.8) under V = V_dc + V_ac cos(omega t) (t in units of
-    T), from the static equilibrium at rest unless ``y0`` is given; diffrax Tsit5 with
-    ``steps_per_period`` equal steps per forcing period. Returns (ts, ys), ys (len(ts), 4)
-    = (theta, u, theta', u')."""
+def simulate(model: LumpedMirror, v_dc, v_ac, omega, *, t_end, y0=None,
+             steps_per_period: int = 64, ts=None):
+    """Long-time integration of the lumped mirror ``model`` (7.8) (a `LumpedMirror`; its
+    damping and electrostatics are used as they are) under V = V_dc + V_ac cos(omega t)
+    [V] (t in units of T = ``params.time_scale``, ``omega`` in 1/T), from the static
+    equilibrium at rest unless ``y0`` is given; diffrax Tsit5 with ``steps_per_period``
+    equal steps per forcing period. Returns (ts, ys), ys (len(ts), 4) = (theta, u,
+    theta', u')."""
     require_x64("mirror.simulate")
-    _check_q(quality_factor)
+    mirror = _prepared(_lumped(model, "mirror.simulate"))
     _check_integration(omega=omega, t_end=t_end, steps_per_period=steps_per_period)
-    x_s = _check_voltages(params, v_dc, v_ac)
-    params = _arrays(params)
-    mirror = LumpedMirror(params, quality_factor)
+    x_s = _check_voltages(mirror, v_dc, v_ac)
     if y0 is None:
         y0 = jnp.concatenate([x_s, jnp.zeros(2)])
     omega = float(omega)
@@ -107,7 +104,7 @@ def _vf_forced_fast(t, y, args):
     mirror, v_dc, v_ac, omega = args
     p = mirror.params
     v = v_dc + v_ac * jnp.cos(omega * t)
-    g = gammas(p)
+    g = _gammas(p)
     dc = _grad_c_small_angle(y[0], y[1], p.alpha, p.beta)
     f = g * v**2 * dc + jnp.stack([0.0, p.mirror_mass * p.gravity / p.gap])
     acc = (f - mirror.damping * y[2:] - mirror.stiffness * y[:2]) / mirror.mass
@@ -122,7 +119,9 @@ def _steady_amplitude_one(mirror, v_dc, v_ac, omega, y0, n_periods, steps_per_pe
     period = 2.0 * jnp.pi / omega
     t_end = n_periods * period
     ts = t_end - period + period * jnp.arange(n_sample) / n_sample
-    ys = flow(_vf_forced_fast, y0, 0.0, t_end, (mirror, v_dc, v_ac, omega),
+    # the closed-form gradient is of the small-angle capacitance (5.11) only
+    vf = _vf_forced_fast if mirror.electrostatics == "small-angle" else _vf_forced
+    ys = flow(vf, y0, 0.0, t_end, (mirror, v_dc, v_ac, omega),
               num_steps=n_periods * steps_per_period, saveat=diffrax.SaveAt(ts=ts),
               solver=_SOLVERS[solver]())
     th = ys[:, 0]
@@ -141,11 +140,13 @@ def _steady_sweep(mirror, v_dc, v_ac, omegas, y0, n_periods, steps_per_period, n
                  chunk=chunk, mesh=mesh)
 
 
-def steady_state_amplitudes(params: MirrorParams, v_dc, v_ac, omegas, quality_factor=50.0,
-                            *, n_periods: int = 400, steps_per_period: int = 64,
+def steady_state_amplitudes(model: LumpedMirror, v_dc, v_ac, omegas, *,
+                            n_periods: int = 400, steps_per_period: int = 64,
                             n_sample: int = 64, chunk: int | None = None, mesh=None,
                             solver: Literal["tsit5", "dopri8"] = "tsit5"):
-    """Steady amplitude of theta after ``n_periods`` forcing periods, for every excitation
+    """Steady amplitude of theta after ``n_periods`` forcing periods of the lumped
+    ``model`` (a `LumpedMirror` with finite quality factors) under V = V_dc + V_ac
+    cos(omega t) [V], for every excitation
     frequency in ``omegas`` [1/T] at once (vmapped diffrax through `numerics.sweep`),
     each from the static equilibrium at rest, with ``steps_per_period`` equal steps of
     ``solver`` (diffrax Tsit5, 5th order, or Dopri8, 8th order: for the same accuracy
@@ -155,18 +156,18 @@ def steady_state_amplitudes(params: MirrorParams, v_dc, v_ac, omegas, quality_fa
     `jaxshape.numerics.batch_mesh()`) shards the batch over devices and hosts
     (`numerics.sweep`); the numbers do not depend on it."""
     require_x64("mirror.steady_state_amplitudes")
+    where = "mirror.steady_state_amplitudes"
+    mirror = _prepared(_lumped(model, where))
     if solver not in _SOLVERS:
         raise ValueError(f"solver = {solver!r}: valid values are {tuple(_SOLVERS)}")
-    _check_q(quality_factor)
+    _check_q(mirror, where)
     _check_integration(n_periods=n_periods, steps_per_period=steps_per_period,
                        n_sample=n_sample, chunk=chunk)
     om_c = concrete_values(omegas)
     if om_c is not None and not np.all((om_c > 0) & (om_c < np.inf)):
         raise ValueError(f"omegas = {omegas!r} is invalid: each must be finite and > 0 "
                          "(1/T)")
-    x_s = _check_voltages(params, v_dc, v_ac)
-    params = _arrays(params)
-    mirror = LumpedMirror(params, quality_factor)
+    x_s = _check_voltages(mirror, v_dc, v_ac)
     y0 = jnp.concatenate([x_s, jnp.zeros(2)])
     a1, pp = _steady_sweep(mirror, jnp.asarray(float(v_dc)), jnp.asarray(float(v_ac)),
                            jnp.asarray(omegas, dtype=float), y0, n_periods,
@@ -194,24 +195,25 @@ def _quasi_static_core(mirror, v_dc, omega, vacs, y0, n_periods, steps_per_perio
     return amps
 
 
-def quasi_static_sweep(params: MirrorParams, v_dc, omega, v_acs, quality_factor=50.0, *,
-                       n_periods: int = 150, steps_per_period: int = 64,
-                       n_sample: int = 64, y0=None):
-    """Slow sweep of V_ac through ``v_acs`` [V] at the fixed frequency ``omega`` [1/T],
-    as an experiment would: at each V_ac integrate (7.8) ``n_periods`` forcing periods
+def quasi_static_sweep(model: LumpedMirror, v_dc, omega, v_acs, *, n_periods: int = 150,
+                       steps_per_period: int = 64, n_sample: int = 64, y0=None):
+    """Slow sweep of V_ac through ``v_acs`` [V] at the fixed frequency ``omega`` [1/T]
+    and V_dc = ``v_dc`` [V] on the lumped ``model`` (a `LumpedMirror` with finite quality
+    factors), as an experiment would: at each V_ac integrate (7.8) ``n_periods`` forcing periods
     starting from the final state of the previous V_ac (`jax.lax.scan` of diffrax solves).
     Returns the first-harmonic theta amplitude at the end of each step; a jump between
     consecutive steps is a saddle-node of the response (Fig 8.4)."""
     require_x64("mirror.quasi_static_sweep")
-    _check_q(quality_factor)
+    where = "mirror.quasi_static_sweep"
+    mirror = _prepared(_lumped(model, where))
+    _check_q(mirror, where)
     _check_integration(omega=omega, n_periods=n_periods, steps_per_period=steps_per_period,
                        n_sample=n_sample)
     v_acs = np.asarray(v_acs, dtype=float)
     if v_acs.ndim != 1 or v_acs.size < 1 or not np.all((v_acs >= 0) & (v_acs < np.inf)):
         raise ValueError(f"v_acs = {v_acs!r} is invalid: a non-empty 1-D array of finite "
                          "amplitudes >= 0 V")
-    x_s = _check_voltages(params, v_dc, float(np.max(v_acs)))
-    mirror = LumpedMirror(_arrays(params), quality_factor)
+    x_s = _check_voltages(mirror, v_dc, float(np.max(v_acs)))
     y0 = jnp.concatenate([x_s, jnp.zeros(2)]) if y0 is None else jnp.asarray(y0)
     return np.asarray(_quasi_static_core(mirror, jnp.asarray(float(v_dc)),
                                          jnp.asarray(float(omega)), jnp.asarray(v_acs), y0,
