@@ -392,15 +392,33 @@ def modulation_state_from_response(eqs: ModulationEquations, ts, ys, sigma):
     return jnp.stack(out)
 
 
-def modulation_equilibrium(eqs: ModulationEquations, x0, sigma, v_ac):
-    """Equilibrium of the modulation equations by Newton from ``x0``; returns (x,
-    converged, stable) with stability from the eigenvalues of the Jacobian."""
+def _rate_at(x, args):
+    """The modulation rate at fixed (sigma, V_ac): its zeros are the equilibria. Module
+    level, with everything else in ``args``, so that every Newton solve of the same case
+    reuses one compiled solver (a closure would be a new function, compiled per call)."""
+    eqs, sigma, v_ac = args
+    return eqs.rate(x, sigma, v_ac)
+
+
+@eqx.filter_jit
+def _equilibrium_core(eqs, x0, sigma, v_ac):
     from ...numerics import RESULTS, newton_solve
 
+    args = (eqs, sigma, v_ac)
+    x, res = newton_solve(_rate_at, x0, args)
+    ok = (res == RESULTS.successful) & jnp.all(jnp.isfinite(x))
+    return x, ok, jax.jacfwd(_rate_at)(x, args)
+
+
+def modulation_equilibrium(eqs: ModulationEquations, x0, sigma, v_ac):
+    """Equilibrium of the modulation equations ``eqs`` at detuning ``sigma`` [1/T] and
+    V_ac = ``v_ac`` [V] by Newton from the state ``x0`` (as `ModulationEquations`); returns
+    (x, converged, stable) with stability from the eigenvalues of the Jacobian. One
+    compiled solve per case, reused by every call."""
     sig, vac = jnp.asarray(float(sigma)), jnp.asarray(float(v_ac))
-    x, res = newton_solve(lambda x, a: eqs.rate(x, sig, vac), jnp.asarray(x0, dtype=float))
-    ok = bool(res == RESULTS.successful) and bool(jnp.all(jnp.isfinite(x)))
-    lam = np.linalg.eigvals(np.asarray(jax.jacfwd(lambda y: eqs.rate(y, sig, vac))(x)))
+    x, ok, jac = _equilibrium_core(eqs, jnp.asarray(x0, dtype=float), sig, vac)
+    ok = bool(ok)
+    lam = np.linalg.eigvals(np.asarray(jac))
     return x, ok, bool(ok and np.all(lam.real < 0))
 
 

@@ -163,7 +163,7 @@ def find_isolated_branches(fr: FrequencyResponse, v_ac, sigmas, *,
     for s_, x_ in off:
         if _state_on_branches(known + found, s_, x_, 1e-3 * x_scale):
             continue  # on an isola already continued
-        def cont(direction, n_steps):
+        def cont(direction, n_steps, x_=x_, s_=s_):
             return continuation(_mod_res_sigma, jnp.asarray(x_), s_, (eqs, vac), ds=ds,
                                 steps=n_steps, p_min=p_lo - 0.5 * (p_hi - p_lo),
                                 p_max=p_hi + 0.5 * (p_hi - p_lo), direction=direction,

@@ -8,6 +8,7 @@ import numpy as np
 
 from ...numerics.continuation import continuation
 from ...numerics.periodic import ShootingResidual, flow
+from .multiple_scales import _rate_at
 from .results import FrequencyResponse, ResponseBranch
 from .time_domain import _vf_forced
 
@@ -60,7 +61,6 @@ def _mms_guess_state(eqs, x_mod, sigma, v_ac, n_per, period):
     return jnp.concatenate([pos, vel])
 
 
-
 def _shooting_response(mirror, v_dc, eqs, which, p0, p1, vac, sigma, p_scale, ds, steps,
                        a_max, num_steps, both_ends=True):
     from ...numerics import newton_solve
@@ -96,7 +96,8 @@ def _shooting_response(mirror, v_dc, eqs, which, p0, p1, vac, sigma, p_scale, ds
     for start, direction in starts:
         sig0, vac0 = (start, vac) if which == "sigma" else (sigma, jnp.asarray(start))
         # Initial guess: the multiple-scales orbit at this (low-amplitude) end.
-        x_mod, _ = newton_solve(lambda x, a: eqs.rate(x, sig0, vac0), jnp.zeros(eqs.n_state))
+        x_mod, _ = newton_solve(_rate_at, jnp.zeros(eqs.n_state),
+                                (eqs, jnp.asarray(sig0, dtype=float), vac0))
         period0 = float(_period_sigma(sig0, (None, None, None, w_r, n_per)))
         y0 = _mms_guess_state(eqs, x_mod, sig0, vac0, n_per, period0)
         prev = [np.asarray(b) for b in previous]
