@@ -242,3 +242,77 @@ def test_modulation_state_from_response_inverts_reconstitution(eqs):
     assert np.allclose(got, np.asarray(x), rtol=0, atol=1e-9)
     xe, ok, stable = mirror.modulation_equilibrium(eqs, got, sigma, 0.2)
     assert ok and np.max(np.abs(np.asarray(eqs.rate(xe, sigma, 0.2)))) < 1e-12
+
+
+def test_results_print_values_and_give_si_units(eqs):
+    """repr shows numbers (not f64[]); the SI accessors follow from the model's time
+    scale T and theta_cr, checked against LumpedMirror.natural_frequencies."""
+    fr = mirror.frequency_response(M50, V_DC, 0.2, sigma_range=(-1.5e-3, 5e-4))
+    T = float(P.time_scale)
+    w = np.asarray(M50.natural_frequencies(V_DC))
+    assert np.allclose(fr.omega_hz, w / (2 * np.pi * T), rtol=1e-10)
+    assert np.allclose(fr.omega_rad_s, w / T, rtol=1e-10)
+    assert np.allclose(np.asarray(eqs.omega_hz), w / (2 * np.pi * T), rtol=1e-10)
+    b = fr.branches[0]
+    assert np.allclose(b.frequency_hz, (w[0] + b.parameter) / (2 * np.pi * T), rtol=1e-12)
+    assert np.allclose(b.detuning_rad_s, b.parameter / T, rtol=1e-12)
+    assert np.allclose(b.amplitudes_rad, float(P.theta_cr) * b.amplitudes, rtol=1e-14)
+    folds = fr.fold_frequencies_hz()
+    assert len(folds) == 2 and np.all(np.diff(folds) > 0)
+    assert np.allclose(folds, sorted((w[0] + q.p) / (2 * np.pi * T) for q in fr.folds()))
+    with pytest.raises(ValueError, match="sigma"):
+        _ = b.v_ac
+    for text in (repr(fr), repr(b), repr(eqs)):
+        assert "f64[" not in text and "Array(" not in text
+    assert f"{w[0] / (2 * np.pi * T):.4g}" in repr(fr)
+    assert "fold at" in repr(b) and f"{float(eqs.v_dc):.6g} V" in repr(eqs)
+    tr = mirror.simulate(M50, V_DC, 0.1, float(w[0]), t_end=500.0, ts=[0.0, 250.0, 500.0])
+    ts, ys = tr  # still unpacks as (ts, ys)
+    assert np.allclose(tr.time_s, T * ts) and np.allclose(tr.theta_rad, P.theta_cr * ys[:, 0])
+    assert np.allclose(tr.u_m, P.gap * ys[:, 1])
+    assert "3 samples" in repr(tr) and " s" in repr(tr)
+
+
+def test_progress_of_the_long_running_functions():
+    """progress: True runs (a bar), a callable gets (done, total, message), anything
+    else is a TypeError; the blocked runs give the one-batch numbers."""
+    om = np.asarray(M50.natural_frequencies(10.0))[0] * np.array([0.98, 1.0, 1.02])
+    kw = {"n_periods": 8, "steps_per_period": 16, "n_sample": 16}
+    calls = []
+    a0, p0 = mirror.steady_state_amplitudes(M50, 10.0, 0.05, om, **kw)
+    a1, p1 = mirror.steady_state_amplitudes(M50, 10.0, 0.05, om, chunk=2, **kw,
+                                            progress=lambda *c: calls.append(c))
+    assert np.allclose(a1, a0, rtol=1e-12, atol=0) and np.allclose(p1, p0, rtol=1e-12)
+    assert [c[:2] for c in calls] == [(2, 3), (3, 3)]
+    mirror.steady_state_amplitudes(M50, 10.0, 0.05, om, **kw, progress=True)
+    vacs = np.linspace(0.01, 0.05, 5)
+    q0 = mirror.quasi_static_sweep(M50, 10.0, float(om[1]), vacs, **kw)
+    calls.clear()
+    q1 = mirror.quasi_static_sweep(M50, 10.0, float(om[1]), vacs, **kw,
+                                   progress=lambda *c: calls.append(c))
+    assert np.allclose(q1, q0, rtol=1e-12, atol=0)
+    assert calls[-1][:2] == (5, 5) and "V_ac" in calls[-1][2]
+    mirror.quasi_static_sweep(M50, 10.0, float(om[1]), vacs, **kw, progress=True)
+    calls.clear()
+    mirror.frequency_response(M50, V_DC, 0.2, steps=4, branch_switch=False,
+                              progress=lambda *c: calls.append(c))
+    assert calls and "sigma" in calls[0][2] and calls[-1][0] == len(calls)
+    for call in (lambda: mirror.steady_state_amplitudes(M50, 10.0, 0.05, om, progress=1),
+                 lambda: mirror.quasi_static_sweep(M50, 10.0, 0.006, vacs, progress="bar"),
+                 lambda: mirror.frequency_response(M50, V_DC, 0.2, progress=2),
+                 lambda: mirror.force_response(M50, V_DC, 0.0, progress=[])):
+        with pytest.raises(TypeError, match="progress"):
+            call()
+
+
+@pytest.mark.slow
+def test_progress_of_the_shooting_response():
+    """The shooting response (seconds per continuation step) reports each step."""
+    calls = []
+    fr = mirror.frequency_response(M50, 10.0, 0.05, method="shooting", num_steps=16,
+                                   steps=3, ds=0.2, sigma_range=(-1.5e-3, -1e-3),
+                                   progress=lambda *c: calls.append(c))
+    assert len(calls) >= 2 and "sigma" in calls[0][2]
+    assert "shooting" in repr(fr) and "f64[" not in repr(fr.branches[0])
+    mirror.force_response(M50, 10.0, -1.2e-3, method="shooting", num_steps=16, steps=2,
+                          ds=0.2, v_ac_range=(0.01, 0.05), progress=True)

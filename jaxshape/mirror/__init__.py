@@ -52,6 +52,7 @@ from ._resonance.response import (
     find_isolated_branches as find_isolated_branches,
 )
 from ._resonance.time_domain import (
+    ForcedTrajectory as ForcedTrajectory,
     simulate as simulate,
     steady_state_amplitudes as steady_state_amplitudes,
     quasi_static_sweep as quasi_static_sweep,

@@ -148,6 +148,57 @@ class ModulationEquations(eqx.Module):
     x_s: jax.Array
     second_order: tuple  # ((exponent, X) ...) particular solutions of O(eps^2)
     second_exponents: tuple = eqx.field(static=True)
+    model: LumpedMirror  # the lumped model they were derived from (units: time_scale)
+
+    # ------------------------------------------------------------ SI and printing
+    @property
+    def time_scale(self):
+        """T [s]: the model time unit (omega, sigma are in 1/T, times in T)."""
+        return self.model.time_scale
+
+    @property
+    def omega_rad_s(self):
+        """Linear natural frequencies omega_n / T [rad/s] at V_dc."""
+        return self.omega / self.model.time_scale
+
+    @property
+    def omega_hz(self):
+        """Linear natural frequencies omega_n / (2 pi T) [Hz] at V_dc."""
+        return self.omega / (2.0 * jnp.pi * self.model.time_scale)
+
+    def excitation_frequency_hz(self, sigma):
+        """Excitation frequency Omega = omega_r + sigma in Hz, for a detuning ``sigma``
+        [1/T] (omega_r the directly excited mode of the case)."""
+        return (self.omega[self.resonant] + sigma) / (2.0 * jnp.pi * self.model.time_scale)
+
+    def amplitudes_rad(self, x):
+        """Tilt amplitudes theta_cr a_j [rad] of the modes at modulation state x."""
+        return self.model.params.theta_cr * self.amplitudes(x)
+
+    @property
+    def static_tilt_rad(self):
+        """Static tilt theta_cr theta_s [rad] about which the expansion is made."""
+        return self.model.params.theta_cr * self.x_s[0]
+
+    @property
+    def static_deflection_m(self):
+        """Static deflection d u_s [m] about which the expansion is made."""
+        return self.model.params.gap * self.x_s[1]
+
+    def __repr__(self):
+        try:
+            w = np.asarray(self.omega)
+            hz = np.asarray(self.omega_hz)
+            nu = float(self.effective_nonlinearity())
+            modes = ", ".join(f"mode {n + 1}: {w[n]:.5g}/T = {hz[n]:.5g} Hz"
+                              for n in self.active)
+            return (f"ModulationEquations(case={self.case!r}, V_dc={float(self.v_dc):.6g} V, "
+                    f"{modes}, nu_e={nu:.4g} /T, theta_s={float(self.x_s[0]):.4g} "
+                    f"({float(self.static_tilt_rad):.4g} rad), u_s={float(self.x_s[1]):.4g}, "
+                    f"m_eff={np.asarray(self.m_eff).tolist()}, "
+                    f"c_eff={np.asarray(self.c_eff).tolist()})")
+        except TypeError:  # traced (a tracer has no value to show)
+            return f"ModulationEquations(case={self.case!r}, traced)"
 
     @property
     def n_state(self) -> int:
@@ -325,7 +376,7 @@ def _build(mirror: LumpedMirror, v_dc, x_s, case: str) -> ModulationEquations:
         case=case, active=active, harmonic=harmonic, resonant=resonant, exponents=exps,
         coeffs=carr, omega=lin.omega, phi=lin.phi, m_eff=m_eff, c_eff=c_eff,
         v_dc=jnp.asarray(v_dc), x_s=x_s, second_order=tuple(y1[e] for e in sec_e),
-        second_exponents=sec_e)
+        second_exponents=sec_e, model=mirror)
 
 
 @eqx.filter_jit

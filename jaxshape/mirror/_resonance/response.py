@@ -8,6 +8,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from ..._progress import Progress, check_progress
 from ...numerics import require_x64
 from ...numerics.continuation import continuation, switch_branch
 from .._static_problem import _check_real
@@ -29,10 +30,13 @@ def _mod_res_vac(x, p, args):
     return eqs.rate(x, sigma, p)
 
 
-
 def _mms_branches(eqs, res_fn, p0, p1, args, x_scale, p_scale, ds, steps, a_max,
-                  branch_switch=True):
+                  branch_switch=True, bar=None):
+    kind = "sigma" if res_fn is _mod_res_sigma else "v_ac"
+
     def stop(x, p):
+        if bar is not None:  # called once per accepted continuation step
+            bar.update(1, f"{kind} = {p:.5g}")
         return bool(np.max(2.0 * np.abs(x[0::2] + 1j * x[1::2])) > a_max)
 
     n = eqs.n_state
@@ -80,7 +84,8 @@ def _mms_branches(eqs, res_fn, p0, p1, args, x_scale, p_scale, ds, steps, a_max,
         res.append(ResponseBranch(parameter=b.p, amplitudes=amps, stable=b.stable,
                                   points=b.points, branch=b,
                                   label="main" if k == 0 else ("from far end" if k < n_plain
-                                                               else f"switched-{k}")))
+                                                               else f"switched-{k}"),
+                                  kind=kind, modulation=eqs))
     return res
 
 
@@ -190,7 +195,8 @@ def find_isolated_branches(fr: FrequencyResponse, v_ac, sigmas, *,
             amps = np.array([np.asarray(eqs.amplitudes(jnp.asarray(x))) for x in br.x])
             found.append(ResponseBranch(parameter=br.p, amplitudes=amps, stable=br.stable,
                                         points=br.points, branch=br,
-                                        label=f"isola-{len(found)}"))
+                                        label=f"isola-{len(found)}", kind="sigma",
+                                        modulation=eqs))
     return found, int(ok.sum()), n_off
 
 
@@ -198,7 +204,7 @@ def frequency_response(model: LumpedMirror, v_dc, v_ac, *, sigma_range=(-1.5e-3,
                        method: Literal["multiple-scales", "shooting"] = "multiple-scales",
                        case: Case = "primary", ds: float = 0.05, steps: int = 800,
                        a_max: float = 0.6, num_steps: int = 128,
-                       branch_switch: bool = True) -> FrequencyResponse:
+                       branch_switch: bool = True, progress=False) -> FrequencyResponse:
     """Frequency-response curves of the lumped mirror ``model`` (a `LumpedMirror` with
     finite quality factors and small-angle electrostatics) under V = V_dc + V_ac
     cos(Omega t), ``v_dc``, ``v_ac`` in V.
@@ -215,12 +221,18 @@ def frequency_response(model: LumpedMirror, v_dc, v_ac, *, sigma_range=(-1.5e-3,
     mode 1 responds at Omega/2), continued in sigma, stability from Floquet multipliers;
     amplitudes are the modal harmonic amplitudes (theta-normalised like (8.22)).
 
+    ``progress``: ``True`` (a tqdm bar) or a callable ``progress(done, total, message)``,
+    called once per continuation step (the shooting response takes seconds per step).
+    The result prints its values and gives SI units (`FrequencyResponse.omega_hz`,
+    `ResponseBranch.frequency_hz`, `ResponseBranch.amplitudes_rad`).
+
     Raises TypeError for a model other than `LumpedMirror`, ValueError for an infinite
     Q, v_dc <= 0 or v_dc + v_ac >= V_p, RuntimeError when the continuation fails (no
     silently truncated curve).
     """
     require_x64("mirror.frequency_response")
     where = "mirror.frequency_response"
+    check_progress(progress, where)
     model = _prepared(_lumped(model, where, small_angle=True))
     if method not in ("multiple-scales", "shooting"):
         raise ValueError(f"method = {method!r}: valid values are 'multiple-scales' and "
@@ -235,24 +247,27 @@ def frequency_response(model: LumpedMirror, v_dc, v_ac, *, sigma_range=(-1.5e-3,
     w_r = float(omega[eqs.resonant])
     p_scale = w_r / (2.0 * float(np.max(np.asarray(model.quality_factor))))
     vac = jnp.asarray(float(v_ac))
-    if method == "multiple-scales":
-        brs = _mms_branches(eqs, _mod_res_sigma, s0, s1, (eqs, vac), 0.05, p_scale, ds,
-                            steps, a_max, branch_switch)
-        return FrequencyResponse("multiple-scales", case, brs, omega, eqs)
-    return _shooting_response(model, v_dc, eqs, "sigma", s0, s1, vac, None, p_scale, ds,
-                              steps, a_max, num_steps)
+    with Progress(progress, None, desc=where) as bar:
+        bar = bar if bar.active else None
+        if method == "multiple-scales":
+            brs = _mms_branches(eqs, _mod_res_sigma, s0, s1, (eqs, vac), 0.05, p_scale, ds,
+                                steps, a_max, branch_switch, bar)
+            return FrequencyResponse("multiple-scales", case, brs, omega, eqs)
+        return _shooting_response(model, v_dc, eqs, "sigma", s0, s1, vac, None, p_scale, ds,
+                                  steps, a_max, num_steps, bar=bar)
 
 
 def force_response(model: LumpedMirror, v_dc, sigma, *, v_ac_range=(1e-3, 0.6),
                    method: Literal["multiple-scales", "shooting"] = "multiple-scales",
                    case: Case = "primary", ds: float = 0.05, steps: int = 800,
                    a_max: float = 0.6, num_steps: int = 128,
-                   branch_switch: bool = True) -> FrequencyResponse:
+                   branch_switch: bool = True, progress=False) -> FrequencyResponse:
     """Force-response curves (amplitude vs V_ac [V]) of the lumped ``model`` at ``v_dc``
     [V] and fixed detuning ``sigma`` [1/T] (Fig 8.4, Fig 9.10); folds are the jump
-    voltages. See `frequency_response`."""
+    voltages. ``progress`` as in `frequency_response`. See `frequency_response`."""
     require_x64("mirror.force_response")
     where = "mirror.force_response"
+    check_progress(progress, where)
     model = _prepared(_lumped(model, where, small_angle=True))
     if method not in ("multiple-scales", "shooting"):
         raise ValueError(f"method = {method!r}: valid values are 'multiple-scales' and "
@@ -266,11 +281,13 @@ def force_response(model: LumpedMirror, v_dc, sigma, *, v_ac_range=(1e-3, 0.6),
     eqs = modulation_equations(model, v_dc, case=case, v_ac=v1)
     omega = np.asarray(eqs.omega)
     sig = jnp.asarray(float(sigma))
-    if method == "multiple-scales":
-        brs = _mms_branches(eqs, _mod_res_vac, v0, v1, (eqs, sig), 0.05, 0.05, ds, steps,
-                            a_max, branch_switch)
-        return FrequencyResponse("multiple-scales", case, brs, omega, eqs)
-    return _shooting_response(model, v_dc, eqs, "v_ac", v0, v1, None, sig, 0.05, ds,
-                              steps, a_max, num_steps)
+    with Progress(progress, None, desc=where) as bar:
+        bar = bar if bar.active else None
+        if method == "multiple-scales":
+            brs = _mms_branches(eqs, _mod_res_vac, v0, v1, (eqs, sig), 0.05, 0.05, ds,
+                                steps, a_max, branch_switch, bar)
+            return FrequencyResponse("multiple-scales", case, brs, omega, eqs)
+        return _shooting_response(model, v_dc, eqs, "v_ac", v0, v1, None, sig, 0.05, ds,
+                                  steps, a_max, num_steps, bar=bar)
 
 

@@ -62,7 +62,7 @@ def _mms_guess_state(eqs, x_mod, sigma, v_ac, n_per, period):
 
 
 def _shooting_response(mirror, v_dc, eqs, which, p0, p1, vac, sigma, p_scale, ds, steps,
-                       a_max, num_steps, both_ends=True):
+                       a_max, num_steps, both_ends=True, bar=None):
     from ...numerics import newton_solve
 
     w_r = eqs.omega[eqs.resonant]
@@ -102,7 +102,9 @@ def _shooting_response(mirror, v_dc, eqs, which, p0, p1, vac, sigma, p_scale, ds
         y0 = _mms_guess_state(eqs, x_mod, sig0, vac0, n_per, period0)
         prev = [np.asarray(b) for b in previous]
 
-        def stop(yhat, p, prev=prev):
+        def stop(yhat, p, prev=prev, start=start):
+            if bar is not None:  # once per accepted continuation step
+                bar.update(1, f"from {start:.4g}: {which} = {p:.5g}")
             y = np.asarray(yhat) * np.asarray(y_scale)
             if abs(y[0] - theta_s) > 1.5 * a_max:
                 return True
@@ -118,7 +120,8 @@ def _shooting_response(mirror, v_dc, eqs, which, p0, p1, vac, sigma, p_scale, ds
                       for x, p in zip(br.x, br.p)])
         out.append(ResponseBranch(parameter=br.p, amplitudes=a, stable=br.stable,
                                   points=br.points, branch=br,
-                                  label=f"shooting from {start:.4g}"))
+                                  label=f"shooting from {start:.4g}", kind=which,
+                                  modulation=eqs))
     return FrequencyResponse("shooting", eqs.case, out, np.asarray(eqs.omega), eqs)
 
 

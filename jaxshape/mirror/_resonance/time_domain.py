@@ -9,6 +9,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from ..._progress import Progress, check_progress
 from ...numerics import require_x64
 from ...numerics._x64 import concrete_values
 from ...numerics.periodic import flow
@@ -30,14 +31,74 @@ def _simulate_core(mirror, v_dc, v_ac, omega, y0, t_end, num_steps, ts):
                 num_steps=num_steps, saveat=diffrax.SaveAt(ts=ts))
 
 
+class ForcedTrajectory(tuple):
+    """Result of `simulate`: the pair ``(ts, ys)`` (it unpacks as before), ts [T] and
+    ys (len(ts), 4) = (theta, u, theta', u') in model units, with SI accessors from the
+    model: `time_s` [s], `theta_rad`, `u_m`, `theta_rate_rad_s`, `u_rate_m_s`."""
+
+    def __new__(cls, ts, ys, time_scale, theta_cr, gap):
+        self = super().__new__(cls, (ts, ys))
+        self._units = (float(time_scale), float(theta_cr), float(gap))
+        return self
+
+    @property
+    def ts(self) -> np.ndarray:
+        """Sample times in model units T."""
+        return self[0]
+
+    @property
+    def ys(self) -> np.ndarray:
+        """States (theta, u, theta', u') in model units, (len(ts), 4)."""
+        return self[1]
+
+    @property
+    def time_scale(self) -> float:
+        """T [s]."""
+        return self._units[0]
+
+    @property
+    def time_s(self) -> np.ndarray:
+        """Sample times [s]."""
+        return self._units[0] * self[0]
+
+    @property
+    def theta_rad(self) -> np.ndarray:
+        """Mirror tilt theta_cr theta [rad]."""
+        return self._units[1] * self[1][:, 0]
+
+    @property
+    def u_m(self) -> np.ndarray:
+        """Mirror deflection d u [m]."""
+        return self._units[2] * self[1][:, 1]
+
+    @property
+    def theta_rate_rad_s(self) -> np.ndarray:
+        """Tilt rate [rad/s]."""
+        return self._units[1] / self._units[0] * self[1][:, 2]
+
+    @property
+    def u_rate_m_s(self) -> np.ndarray:
+        """Deflection rate [m/s]."""
+        return self._units[2] / self._units[0] * self[1][:, 3]
+
+    def __repr__(self):
+        ts = self[0]
+        th = self.theta_rad
+        span = (f"t = {ts[0]:.6g} .. {ts[-1]:.6g} T = {self.time_s[0]:.4g} .. "
+                f"{self.time_s[-1]:.4g} s") if len(ts) else "no samples"
+        tilt = f", tilt {th.min():.4g} .. {th.max():.4g} rad" if len(ts) else ""
+        return f"ForcedTrajectory({len(ts)} samples, {span}{tilt})"
+
+
 def simulate(model: LumpedMirror, v_dc, v_ac, omega, *, t_end, y0=None,
-             steps_per_period: int = 64, ts=None):
+             steps_per_period: int = 64, ts=None) -> ForcedTrajectory:
     """Long-time integration of the lumped mirror ``model`` (7.8) (a `LumpedMirror`; its
     damping and electrostatics are used as they are) under V = V_dc + V_ac cos(omega t)
     [V] (t in units of T = ``params.time_scale``, ``omega`` in 1/T), from the static
     equilibrium at rest unless ``y0`` is given; diffrax Tsit5 with ``steps_per_period``
-    equal steps per forcing period. Returns (ts, ys), ys (len(ts), 4) = (theta, u,
-    theta', u')."""
+    equal steps per forcing period. Returns a `ForcedTrajectory`: the pair (ts, ys), ys
+    (len(ts), 4) = (theta, u, theta', u') in model units, with ``time_s``,
+    ``theta_rad`` ... in SI."""
     require_x64("mirror.simulate")
     mirror = _prepared(_lumped(model, "mirror.simulate"))
     _check_integration(omega=omega, t_end=t_end, steps_per_period=steps_per_period)
@@ -50,7 +111,8 @@ def simulate(model: LumpedMirror, v_dc, v_ac, omega, *, t_end, y0=None,
     ys = _simulate_core(mirror, jnp.asarray(float(v_dc)), jnp.asarray(float(v_ac)),
                         jnp.asarray(omega), jnp.asarray(y0, dtype=float),
                         jnp.asarray(float(t_end)), n, ts)
-    return np.asarray(ts), np.asarray(ys)
+    p = mirror.params
+    return ForcedTrajectory(np.asarray(ts), np.asarray(ys), p.time_scale, p.theta_cr, p.gap)
 
 
 _H_SERIES_RADIUS = 0.05
@@ -143,7 +205,7 @@ def _steady_sweep(mirror, v_dc, v_ac, omegas, y0, n_periods, steps_per_period, n
 def steady_state_amplitudes(model: LumpedMirror, v_dc, v_ac, omegas, *,
                             n_periods: int = 400, steps_per_period: int = 64,
                             n_sample: int = 64, chunk: int | None = None, mesh=None,
-                            solver: Literal["tsit5", "dopri8"] = "tsit5"):
+                            solver: Literal["tsit5", "dopri8"] = "tsit5", progress=False):
     """Steady amplitude of theta after ``n_periods`` forcing periods of the lumped
     ``model`` (a `LumpedMirror` with finite quality factors) under V = V_dc + V_ac
     cos(omega t) [V], for every excitation
@@ -154,9 +216,16 @@ def steady_state_amplitudes(model: LumpedMirror, v_dc, v_ac, omegas, *,
     half peak-to-peak) of theta over the last period, arrays like ``omegas``.
     ``chunk`` bounds memory; ``mesh`` (a `jax.sharding.Mesh`, e.g.
     `jaxshape.numerics.batch_mesh()`) shards the batch over devices and hosts
-    (`numerics.sweep`); the numbers do not depend on it."""
+    (`numerics.sweep`); the numbers do not depend on it. Amplitudes are in units of
+    theta_cr (multiply by ``params.theta_cr`` for rad); Hz = omegas / (2 pi T).
+
+    ``progress``: ``True`` (a tqdm bar) or a callable ``progress(done, total, message)``
+    counting frequencies: the batch is then run in blocks of ``chunk`` frequencies (a
+    tenth of them without ``chunk``), one compiled block reused; equal to the one-batch
+    result to rounding (a lane does not depend on the others)."""
     require_x64("mirror.steady_state_amplitudes")
     where = "mirror.steady_state_amplitudes"
+    check_progress(progress, where)
     mirror = _prepared(_lumped(model, where))
     if solver not in _SOLVERS:
         raise ValueError(f"solver = {solver!r}: valid values are {tuple(_SOLVERS)}")
@@ -169,15 +238,31 @@ def steady_state_amplitudes(model: LumpedMirror, v_dc, v_ac, omegas, *,
                          "(1/T)")
     x_s = _check_voltages(mirror, v_dc, v_ac)
     y0 = jnp.concatenate([x_s, jnp.zeros(2)])
-    a1, pp = _steady_sweep(mirror, jnp.asarray(float(v_dc)), jnp.asarray(float(v_ac)),
-                           jnp.asarray(omegas, dtype=float), y0, n_periods,
-                           steps_per_period, n_sample, chunk, mesh, solver)
-    return np.asarray(a1), np.asarray(pp)
+    vdc, vac = jnp.asarray(float(v_dc)), jnp.asarray(float(v_ac))
+    om = jnp.asarray(omegas, dtype=float)
+    with Progress(progress, int(om.size), desc=where) as bar:
+        if not bar.active or mesh is not None or om.ndim != 1:
+            a1, pp = _steady_sweep(mirror, vdc, vac, om, y0, n_periods, steps_per_period,
+                                   n_sample, chunk, mesh, solver)
+            bar.update(int(om.size))
+            return np.asarray(a1), np.asarray(pp)
+        block = chunk or max(1, -(-int(om.size) // 10))
+        parts = []
+        for i in range(0, int(om.size), block):
+            part = om[i:i + block]
+            k = int(part.shape[0])
+            if k < block:  # pad the last block: the compiled block is reused
+                part = jnp.concatenate([part, jnp.full(block - k, part[-1])])
+            a, p = _steady_sweep(mirror, vdc, vac, part, y0, n_periods, steps_per_period,
+                                 n_sample, None, None, solver)
+            parts.append((np.asarray(a)[:k], np.asarray(p)[:k]))
+            bar.update(k, f"omega = {float(om[i + k - 1]):.5g} /T")
+    return (np.concatenate([a for a, _ in parts]), np.concatenate([p for _, p in parts]))
 
 
 @eqx.filter_jit
 def _quasi_static_core(mirror, v_dc, omega, vacs, y0, n_periods, steps_per_period,
-                       n_sample):
+                       n_sample, carry_out=False):
     period = 2.0 * jnp.pi / omega
 
     def step(y, vac):
@@ -191,20 +276,27 @@ def _quasi_static_core(mirror, v_dc, omega, vacs, y0, n_periods, steps_per_perio
         # t_end is a whole number of periods: the phase of the forcing restarts at 0.
         return ys[-1], amp
 
-    _, amps = jax.lax.scan(step, y0, vacs)
-    return amps
+    y_end, amps = jax.lax.scan(step, y0, vacs)
+    return (y_end, amps) if carry_out else amps
 
 
 def quasi_static_sweep(model: LumpedMirror, v_dc, omega, v_acs, *, n_periods: int = 150,
-                       steps_per_period: int = 64, n_sample: int = 64, y0=None):
+                       steps_per_period: int = 64, n_sample: int = 64, y0=None,
+                       progress=False):
     """Slow sweep of V_ac through ``v_acs`` [V] at the fixed frequency ``omega`` [1/T]
     and V_dc = ``v_dc`` [V] on the lumped ``model`` (a `LumpedMirror` with finite quality
     factors), as an experiment would: at each V_ac integrate (7.8) ``n_periods`` forcing periods
     starting from the final state of the previous V_ac (`jax.lax.scan` of diffrax solves).
     Returns the first-harmonic theta amplitude at the end of each step; a jump between
-    consecutive steps is a saddle-node of the response (Fig 8.4)."""
+    consecutive steps is a saddle-node of the response (Fig 8.4). Amplitudes in units of
+    theta_cr (multiply by ``params.theta_cr`` for rad).
+
+    ``progress``: ``True`` (a tqdm bar) or a callable ``progress(done, total, message)``
+    counting V_ac steps: the scan then runs in blocks of a tenth of the steps, each
+    starting from the state the previous block ended in."""
     require_x64("mirror.quasi_static_sweep")
     where = "mirror.quasi_static_sweep"
+    check_progress(progress, where)
     mirror = _prepared(_lumped(model, where))
     _check_q(mirror, where)
     _check_integration(omega=omega, n_periods=n_periods, steps_per_period=steps_per_period,
@@ -215,7 +307,22 @@ def quasi_static_sweep(model: LumpedMirror, v_dc, omega, v_acs, *, n_periods: in
                          "amplitudes >= 0 V")
     x_s = _check_voltages(mirror, v_dc, float(np.max(v_acs)))
     y0 = jnp.concatenate([x_s, jnp.zeros(2)]) if y0 is None else jnp.asarray(y0)
-    return np.asarray(_quasi_static_core(mirror, jnp.asarray(float(v_dc)),
-                                         jnp.asarray(float(omega)), jnp.asarray(v_acs), y0,
-                                         n_periods, steps_per_period, n_sample))
+    vdc, om = jnp.asarray(float(v_dc)), jnp.asarray(float(omega))
+    n = v_acs.size
+    with Progress(progress, n, desc=where) as bar:
+        if not bar.active:
+            return np.asarray(_quasi_static_core(mirror, vdc, om, jnp.asarray(v_acs), y0,
+                                                 n_periods, steps_per_period, n_sample))
+        block = max(1, -(-n // 10))
+        out, y = [], y0
+        for i in range(0, n, block):
+            part = v_acs[i:i + block]
+            k = part.size
+            if k < block:  # padded last block (its final state is not used)
+                part = np.concatenate([part, np.full(block - k, part[-1])])
+            y, amps = _quasi_static_core(mirror, vdc, om, jnp.asarray(part), y, n_periods,
+                                         steps_per_period, n_sample, carry_out=True)
+            out.append(np.asarray(amps)[:k])
+            bar.update(k, f"V_ac = {v_acs[i + k - 1]:.4g} V")
+    return np.concatenate(out)
 
