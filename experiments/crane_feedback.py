@@ -13,10 +13,10 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxshape.crane import models as M
-from jaxshape.crane import (DelayedFeedback, characteristic, check_gain, linear_coefficients,
-                            max_damping, pocket_optima, rightmost_root, simulate_feedback,
-                            stability_boundaries, stability_chart, trace_pocket_boundary,
-                            tune_feedback)
+from jaxshape.crane import (DelayedFeedback, DelaySolverOptions, characteristic, check_gain,
+                            linear_coefficients, max_damping, pocket_optima, rightmost_root,
+                            simulate_feedback, stability_boundaries, stability_chart,
+                            trace_pocket_boundary, tune_feedback)
 from jaxshape.crane.operator import random_operator, settling_report, settling_times
 from jaxshape.crane.params import CraneParams
 from jaxshape.crane.simulate import simulate
@@ -104,7 +104,7 @@ def fig_3_6(ctx):
     fig, ax = plt.subplots(figsize=(7, 5.5))
     ax.contourf(K, g, (sig < 0).astype(float), levels=[0.5, 1.5], colors=["#9ecae1"])
     for j, pk in enumerate(pockets):
-        ko, go = pk["optimum"][:2]
+        ko, go = float(pk.optimum.K), float(pk.optimum.gamma)
         ax.plot([ko], [go], "o", color="tab:green", ms=5,
                 label="max damping in each pocket" if j == 0 else None)
     for s, (kk, gg) in bounds.items():
@@ -144,16 +144,17 @@ def fig_3_6(ctx):
                 "-nu)", float(len(pockets)), note="abs(K) < 1, 0 < gamma < 2"),
     ]
     for j, pk in enumerate(pockets, 1):
-        ko, go, so, lo = pk["optimum"]
-        kg, gg, sg = pk["grid"]
+        o = pk.optimum
+        ko, go, so, lo = float(o.K), float(o.gamma), float(o.sigma), float(o.lam)
+        kg, gg, sg = pk.start
         rows.append(compare(
             f"fig-3.6/pocket-{j}/max_damping", f"max -sigma in pocket {j} (gradient ascent)",
             -so, unit="omega_o",
             note=f"K = {ko:.4f}, gamma = {go:.4f}, lambda = {lo:.4f}; started at the best grid "
                  f"cell K = {kg:.3f}, gamma = {gg:.3f} (-sigma {-sg:.4f}); pocket spans K "
-                 f"{pk['K_range'][0]:.3f}..{pk['K_range'][1]:.3f}, gamma "
-                 f"{pk['gamma_range'][0]:.3f}..{pk['gamma_range'][1]:.3f}, {pk['cells']} cells; "
-                 f"optimum inside its pocket: {pk['inside']}"))
+                 f"{pk.K_range[0]:.3f}..{pk.K_range[1]:.3f}, gamma "
+                 f"{pk.gamma_range[0]:.3f}..{pk.gamma_range[1]:.3f}, {pk.cells} cells; "
+                 f"optimum inside its pocket: {pk.inside}"))
     return rows
 
 
@@ -248,7 +249,7 @@ def fig_3_8(ctx):
     def run(K, gamma, ramp):
         fb = DelayedFeedback(gain=K, delay=gamma * T_design, switch_on=t3, ramp=ramp)
         sol = simulate_feedback(model, p, cmd.trolley, L_true, fb, (0.0, horizon),
-                                steps_per_delay=24)
+                                solver_options=DelaySolverOptions(steps_per_delay=24))
         x = _offset_x(model, p, sol)
         ts = np.asarray(sol.ts)
         return ts, x, sol
@@ -445,7 +446,7 @@ def _operator_run(ctx, fraction, seed, controlled, design="max-damping"):
             K_loop / c4, gam * T, sensor_delay=0.015, servo_bandwidth=30.0,
             quantization=2 * math.pi / 10000, ramp=0.0)  # the former default, kept
         sol = simulate_feedback(model, p, sess.trolley, sess.hoist, fb, (0.0, sess.duration),
-                                steps_per_delay=48)
+                                solver_options=DelaySolverOptions(steps_per_delay=48))
         ts, x = np.asarray(sol.ts), _offset_x(model, p, sol)
         f = np.asarray(sol.trolley_position)
         acc = np.asarray(sol.trolley_acceleration)

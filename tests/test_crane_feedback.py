@@ -8,7 +8,9 @@ import numpy as np
 import pytest
 
 from jaxshape.crane import CraneParams, DoublePendulum, PiecewiseConstantAcceleration, simulate
-from jaxshape.crane import (DelayedFeedback, FeedbackSolution, characteristic, check_gain,
+from jaxshape import crane as crane_api
+from jaxshape.crane import (DelayedFeedback, DelaySolverOptions, FeedbackSolution,
+                            characteristic, check_gain,
                             linear_coefficients, pocket_optima, rightmost_root,
                             simulate_feedback, stability_boundaries, stability_chart,
                             tune_feedback)
@@ -95,14 +97,29 @@ def test_boundaries_both_signs():
 
 def test_pocket_optima_every_pocket():
     ch = stability_chart(NU, np.linspace(-0.99, 0.99, 31), np.linspace(0.01, 1.0, 31))
-    pk = pocket_optima(ch, steps=200)
+    seen = []
+    pk = pocket_optima(ch, steps=200, progress=lambda d, t, m: seen.append((d, t, m)))
+    assert [(d, t) for d, t, _ in seen] == [(1, 2), (2, 2)] and "sigma" in seen[0][2]
+    with pytest.raises(TypeError, match="pocket_optima: progress = 1 is invalid"):
+        pocket_optima(ch, progress=1)
+    # the ascent's result: path (K, gamma, sigma) of every evaluated iterate, from the start;
+    # the best iterate is returned (numerics.optimize's best-so-far rule)
+    o = pk[0].optimum
+    path = np.asarray(o.path)
+    assert path.shape == (200, 3) and tuple(path[0, :2]) == pk[0].start[:2]
+    assert float(o.sigma) == pytest.approx(path[:, 2].min(), abs=1e-12)
+    assert float(o.sigma) == pytest.approx(complex(rightmost_root(float(o.K), float(o.gamma),
+                                                                  NU)).real, abs=1e-12)
+    assert int(o.iterations) == 200 and "completed max_steps" in o.message
+    assert repr(o).startswith("DampingOptimum(K=0.27") and "PocketOptimum(label=" in repr(pk[0])
     # two pockets in 0 < gamma < 1: K > 0 below gamma = 1/2, K < 0 above (the weakly stable
     # strip at K ~ 0 does not join them: pockets are where the feedback adds damping)
     assert len(pk) == 2
-    (k1, g1, s1, _), (k2, g2, s2, _) = pk[0]["optimum"], pk[1]["optimum"]
+    (k1, g1, s1), (k2, g2, s2) = ((float(p_.optimum.K), float(p_.optimum.gamma),
+                                   float(p_.optimum.sigma)) for p_ in pk)
     assert k1 > 0 and g1 < 0.5 and k2 < 0 and 0.5 < g2 < 1.0
     for p_, s_ in ((pk[0], s1), (pk[1], s2)):
-        assert p_["inside"] and s_ <= p_["grid"][2] + 1e-12
+        assert p_.inside and s_ <= p_.start[2] + 1e-12
     assert -s1 > 0.33 and -s2 > 0.17  # first pocket damps most
     # the optimum's root is truly the rightmost (argument principle, independent of Newton)
     assert _zeros_right_of(k1, g1, NU, s1 + 1e-4) == 0
@@ -161,12 +178,13 @@ def crane():
 def test_closed_loop_decays_at_root_rate(crane):
     p, L, w, c4 = crane
     K, g = 0.25, 0.25  # loop gain c4 K_lit = 0.25
-    fb = DelayedFeedback(gain=K / c4, delay=g * 2 * np.pi / w, steps_per_delay=16, ramp=0.0)
+    fb = DelayedFeedback(gain=K / c4, delay=g * 2 * np.pi / w, ramp=0.0)
     model = DoublePendulum()
     y0 = model.initial_state(p, L, 0.0, sway=0.01)
-    sol = simulate_feedback(model, p, 0.0, L, fb, (0.0, 40.0), y0=y0, steps_per_delay=16)
+    opts = DelaySolverOptions(steps_per_delay=16)
+    sol = simulate_feedback(model, p, 0.0, L, fb, (0.0, 40.0), y0=y0, solver_options=opts)
     # the issue's contract: the controller passed to crane.simulate gives the same solve
-    sol2 = simulate(model, p, 0.0, L, (0.0, 40.0), y0=y0, controller=fb)
+    sol2 = simulate(model, p, 0.0, L, (0.0, 40.0), y0=y0, controller=fb, solver_options=opts)
     assert isinstance(sol2, FeedbackSolution)
     assert np.array_equal(np.asarray(sol2.ts), np.asarray(sol.ts))
     assert np.array_equal(np.asarray(sol2.sway), np.asarray(sol.sway))
@@ -174,6 +192,15 @@ def test_closed_loop_decays_at_root_rate(crane):
         simulate(model, p, 0.0, L, (0.0, 40.0), y0=y0, controller=fb, saveat=10)
     with pytest.raises(TypeError, match="DelayedFeedback"):
         simulate(model, p, 0.0, L, (0.0, 40.0), controller=0.4)
+    # solver options are options, not controller fields; diffrax's do not apply silently
+    with pytest.raises(ValueError, match="dt0 configure the open-loop diffrax solve"):
+        simulate(model, p, 0.0, L, (0.0, 40.0), y0=y0, controller=fb, dt0=0.1)
+    with pytest.raises(ValueError, match="solver_options apply to a controller"):
+        simulate(model, p, 0.0, L, (0.0, 40.0), solver_options=opts)
+    with pytest.raises(TypeError, match="solver_options must be a crane.DelaySolverOptions"):
+        simulate_feedback(model, p, 0.0, L, fb, (0.0, 40.0), solver_options=16)
+    with pytest.raises(ValueError, match=r"steps_per_delay = 1 must be an integer in \[2, "):
+        DelaySolverOptions(steps_per_delay=1)
     ts, phi = np.asarray(sol.ts), np.asarray(sol.sway)
     m = ts > 15.0
     # envelope from |phi| + |phidot| / omega (amplitude of the pendulum mode)
@@ -193,8 +220,8 @@ def test_simulate_feedback_warns_outside_pockets(crane):
     model = DoublePendulum()
     y0 = model.initial_state(p, L, 0.0, sway=0.01)
     with pytest.warns(RuntimeWarning, match="grows at sigma"):
-        simulate_feedback(model, p, 0.0, L, fb, (0.0, 40.0), y0=y0, steps_per_delay=16,
-                          throw=False)
+        simulate_feedback(model, p, 0.0, L, fb, (0.0, 40.0), y0=y0, throw=False,
+                          solver_options=DelaySolverOptions(steps_per_delay=16))
 
 
 def test_operator_limits_and_reproducible():
@@ -234,7 +261,11 @@ def test_operator_limits_and_reproducible():
 
 @pytest.mark.slow
 def test_tune_feedback_gradient_matches_finite_differences(crane):
-    from jaxshape.crane._feedback.tuning import _tuning_value_and_grad
+    import equinox as eqx
+
+    from jaxshape.crane._feedback.tuning import _tuning_value_and_grad as tvg
+
+    _tuning_value_and_grad = eqx.filter_jit(tvg)
 
     p, L, w, c4 = crane
     T = 2 * np.pi / w
@@ -242,24 +273,34 @@ def test_tune_feedback_gradient_matches_finite_differences(crane):
     y0 = model.initial_state(p, L, 0.0, sway=0.02)
     # an open-loop free swing, feedback from t = 2 T: tune over [3 T, 4 T]
     fb = DelayedFeedback(gain=0.3 / c4, delay=0.3 * T, switch_on=2 * T)
-    res = tune_feedback(model, p, 0.0, L, fb, 3 * T, 4 * T, steps=4, steps_per_delay=12,
-                        y0=y0)
+    res = tune_feedback(model, p, 0.0, L, fb, 3 * T, 4 * T, steps=4,
+                        solver_options=DelaySolverOptions(12), y0=y0)
     path = np.asarray(res.path)
     assert path.shape == (4, 3) and float(res.objective) <= path[0, 2]
-    # gradient of the objective in (gain, delay / delay0) vs central differences
-    import jaxshape.crane._feedback.tuning as F
-    calls = {}
+    # the optimizer loop is numerics.optimize: iterations and history in the result
+    assert int(res.iterations) == 4 and "completed max_steps" in res.message
+    assert "FeedbackTuning(gain=" in repr(res) and "message=" in repr(res)
+    # gradient of the objective in (gain, delay / delay0) vs central differences, at the
+    # arguments tune_feedback hands to numerics.optimize (captured by a spy); progress: a
+    # callable gets one call per step, True shows a bar
+    import jaxshape.numerics as N
+    calls, seen = {}, []
+    orig = N.optimize
 
-    def spy(x, *a):
-        calls["a"] = a
-        return _tuning_value_and_grad(x, *a)
+    def spy(fn, x0, args, **kw):
+        calls["a"] = args
+        return orig(fn, x0, args, **kw)
 
-    F._tuning_value_and_grad, orig = spy, F._tuning_value_and_grad
+    N.optimize = spy
     try:
-        tune_feedback(model, p, 0.0, L, fb, 3 * T, 4 * T, steps=1, steps_per_delay=12,
-                      y0=y0)
+        tune_feedback(model, p, 0.0, L, fb, 3 * T, 4 * T, steps=2, y0=y0,
+                      solver_options=DelaySolverOptions(12),
+                      progress=lambda d, t, m: seen.append((d, t, m)))
     finally:
-        F._tuning_value_and_grad = orig
+        N.optimize = orig
+    assert [(d, t) for d, t, _ in seen] == [(1, 2), (2, 2)] and "objective" in seen[0][2]
+    tune_feedback(model, p, 0.0, L, fb, 3 * T, 4 * T, steps=1, y0=y0,
+                  solver_options=DelaySolverOptions(12), progress=True)
     a = calls["a"]
     x = jnp.array([0.3 / c4, 1.0])
     v, g = _tuning_value_and_grad(x, *a)
@@ -283,6 +324,8 @@ def test_tune_feedback_bad_arguments(crane):
         tune_feedback(model, p, 0.0, L, fb, 4 * T, 3 * T)
     with pytest.raises(ValueError, match="must exceed the largest delay"):
         tune_feedback(model, p, 0.0, L, fb, 3 * T, 4 * T, delay_bounds=(0.1, 2.5 * T))
+    with pytest.raises(TypeError, match="tune_feedback: progress = 'yes' is invalid"):
+        tune_feedback(model, p, 0.0, L, fb, 3 * T, 4 * T, progress="yes")
 
 
 # ------------------------------------------------------------------ defaults (issue 19)
@@ -333,3 +376,50 @@ def test_feedback_reports_drive_limits_and_gain_convention(crane):
         simulate_feedback(model, p, 0.0, L, fb, (0.0, 20.0), y0=y0, limits="ignore")
         # within the limits: no warning by default
         simulate_feedback(model, p0, 0.0, L, fb, (0.0, 20.0), y0=y0)
+
+
+# ------------------------------------------------------------ progress and repr (issue 19)
+def test_chart_and_boundary_progress_and_repr():
+    K, g = np.linspace(0.1, 0.8, 5), np.linspace(0.05, 0.5, 23)
+    ch = stability_chart(NU, K, g)
+    seen = []
+    ch2 = stability_chart(NU, K, g, progress=lambda d, t, m: seen.append((d, t, m)))
+    # 23 delays in blocks of 2: 12 updates, the last one done == total
+    assert [d for d, _, _ in seen] == list(range(1, 13)) and {t for _, t, _ in seen} == {12}
+    assert "delays" in seen[0][2]
+    np.testing.assert_allclose(np.asarray(ch2.sigma), np.asarray(ch.sigma), rtol=0, atol=1e-12)
+    assert ch2.sigma.shape == (23, 5)
+    stability_chart(NU, K, g[:3], progress=True)
+    with pytest.raises(TypeError, match="stability_chart: progress = 'bar' is invalid"):
+        stability_chart(NU, K, g, progress="bar")
+    r = repr(ch)
+    assert r.startswith("StabilityChart(nu=0.0033, K: 5 in [0.1, 0.8], gamma: 23 in [0.05, 0.5]")
+    assert "stable fraction" in r
+    pts = []
+    path = crane_api.trace_pocket_boundary(NU, 0.4, 0.2, ds=0.05, max_points=5,
+                                       progress=lambda d, t, m: pts.append((d, t, m)))
+    assert len(pts) == len(path) - 1 and pts[-1][1] == 5 and "K" in pts[0][2]
+    crane_api.trace_pocket_boundary(NU, 0.4, 0.2, ds=0.05, max_points=2, progress=True)
+    with pytest.raises(TypeError, match="trace_pocket_boundary: progress = 3 is invalid"):
+        crane_api.trace_pocket_boundary(NU, 0.4, 0.2, progress=3)
+
+
+def test_simulate_feedback_progress_and_repr(crane):
+    p, L, w, c4 = crane
+    fb = DelayedFeedback(gain=0.25 / c4, delay=0.25 * 2 * np.pi / w, switch_on=3.0)
+    model = DoublePendulum()
+    y0 = model.initial_state(p, L, 0.0, sway=0.01)
+    seen = []
+    opts = DelaySolverOptions(steps_per_delay=8)
+    sol = simulate_feedback(model, p, 0.0, L, fb, (0.0, 6.0), y0=y0, solver_options=opts,
+                            progress=lambda d, t, m: seen.append((d, t, m)))
+    assert [(d, t) for d, t, _ in seen] == [(1, 2), (2, 2)]
+    assert "open loop" in seen[0][2] and "closed loop" in seen[1][2]
+    sol2 = simulate_feedback(model, p, 0.0, L, fb, (0.0, 6.0), y0=y0, solver_options=opts,
+                             progress=True)
+    assert np.array_equal(np.asarray(sol.sway), np.asarray(sol2.sway))
+    with pytest.raises(TypeError, match="simulate_feedback: progress = 'x' is invalid"):
+        simulate_feedback(model, p, 0.0, L, fb, (0.0, 6.0), progress="x")
+    r = repr(sol)
+    assert r.startswith("FeedbackSolution(t=") and "gain=" in r and "(K = khat / k3)" in r
+    assert "loop_gain=0.25 (c4 K, the chart's K)" in r and "peak_trolley_acceleration=" in r

@@ -200,7 +200,6 @@ def test_stability_chart_invalid():
     ({"ramp": math.inf}, "ramp = inf must be finite and >= 0"),
     ({"ramp": -1.0}, "ramp = -1.0 must be finite and >= 0"),
     ({"servo_bandwidth": math.nan}, "servo_bandwidth = nan must be finite and >= 0"),
-    ({"steps_per_delay": 1}, r"steps_per_delay = 1 must be an integer in \[2, 100000\]"),
 ])
 def test_delayed_feedback_fields_validated(kw, match):
     a = {"gain": 0.4, "delay": 1.0} | kw
@@ -226,11 +225,13 @@ def test_simulate_feedback_options_validated():
     p = CraneParams.scale_model()
     fb = DelayedFeedback(gain=0.3, delay=0.5)
     for kw, match in (({"limits": "clip"}, "limits = 'clip' must be"),
-                      ({"steps_per_delay": 1}, "steps_per_delay = 1 must be an integer"),
-                      ({"rtol": -1.0}, "rtol = -1.0 must be finite > 0"),
-                      ({"max_steps": 0}, r"max_steps = 0 must be an integer")):
+                      ({"rtol": -1.0}, "rtol = -1.0 must be finite > 0")):
         with pytest.raises(ValueError, match=match):
             crane.simulate_feedback(MODEL, p, 0.0, 1.6, fb, (0.0, 5.0), **kw)
+    for kw, match in (({"steps_per_delay": 1}, "steps_per_delay = 1 must be an integer"),
+                      ({"max_steps": 0}, r"max_steps = 0 must be an integer")):
+        with pytest.raises(ValueError, match=match):
+            crane.DelaySolverOptions(**kw)
     with pytest.raises(ValueError, match="t_span = .* must be finite"):
         crane.simulate_feedback(MODEL, p, 0.0, 1.6, fb, (0.0, math.inf))
     with pytest.raises(TypeError, match="feedback must be a DelayedFeedback"):

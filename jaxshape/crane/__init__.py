@@ -32,10 +32,12 @@ from ._feedback.controller import DelayedFeedback as DelayedFeedback
 from ._feedback.closed_loop import (
     simulate_feedback as simulate_feedback,
     FeedbackSolution as FeedbackSolution,
+    DelaySolverOptions as DelaySolverOptions,
 )
 from ._feedback.tuning import (
     max_damping as max_damping,
     DampingOptimum as DampingOptimum,
+    PocketOptimum as PocketOptimum,
     pocket_optima as pocket_optima,
     trace_pocket_boundary as trace_pocket_boundary,
     tune_feedback as tune_feedback,

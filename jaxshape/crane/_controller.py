@@ -25,12 +25,15 @@ class AbstractController(eqx.Module):
 
     @abc.abstractmethod
     def closed_loop(self, model, params, trolley, hoist, t_span, *, y0=None, saveat=None,
-                    rtol: float = 1e-10, atol: float = 1e-10, check_limits: bool = True,
-                    throw: bool = True):
+                    solver_options=None, rtol: float = 1e-10, atol: float = 1e-10,
+                    check_limits: bool = True, throw: bool = True):
         """Integrate ``model`` with this law closing the loop over ``t_span`` [s].
 
         ``trolley`` and ``hoist`` are the operator's trolley-position and cable-length
-        profiles [m]; the law's action adds to the trolley motion. Returns the law's
-        solution Module (for `DelayedFeedback`, a ``FeedbackSolution`` on the delay
-        solver's grid).
+        profiles [m]; the law's action adds to the trolley motion. ``solver_options``: the
+        numerical options of the solver the law needs (for `DelayedFeedback` a
+        `DelaySolverOptions`; None: its defaults), passed through from
+        ``crane.simulate(..., solver_options=...)``; ``rtol``/``atol`` are the tolerances
+        of any open-loop (diffrax) part. Returns the law's solution Module (for
+        `DelayedFeedback`, a ``FeedbackSolution`` on the delay solver's grid).
         """

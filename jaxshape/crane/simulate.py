@@ -350,6 +350,7 @@ def simulate(
     check_limits: bool = True,
     throw: bool = True,
     controller=None,
+    solver_options=None,
 ) -> CraneSolution:
     """Integrate ``model`` from t_span[0] to t_span[1] for the given trolley and hoist.
 
@@ -371,10 +372,13 @@ def simulate(
       between breakpoints (for convergence studies; rtol/atol are then unused).
     - ``check_limits``: refuse concrete profiles beyond the drive limits of ``params`` or
       with a cable too short for the geometry.
-    - ``controller``: a `jaxshape.crane.DelayedFeedback` closes the loop (``trolley`` is then
-      the operator's profile); the neutral delay equation is solved by
-      `jaxshape.crane.DelayedFeedback.closed_loop` (returns a ``FeedbackSolution`` on the
-      delay grid; ``saveat`` must be None; solver/dt0/adjoint options do not apply).
+    - ``controller``: a `jaxshape.crane.AbstractController` (e.g. `DelayedFeedback`) closes
+      the loop (``trolley`` is then the operator's profile) through ``controller.closed_loop``
+      (the delayed feedback's neutral delay equation: a ``FeedbackSolution`` on the delay
+      grid; ``saveat`` must be None). ``solver_options``: the controller's solver options
+      (a `jaxshape.crane.DelaySolverOptions` for `DelayedFeedback`); with a controller,
+      ``solver``, ``dt0``, ``adjoint``, ``steps_per_segment`` and ``max_steps`` (the
+      diffrax options of the open loop) are refused, not ignored.
 
     jit/vmap/grad compose through it. Eager inputs are checked in Python (a ValueError
     naming the argument and its range). Traced inputs (params fields, t_span, tolerances,
@@ -396,9 +400,21 @@ def simulate(
             raise TypeError("crane.simulate: controller must be a "
                             "jaxshape.crane.AbstractController (e.g. DelayedFeedback), "
                             f"got {type(controller).__name__}")
+        unused = [n for n, v in (("solver", solver), ("dt0", dt0), ("adjoint", adjoint),
+                                 ("steps_per_segment", steps_per_segment)) if v is not None]
+        unused += ["max_steps"] * (max_steps != 16384)
+        if unused:
+            raise ValueError(f"crane.simulate: {', '.join(unused)} configure the open-loop "
+                             "diffrax solve and do not apply with a controller; pass the "
+                             "controller's solver options as solver_options= (e.g. "
+                             "crane.DelaySolverOptions(steps_per_delay=..., max_steps=...))")
         return controller.closed_loop(model, params, trolley, hoist, t_span, y0=y0,
-                                      saveat=saveat, rtol=rtol, atol=atol,
-                                      check_limits=check_limits, throw=throw)
+                                      saveat=saveat, solver_options=solver_options,
+                                      rtol=rtol, atol=atol, check_limits=check_limits,
+                                      throw=throw)
+    if solver_options is not None:
+        raise ValueError("crane.simulate: solver_options apply to a controller's closed loop "
+                         "(controller=...); the open loop takes solver, dt0, max_steps")
     _check_options(rtol=rtol, atol=atol, max_steps=max_steps,
                    steps_per_segment=steps_per_segment, saveat=saveat, dt0=dt0)
     if not isinstance(params, CraneParams):

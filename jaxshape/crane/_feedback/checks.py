@@ -1,5 +1,6 @@
 """Shared eager checks of the delayed-feedback functions (names and ranges in messages)."""
 
+import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -40,3 +41,34 @@ def as_array_tree(tree):
         lambda x: jnp.asarray(x, dtype=float)
         if isinstance(x, (float, int)) and not isinstance(x, bool) else x, tree)
 
+
+
+def module_repr(obj, fields, extra=()):
+    """A readable repr of a result Module: scalars as numbers (6 digits), arrays by shape,
+    ``extra`` (name, text) pairs appended; the equinox repr when the values are traced."""
+    try:
+        parts = []
+        for name in fields:
+            v = getattr(obj, name)
+            if v is None or isinstance(v, (str, bool, int)):
+                parts.append(f"{name}={v!r}")
+                continue
+            if isinstance(v, tuple):
+                parts.append(f"{name}=({', '.join(f'{float(x):.6g}' for x in v)})")
+                continue
+            a = np.asarray(v)
+            if a.ndim == 0:
+                x = a.item()
+                parts.append(f"{name}={x:.6g}" if isinstance(x, (float, complex))
+                             else f"{name}={x!r}")
+            else:
+                parts.append(f"{name}={a.dtype}{list(a.shape)}")
+        parts += [f"{k}={t}" for k, t in extra]
+        return f"{type(obj).__name__}({', '.join(parts)})"
+    except Exception:  # traced values (inside jit/vmap): the Module's own repr
+        return eqx.Module.__repr__(obj)
+
+
+def is_concrete(tree) -> bool:
+    """True when no leaf of ``tree`` is a tracer (a repr can then print values)."""
+    return not any(isinstance(x, jax.core.Tracer) for x in jax.tree_util.tree_leaves(tree))

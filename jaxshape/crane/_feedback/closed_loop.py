@@ -11,13 +11,57 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array
 
+from ..._progress import Progress, check_progress
 from ...numerics import require_x64
 from ...numerics._x64 import concrete_values
 from .._controller import AbstractController
-from .checks import as_array_tree, finite_number, static_int
+from .checks import as_array_tree, finite_number, module_repr, static_int
 from .linear import TWO_PI, check_gain, linear_coefficients
 
-__all__ = ["simulate_feedback", "FeedbackSolution", "AbstractDelayFeedback"]
+__all__ = ["simulate_feedback", "FeedbackSolution", "AbstractDelayFeedback",
+           "DelaySolverOptions"]
+
+
+class DelaySolverOptions(eqx.Module):
+    """Numerical options of the closed-loop delay solve (`jaxshape.numerics.solve_delay`).
+
+    Solver options, not properties of the controller (issue 15): pass them as
+    ``solver_options=`` to `simulate_feedback`, `tune_feedback` or
+    ``crane.simulate(..., controller=..., solver_options=...)``, the way diffrax takes a
+    ``stepsize_controller``.
+
+    - ``steps_per_delay`` (int in [2, 100000], default 24): RK4 steps per delay interval,
+      h = delay / steps_per_delay (fourth order in h; the open-loop history before
+      switch-on is sampled at h / 2 and interpolated by cubic Hermite polynomials with the
+      model's exact derivatives).
+    - ``max_steps`` (int in [1, 2^40] or None): budget of delay-solver steps plus open-loop
+      output times; None is `jaxshape.numerics.delay.MAX_DELAY_STEPS` (2^20). A longer
+      grid is refused up front with its size in the message.
+    """
+
+    steps_per_delay: int = eqx.field(static=True, default=24)
+    max_steps: int | None = eqx.field(static=True, default=None)
+
+    def __check_init__(self):
+        static_int("steps_per_delay", self.steps_per_delay, 2, 100_000, "DelaySolverOptions")
+        if self.max_steps is not None:
+            static_int("max_steps", self.max_steps, 1, 2**40, "DelaySolverOptions")
+
+    @property
+    def step_budget(self) -> int:
+        """``max_steps``, or `jaxshape.numerics.delay.MAX_DELAY_STEPS` when it is None."""
+        from ...numerics.delay import MAX_DELAY_STEPS
+
+        return MAX_DELAY_STEPS if self.max_steps is None else int(self.max_steps)
+
+
+def _solver_options(options, where, default=None):
+    if options is None:
+        return DelaySolverOptions() if default is None else default
+    if not isinstance(options, DelaySolverOptions):
+        raise TypeError(f"{where}: solver_options must be a crane.DelaySolverOptions, got "
+                        f"{type(options).__name__}")
+    return options
 
 
 class AbstractDelayFeedback(AbstractController):
@@ -67,6 +111,21 @@ class FeedbackSolution(eqx.Module):
     loop_gain: Array | None = None
     peak_trolley_velocity: Array | None = None
     peak_trolley_acceleration: Array | None = None
+
+    def __repr__(self):
+        try:
+            ts = np.asarray(self.ts)
+            extra = [("t", f"{ts.size} times in [{ts.min():.6g}, {ts.max():.6g}] s")]
+            for name, unit in (("gain", " (K = khat / k3)"),
+                               ("loop_gain", " (c4 K, the chart's K)"),
+                               ("peak_trolley_velocity", " m/s"),
+                               ("peak_trolley_acceleration", " m/s^2")):
+                v = getattr(self, name)
+                if v is not None and np.ndim(v) == 0:
+                    extra.append((name, f"{float(v):.6g}{unit}"))
+            return module_repr(self, (), extra + [("result", str(self.result))])
+        except Exception:  # traced
+            return eqx.Module.__repr__(self)
 
 
 def closed_loop_field(t, Y, Yd, dYd, args):
@@ -131,18 +190,18 @@ class HermiteHistory(eqx.Module):
 
 
 def simulate_feedback(model, params, trolley, hoist, feedback: AbstractDelayFeedback, t_span, *,
-                      y0=None, steps_per_delay: int = 24, rtol: float = 1e-10,
-                      atol: float = 1e-10, check_limits: bool = True,
-                      limits: str = "warn", max_steps: int | None = None,
-                      throw: bool = True) -> FeedbackSolution:
+                      y0=None, solver_options: DelaySolverOptions | None = None,
+                      rtol: float = 1e-10, atol: float = 1e-10, check_limits: bool = True,
+                      limits: str = "warn", throw: bool = True,
+                      progress=False) -> FeedbackSolution:
     """Simulate a crane model with the operator profile ``trolley`` plus delayed feedback.
 
     Before ``feedback.switch_on`` the loop is open: `jaxshape.crane.simulate` (diffrax) runs the
     model for the trolley and hoist profiles and its samples on the delay grid of the last
     delay interval become the history. From switch-on the neutral delay equation
-    (`closed_loop_field`) is integrated by `jaxshape.numerics.solve_delay` (h = delay /
-    ``steps_per_delay``). If switch_on <= t0 the history is rest (``y0`` or the model's rest
-    state, constant). Returns the two parts concatenated on the open-loop output grid and the
+    (`closed_loop_field`) is integrated by `jaxshape.numerics.solve_delay` with
+    ``solver_options`` (a `DelaySolverOptions`; default 24 steps per delay). If switch_on
+    <= t0 the history is rest (``y0`` or the model's rest state, constant). Returns the two parts concatenated on the open-loop output grid and the
     delay grid. `jax.vmap` over feedback gains works (the delay fixes the grid: keep it fixed
     in a batch).
 
@@ -150,23 +209,25 @@ def simulate_feedback(model, params, trolley, hoist, feedback: AbstractDelayFeed
     the result carries both. ``limits``: what to do when the closed-loop trolley motion
     exceeds ``params.max_trolley_velocity`` / ``max_trolley_acceleration`` (concrete
     results only): "warn" (default, a RuntimeWarning with the peak demand and the limit),
-    "raise" (ValueError) or "ignore"; the drive is never saturated. ``max_steps``: budget of
-    delay-solver steps plus open-loop output times (default
-    `jaxshape.numerics.delay.MAX_DELAY_STEPS`); a longer grid is refused up front with its
-    size in the message.
+    "raise" (ValueError) or "ignore"; the drive is never saturated. ``rtol``, ``atol``:
+    tolerances of the open-loop (diffrax) solve before switch-on. A delay grid beyond
+    ``solver_options.max_steps`` is refused up front with its size in the message.
+    ``progress``: False/None, True (a tqdm bar) or a callable ``progress(done, total,
+    message)`` (`jaxshape._progress`), one unit per stage: the open-loop solve up to
+    switch-on and the closed-loop delay solve (each one compiled call).
     """
-    from ...numerics.delay import MAX_DELAY_STEPS, solve_delay
+    from ...numerics.delay import solve_delay
     from ..profiles import as_profile
     from ..simulate import simulate
 
     require_x64("crane.simulate_feedback")
     where = "crane.simulate_feedback"
+    check_progress(progress, where)
     if not isinstance(feedback, AbstractDelayFeedback):
         raise TypeError(f"{where}: feedback must be a DelayedFeedback, got "
                         f"{type(feedback).__name__}")
-    steps_per_delay = static_int("steps_per_delay", steps_per_delay, 2, 100_000, where)
-    max_steps = MAX_DELAY_STEPS if max_steps is None else static_int(
-        "max_steps", max_steps, 1, 2**40, where)
+    opts = _solver_options(solver_options, where)
+    steps_per_delay, max_steps = opts.steps_per_delay, opts.step_budget
     if limits not in ("warn", "raise", "ignore"):
         raise ValueError(f"{where}: limits = {limits!r} must be 'warn', 'raise' or 'ignore'")
     finite_number("rtol", rtol, where, lo=0.0, strict=True)
@@ -195,51 +256,55 @@ def simulate_feedback(model, params, trolley, hoist, feedback: AbstractDelayFeed
         # length lies outside every pocket: loop gain c4 K, gamma = tau / T, nu = c / (2 omega_o)
         check_gain(float(lg), tau * float(w_on) / TWO_PI,
                    float(params.damping) / (2 * float(w_on)))
-    n = model.state_size
-    h = tau / steps_per_delay
-    if ton > t0 + 1e-12:
-        if ton - tau < t0 - 1e-12:
-            raise ValueError(f"simulate_feedback: switch_on = {ton} s must be at least one "
-                             f"delay ({tau} s) after t0 = {t0} s (the history needs it)")
-        n_ol = max(int(np.ceil((ton - tau - t0) / (0.5 * h))), 1)
-        ts_a = np.linspace(t0, ton - tau, n_ol + 1)
-        ts_b = ton - tau + 0.5 * h * np.arange(1, 2 * steps_per_delay + 1)
-        ts_ol = np.concatenate([ts_a, ts_b])
-        ol = simulate(model, params, trolley, hoist, (t0, ton), y0=y0, saveat=ts_ol,
-                      rtol=rtol, atol=atol, check_limits=check_limits, throw=throw)
-        yb = ol.ys[n_ol:]
+    with Progress(progress, total=2, desc="simulate_feedback", where=where) as bar:
+        n = model.state_size
+        h = tau / steps_per_delay
+        if ton > t0 + 1e-12:
+            if ton - tau < t0 - 1e-12:
+                raise ValueError(f"simulate_feedback: switch_on = {ton} s must be at least one "
+                                 f"delay ({tau} s) after t0 = {t0} s (the history needs it)")
+            n_ol = max(int(np.ceil((ton - tau - t0) / (0.5 * h))), 1)
+            ts_a = np.linspace(t0, ton - tau, n_ol + 1)
+            ts_b = ton - tau + 0.5 * h * np.arange(1, 2 * steps_per_delay + 1)
+            ts_ol = np.concatenate([ts_a, ts_b])
+            ol = simulate(model, params, trolley, hoist, (t0, ton), y0=y0, saveat=ts_ol,
+                          rtol=rtol, atol=atol, check_limits=check_limits, throw=throw)
+            bar.update(1, stage="open loop to switch-on")
+            yb = ol.ys[n_ol:]
 
-        def deriv(t, ref, y):
-            _, _, a = trolley.evaluate(t, ref)
-            L, Lv, La = hoist.evaluate(t, ref)
-            return model.rhs(y, a, L, Lv, La, params)
+            def deriv(t, ref, y):
+                _, _, a = trolley.evaluate(t, ref)
+                L, Lv, La = hoist.evaluate(t, ref)
+                return model.rhs(y, a, L, Lv, La, params)
 
-        # The derivative at the switch-on node is its LEFT limit (the history ends there; the
-        # solver takes it as phi'(t0-)): a maneuver that stops exactly at switch-on has a
-        # jump there, and its right limit made the history's last cubic wrong by O(1) in
-        # slope, an O(h) velocity error that the neutral loop never corrects (the trolley
-        # drifted by ~1 mm/s at 24 steps per delay, first order in h).
-        th = np.asarray(ts_ol[n_ol:])
-        refs = th.copy()
-        refs[-1] = th[-1] - 0.25 * h
-        dyb = jax.vmap(deriv)(jnp.asarray(th), jnp.asarray(refs), yb)
-        z = jnp.zeros((yb.shape[0], 2))
-        hist = HermiteHistory(t0=jnp.asarray(ton - tau), dt=jnp.asarray(0.5 * h),
-                               ys=jnp.concatenate([yb, z], axis=1),
-                               dys=jnp.concatenate([dyb, z], axis=1))
-        ol_part = (np.asarray(ts_ol[:-1]), ol.ys[:-1])
-    else:
-        if y0 is None:
-            L0, Ld0, _ = hoist.evaluate(t0)
-            y0 = model.initial_state(params, L0, Ld0)
-        hist = jnp.concatenate([jnp.asarray(y0, dtype=float), jnp.zeros(2)])
-        ol_part = None
-    args = as_array_tree((model, params, trolley, hoist, feedback))
-    # stage_loop: the crane vector fields are expensive to compile (the four-bar's
-    # saddle-point solve), trace them once
-    sol = solve_delay(closed_loop_field, ton if ton > t0 else t0, t1, hist, tau, args,
-                      steps_per_delay=steps_per_delay, stage_loop=True, max_steps=max_steps,
-                      throw=throw)
+            # The derivative at the switch-on node is its LEFT limit (the history ends there; the
+            # solver takes it as phi'(t0-)): a maneuver that stops exactly at switch-on has a
+            # jump there, and its right limit made the history's last cubic wrong by O(1) in
+            # slope, an O(h) velocity error that the neutral loop never corrects (the trolley
+            # drifted by ~1 mm/s at 24 steps per delay, first order in h).
+            th = np.asarray(ts_ol[n_ol:])
+            refs = th.copy()
+            refs[-1] = th[-1] - 0.25 * h
+            dyb = jax.vmap(deriv)(jnp.asarray(th), jnp.asarray(refs), yb)
+            z = jnp.zeros((yb.shape[0], 2))
+            hist = HermiteHistory(t0=jnp.asarray(ton - tau), dt=jnp.asarray(0.5 * h),
+                                   ys=jnp.concatenate([yb, z], axis=1),
+                                   dys=jnp.concatenate([dyb, z], axis=1))
+            ol_part = (np.asarray(ts_ol[:-1]), ol.ys[:-1])
+        else:
+            if y0 is None:
+                L0, Ld0, _ = hoist.evaluate(t0)
+                y0 = model.initial_state(params, L0, Ld0)
+            hist = jnp.concatenate([jnp.asarray(y0, dtype=float), jnp.zeros(2)])
+            ol_part = None
+            bar.update(1, stage="rest history")
+        args = as_array_tree((model, params, trolley, hoist, feedback))
+        # stage_loop: the crane vector fields are expensive to compile (the four-bar's
+        # saddle-point solve), trace them once
+        sol = solve_delay(closed_loop_field, ton if ton > t0 else t0, t1, hist, tau, args,
+                          steps_per_delay=steps_per_delay, stage_loop=True, max_steps=max_steps,
+                          throw=throw)
+        bar.update(1, stage=f"closed loop, {sol.ts.shape[0] - 1} delay steps")
     ts, ys = sol.ts, sol.ys[:, :n]
     p, pd = sol.ys[:, n], sol.ys[:, n + 1]
     pdd = sol.dys_right[:, n + 1]
@@ -303,17 +368,18 @@ def _check_drive_limits(out, params, limits):
 
 
 def simulate_controlled(controller, model, params, trolley, hoist, t_span, *, y0=None,
-                        saveat=None, rtol: float = 1e-10, atol: float = 1e-10,
-                        check_limits: bool = True, throw: bool = True) -> FeedbackSolution:
+                        saveat=None, solver_options: DelaySolverOptions | None = None,
+                        rtol: float = 1e-10, atol: float = 1e-10, check_limits: bool = True,
+                        throw: bool = True) -> FeedbackSolution:
     """The ``controller=`` branch of `jaxshape.crane.simulate` (issue 8 contract).
 
     ``crane.simulate(model, params, trolley, hoist, t_span, controller=DelayedFeedback(...))``
     routes here: ``trolley`` / ``hoist`` are the OPERATOR's profiles, the controller's delayed
     term is added to the trolley motion, and the closed loop is integrated by
-    `simulate_feedback` with ``steps_per_delay = controller.steps_per_delay`` (identical
-    numbers). Returns a `FeedbackSolution` on the solver's grid (open-loop output grid up to
-    switch-on, then the delay grid), so ``saveat`` must be None. ``check_limits`` checks the
-    operator profiles against the drive limits (the feedback adds to them).
+    `simulate_feedback` with the same ``solver_options`` (identical numbers). Returns a
+    `FeedbackSolution` on the solver's grid (open-loop output grid up to switch-on, then the
+    delay grid), so ``saveat`` must be None. ``check_limits`` checks the operator profiles
+    against the drive limits (the feedback adds to them).
     """
     from ..profiles import as_profile
     from ..simulate import check_profiles
@@ -324,6 +390,7 @@ def simulate_controlled(controller, model, params, trolley, hoist, t_span, *, y0
     if saveat is not None:
         raise ValueError("crane.simulate with a controller returns the delay solver's grid "
                          "(FeedbackSolution.ts): saveat must be None")
+    opts = _solver_options(solver_options, "crane.simulate")
     trolley = as_profile(0.0 if trolley is None else trolley)
     hoist = as_profile(hoist)
     t0, t1 = (float(t) for t in t_span)
@@ -332,13 +399,10 @@ def simulate_controlled(controller, model, params, trolley, hoist, t_span, *, y0
     tau = concrete_values(jnp.asarray(controller.delay))
     ton = concrete_values(jnp.asarray(controller.switch_on))
     if tau is not None and ton is not None and np.ndim(tau) == 0 and np.ndim(ton) == 0:
-        from ...numerics.delay import MAX_DELAY_STEPS
-        _check_grid_budget(float(tau), float(ton), t0, t1, controller.steps_per_delay,
-                           MAX_DELAY_STEPS, "crane.simulate")
+        _check_grid_budget(float(tau), float(ton), t0, t1, opts.steps_per_delay,
+                           opts.step_budget, "crane.simulate")
     if check_limits:
         check_profiles(params, trolley, hoist, t0, t1)
     return simulate_feedback(model, params, trolley, hoist, controller, (t0, t1), y0=y0,
-                             steps_per_delay=controller.steps_per_delay, rtol=rtol, atol=atol,
-                             check_limits=False, throw=throw)
-
-
+                             solver_options=opts, rtol=rtol, atol=atol, check_limits=False,
+                             throw=throw)

@@ -1,6 +1,5 @@
 """The delayed-position feedback law (3.10) as a crane controller."""
 
-import equinox as eqx
 import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array
@@ -55,9 +54,8 @@ class DelayedFeedback(AbstractDelayFeedback):
     - ``sensor_delay`` [s] >= 0: measurement delay, included in ``delay`` (the controller's
       programmed delay is delay - sensor_delay).
 
-    - ``steps_per_delay`` (static int in [2, 100000]): RK4 steps per delay interval of the
-      delay solver (h = delay / steps_per_delay) when the controller is passed to
-      ``crane.simulate(..., controller=...)``.
+    The delay solver's numerical options (steps per delay, step budget) are not fields of
+    the controller: pass a `DelaySolverOptions` as ``solver_options=``.
 
     Drive limits: the feedback adds to the operator's motion; `simulate_feedback` reports
     (warns, or raises with ``limits="raise"``) when the closed-loop trolley velocity or
@@ -76,14 +74,8 @@ class DelayedFeedback(AbstractDelayFeedback):
     quantization: float | Array = 0.0
     sensor_delay: float | Array = 0.0
     servo_bandwidth: float | Array = 0.0
-    steps_per_delay: int = eqx.field(static=True, default=24)
 
     def __check_init__(self):
-        if (isinstance(self.steps_per_delay, bool)
-                or not isinstance(self.steps_per_delay, (int, np.integer))
-                or not 2 <= self.steps_per_delay <= 100_000):
-            raise ValueError(f"DelayedFeedback.steps_per_delay = {self.steps_per_delay!r} must "
-                             "be an integer in [2, 100000]")
         d = concrete_values(jnp.asarray(self.delay))
         if d is not None and not np.all(np.isfinite(d) & (d > 0)):
             raise ValueError(f"DelayedFeedback.delay = {d} s is invalid: it must be finite "
@@ -148,14 +140,15 @@ class DelayedFeedback(AbstractDelayFeedback):
         return 4.0 * self.delay if self.ramp is None else self.ramp
 
     def closed_loop(self, model, params, trolley, hoist, t_span, *, y0=None, saveat=None,
-                    rtol: float = 1e-10, atol: float = 1e-10, check_limits: bool = True,
-                    throw: bool = True):
+                    solver_options=None, rtol: float = 1e-10, atol: float = 1e-10,
+                    check_limits: bool = True, throw: bool = True):
         """The closed loop of ``crane.simulate(..., controller=self)``: the neutral delay
-        equation integrated by `simulate_feedback` on the delay grid (see
-        `simulate_controlled`). Returns a ``FeedbackSolution``."""
+        equation integrated by `simulate_feedback` on the delay grid, with
+        ``solver_options`` (a `DelaySolverOptions`, default 24 steps per delay). Returns a
+        ``FeedbackSolution``; ``saveat`` must be None."""
         return simulate_controlled(self, model, params, trolley, hoist, t_span, y0=y0,
-                                   saveat=saveat, rtol=rtol, atol=atol,
-                                   check_limits=check_limits, throw=throw)
+                                   saveat=saveat, solver_options=solver_options, rtol=rtol,
+                                   atol=atol, check_limits=check_limits, throw=throw)
 
     def envelope(self, t, L_of_t):
         """g(t) = khat(t) r(t) = K k_3(L(t)) r(t) [m] (a scalar function of t)."""

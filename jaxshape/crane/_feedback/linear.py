@@ -41,6 +41,7 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Float
 
+from ..._progress import Progress, check_progress
 from ...numerics import require_x64, sweep
 from ...numerics._x64 import concrete_values, is_tracer
 from .checks import as_array_tree, finite_number, static_int
@@ -201,6 +202,17 @@ class StabilityChart(eqx.Module):
     def stable(self):
         return self.sigma < 0
 
+    def __repr__(self):
+        try:
+            sig, K, g = (np.asarray(x) for x in (self.sigma, self.K, self.gamma))
+            fin = np.isfinite(sig)
+            return (f"StabilityChart(nu={float(self.nu):.6g}, K: {K.size} in [{K.min():.4g}, "
+                    f"{K.max():.4g}], gamma: {g.size} in [{g.min():.4g}, {g.max():.4g}], "
+                    f"stable fraction {float(np.mean(sig < 0)):.4f}, min sigma "
+                    f"{float(np.min(sig[fin])) if fin.any() else float('nan'):.6g} omega_o)")
+        except Exception:  # traced
+            return eqx.Module.__repr__(self)
+
 
 @eqx.filter_jit
 def _chart_core(nu, K_grid, gamma_grid, chunk, n_chain, mesh=None):
@@ -211,11 +223,30 @@ def _chart_core(nu, K_grid, gamma_grid, chunk, n_chain, mesh=None):
     # Fig. 3.6's 301 x 301 chart (abs(K) < 1, gamma < 2; no stability verdict changes)
     z = sweep(lambda kg: rightmost_core(kg[0], kg[1], nu, n_chain, 30), batch, chunk=chunk,
               mesh=mesh)
-    return z.real.reshape(G.shape), z.imag.reshape(G.shape)
+    # the inputs come back as device arrays (for the result) at no extra dispatch
+    return z.real.reshape(G.shape), z.imag.reshape(G.shape), nu, K_grid, gamma_grid
+
+
+def _chart_blocks(nu, K_grid, gamma_grid, chunk, n_chain, mesh, bar, rows):
+    """The chart in ``bar.total`` blocks of ``rows`` delays each (the last padded with its
+    final delay, so one compilation serves every block), one progress update each."""
+    ng = gamma_grid.shape[0]
+    nb = bar.total
+    padded = np.concatenate([gamma_grid, np.full(rows * nb - ng, gamma_grid[-1])])
+    sig, lam = [], []
+    for b in range(nb):
+        blk = padded[b * rows:(b + 1) * rows]
+        s_, l_, *_ = _chart_core(nu, K_grid, blk, chunk, n_chain, mesh)
+        sig.append(s_)
+        lam.append(l_)
+        bar.update(1, delays=f"{blk[0]:.4g}..{blk[-1]:.4g}")
+    return (jnp.concatenate(sig)[:ng], jnp.concatenate(lam)[:ng], jnp.asarray(nu),
+            jnp.asarray(K_grid), jnp.asarray(gamma_grid))
 
 
 def stability_chart(nu, K_grid, gamma_grid, *, chunk: int | None = None,
-                    n_chain: int = 12, mesh=None, throw: bool = True) -> StabilityChart:
+                    n_chain: int = 12, mesh=None, throw: bool = True,
+                    progress=False) -> StabilityChart:
     """Rightmost root of (3.11) over a (gamma, K) grid (vmapped through `numerics.sweep`).
 
     ``K_grid`` (nK,) finite, ``gamma_grid`` (ng,) finite and >= 0, ``nu`` finite; at most
@@ -225,16 +256,27 @@ def stability_chart(nu, K_grid, gamma_grid, *, chunk: int | None = None,
     ``chunk`` bounds memory; ``mesh`` (a `jax.sharding.Mesh`, e.g.
     `jaxshape.numerics.batch_mesh()`) shards the batch over devices and hosts
     (`numerics.sweep`); the numbers do not depend on it.
+
+    ``K_grid`` is the LOOP gain of (3.11) (for the crane models c_4 khat / k_3: pass
+    ``DelayedFeedback(gain=K / c_4)``, see `DelayedFeedback`), ``gamma_grid`` the delay
+    tau_d / T, ``nu`` = mu / omega_o.
+
+    ``progress``: False/None (default, one compiled call), True (a tqdm bar) or a callable
+    ``progress(done, total, message)`` (`jaxshape._progress`): the grid is then computed in
+    up to 20 blocks of delays (the rows), one update each (same values to rounding).
     """
     require_x64("crane.stability_chart")
     where = "crane.stability_chart"
     n_chain = static_int("n_chain", n_chain, 1, MAX_CHAIN_GUESSES, where)
     if chunk is not None:
         chunk = static_int("chunk", chunk, 1, 2**31 - 1, where)
+    check_progress(progress, where)
     finite_number("nu", nu, where)
-    nu = jnp.asarray(nu, dtype=float)
-    K_grid = jnp.asarray(K_grid, dtype=float)
-    gamma_grid = jnp.asarray(gamma_grid, dtype=float)
+    traced = is_tracer(nu, K_grid, gamma_grid)
+    # concrete inputs stay NumPy (checked on the host; no eager device dispatch: issue 18)
+    conv = ((lambda x: jnp.asarray(x, dtype=float)) if traced
+            else (lambda x: np.asarray(x, dtype=np.float64)))
+    nu, K_grid, gamma_grid = conv(nu), conv(K_grid), conv(gamma_grid)
     for name, grid in (("K_grid", K_grid), ("gamma_grid", gamma_grid)):
         if grid.ndim != 1 or grid.shape[0] < 1:
             raise ValueError(f"{where}: {name} must be a non-empty 1-D array, got shape "
@@ -250,7 +292,18 @@ def stability_chart(nu, K_grid, gamma_grid, *, chunk: int | None = None,
     if g is not None and not (np.all(np.isfinite(g)) and np.all(g >= 0)):
         raise ValueError(f"{where}: gamma_grid must be finite and >= 0 (delay / period), "
                          f"min is {np.nanmin(g) if np.any(np.isfinite(g)) else g[0]}")
-    sigma, lam = _chart_core(nu, K_grid, gamma_grid, chunk, n_chain, mesh)
+    ng = gamma_grid.shape[0]
+    rows = -(-ng // min(ng, 20))  # delays per progress block
+    with Progress(progress, total=None if traced else -(-ng // rows),
+                  desc="stability_chart", where=where) as bar:
+        if bar.active and not traced:
+            out = _chart_blocks(nu, K_grid, gamma_grid, chunk, n_chain, mesh, bar, rows)
+        else:
+            out = _chart_core(nu, K_grid, gamma_grid, chunk, n_chain, mesh)
+            bar.update(bar.total or 1)
+    sigma, lam = out[:2]
+    if not traced:
+        nu, K_grid, gamma_grid = out[2:]
     bads = []
     if is_tracer(nu):
         bads.append(jnp.broadcast_to(~jnp.isfinite(nu), sigma.shape))

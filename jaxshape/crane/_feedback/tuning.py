@@ -8,61 +8,86 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array
 
+from ..._progress import Progress, check_progress
 from ...numerics import require_x64
 from ...numerics._x64 import concrete_values
-from .checks import as_array_tree, finite_number, static_int
-from .closed_loop import HermiteHistory, closed_loop_field
+from .checks import as_array_tree, finite_number, is_concrete, module_repr, static_int
+from .closed_loop import DelaySolverOptions, HermiteHistory, _solver_options, closed_loop_field
 from .controller import DelayedFeedback
-from .linear import MAX_CHAIN_GUESSES, StabilityChart, rightmost_core, rightmost_root
+from .linear import MAX_CHAIN_GUESSES, StabilityChart, rightmost_core
 
 __all__ = ["max_damping", "pocket_optima", "trace_pocket_boundary", "tune_feedback",
-           "DampingOptimum", "FeedbackTuning"]
+           "DampingOptimum", "PocketOptimum", "FeedbackTuning"]
+
+
+# Adam on sigma(K, gamma) through `numerics.optimize` (issue 15: one optimization driver);
+# the projection keeps the iterate in the neutral-stable strip |K| < 1 at positive delays.
+_K_MAX, _GAMMA_MIN = 0.999, 1e-3
 
 
 class DampingOptimum(eqx.Module):
-    """Best (K, gamma) found by `max_damping`: sigma = Re z there [omega_o], lam = Im z, and
-    the path (K, gamma, sigma) of the ascent."""
+    """Best (K, gamma) found by `max_damping`.
+
+    - ``K`` [1]: the LOOP gain of (3.11), K = c_4 khat / k_3 (the stability chart's K; for
+      the crane models pass ``DelayedFeedback(gain=K / c_4)``, see `DelayedFeedback`);
+    - ``gamma`` [1]: the delay tau_d / T, T = 2 pi / omega_o;
+    - ``sigma``, ``lam``: Re z and Im z of the rightmost root there [omega_o] (decay rate
+      -sigma omega_o in 1/s);
+    - ``path`` (steps, 3): (K, gamma, sigma) at every evaluated iterate of the ascent;
+    - ``iterations``: steps evaluated; ``message``: why the optimizer stopped.
+    """
 
     K: Array
     gamma: Array
     sigma: Array
     lam: Array
     path: Array
+    iterations: Array
+    stop_code: Array
+
+    @property
+    def message(self) -> str:
+        from ...numerics import OptimizeResult
+
+        return OptimizeResult.message.fget(self)
+
+    def __repr__(self):
+        return module_repr(self, ("K", "gamma", "sigma", "lam", "path", "iterations"),
+                           [("message", repr(self.message))] if is_concrete(self) else [])
+
+
+def _sigma_objective(x, args):
+    nu, n_chain = args
+    # aux: the iterate itself, so the history is the path (K, gamma) of the ascent
+    return rightmost_core(x[0], x[1], nu, n_chain, 60).real, x
 
 
 @eqx.filter_jit
 def _ascent(nu, x0, lr, steps, n_chain):
     import optax
 
-    def loss(x):
-        return rightmost_core(x[0], x[1], nu, n_chain, 60).real
+    from ...numerics import box_projection, optimize
 
-    sched = optax.exponential_decay(lr, transition_steps=steps, decay_rate=0.02)
-    opt = optax.adam(sched)
-
-    def body(carry, _):
-        x, st, best = carry
-        val, g = jax.value_and_grad(loss)(x)
-        upd, st = opt.update(g, st, x)
-        x = x + upd
-        # stay in the neutral-stable strip |K| < 1 and at positive delays
-        x = jnp.stack([jnp.clip(x[0], -0.999, 0.999), jnp.maximum(x[1], 1e-3)])
-        best = jnp.where(val < best[2], jnp.stack([x[0] - upd[0], x[1] - upd[1], val]), best)
-        return (x, st, best), jnp.stack([x[0], x[1], val])
-
-    init = (x0, opt.init(x0), jnp.array([x0[0], x0[1], jnp.inf]))
-    (x, _, best), path = jax.lax.scan(body, init, None, length=steps)
-    return best, path
+    # the step decays geometrically to 2 % of lr: the optimum is a kink (two roots tie)
+    opt = optax.adam(optax.exponential_decay(lr, transition_steps=steps, decay_rate=0.02))
+    return optimize(lambda x, a: _sigma_objective(x, (a, n_chain)), x0, nu, optimizer=opt,
+                    max_steps=steps, loop="scan", has_aux=True,
+                    projection=box_projection(jnp.array([-_K_MAX, _GAMMA_MIN]),
+                                              jnp.array([_K_MAX, jnp.inf])))
 
 
 def max_damping(nu, K0, gamma0, *, steps: int = 300, lr: float = 0.02,
                 n_chain: int = 12) -> DampingOptimum:
-    """Gain-delay pair of maximum damping (most negative sigma) in the pocket of (K0, gamma0).
+    """Loop gain and delay of maximum damping (most negative sigma) near (K0, gamma0).
 
-    Adam (optax) on sigma(K, gamma) = Re of `rightmost_root`, whose gradient is the implicit
-    one. The optimum of a rightmost root is typically where two roots tie (the pendulum root
-    and a neutral-chain root): sigma is not smooth there, so the step decays geometrically and
-    the best iterate is returned. Start inside the pocket you want.
+    ``nu`` = mu / omega_o (relative damping of the pendulum), ``K0`` the starting loop gain
+    K of (3.11) (the chart's K = c_4 khat / k_3, not `DelayedFeedback.gain`), ``gamma0`` the
+    starting delay tau_d / T. Adam (optax, step lr decaying to 2 % over ``steps``) through
+    `jaxshape.numerics.optimize` on sigma(K, gamma) = Re of `rightmost_root`, whose gradient
+    is the implicit one; the iterate is projected onto |K| <= 0.999, gamma >= 0.001. The
+    optimum of a rightmost root is typically where two roots tie (the pendulum root and a
+    neutral-chain root): sigma is not smooth there, so the step decays geometrically and the
+    best iterate (lowest sigma) is returned. Start inside the pocket you want.
     """
     require_x64("crane.max_damping")
     where = "crane.max_damping"
@@ -72,15 +97,53 @@ def max_damping(nu, K0, gamma0, *, steps: int = 300, lr: float = 0.02,
     finite_number("nu", nu, where)
     finite_number("K0", K0, where)
     finite_number("gamma0", gamma0, where, lo=0.0)
-    x0 = jnp.array([K0, gamma0], dtype=float)
-    best, path = _ascent(jnp.asarray(nu, float), x0, jnp.asarray(lr, float), int(steps),
-                         int(n_chain))
-    z = rightmost_root(best[0], best[1], nu, n_chain=n_chain)
-    return DampingOptimum(K=best[0], gamma=best[1], sigma=z.real, lam=z.imag, path=path)
+    return _max_damping(jnp.asarray(nu, dtype=float), jnp.array([K0, gamma0], dtype=float),
+                        jnp.asarray(lr, dtype=float), steps, n_chain)
+
+
+@eqx.filter_jit
+def _max_damping(nu, x0, lr, steps, n_chain):
+    # one compiled call: the ascent and the root at the best iterate (an eager call is one
+    # dispatch, issue 18)
+    res = _ascent(nu, x0, lr, steps, n_chain)
+    xb = res.params
+    z = rightmost_core(xb[0], xb[1], nu, n_chain, 60)
+    h = res.history
+    path = jnp.concatenate([h["aux"], h["value"][:, None]], axis=1)
+    return DampingOptimum(K=xb[0], gamma=xb[1], sigma=z.real, lam=z.imag, path=path,
+                          iterations=res.iterations, stop_code=res.stop_code)
+
+
+class PocketOptimum(eqx.Module):
+    """One stability pocket of a chart and its maximum damping (`pocket_optima`).
+
+    ``label`` (the connected-component label), ``cells`` (grid cells), ``K_range``,
+    ``gamma_range`` (its extent on the grid), ``start`` = (K, gamma, sigma) of its most
+    damped grid cell, ``optimum`` (the `DampingOptimum` of the ascent from there) and
+    ``inside`` (whether the optimum's nearest grid cell belongs to the same pocket). K is
+    the loop gain of (3.11), gamma = tau_d / T, sigma in units of omega_o.
+    """
+
+    label: int = eqx.field(static=True)
+    cells: int = eqx.field(static=True)
+    K_range: tuple
+    gamma_range: tuple
+    start: tuple
+    optimum: DampingOptimum
+    inside: bool = eqx.field(static=True)
+
+    def __repr__(self):
+        o = self.optimum
+        return (f"PocketOptimum(label={self.label}, cells={self.cells}, K_range="
+                f"({self.K_range[0]:.4g}, {self.K_range[1]:.4g}), gamma_range="
+                f"({self.gamma_range[0]:.4g}, {self.gamma_range[1]:.4g}), optimum: K="
+                f"{float(o.K):.6g}, gamma={float(o.gamma):.6g}, sigma={float(o.sigma):.6g}, "
+                f"inside={self.inside})")
 
 
 def pocket_optima(chart: StabilityChart, *, min_cells: int = 4, steps: int = 300,
-                  lr: float | None = None, n_chain: int = 12) -> list[dict]:
+                  lr: float | None = None, n_chain: int = 12,
+                  progress=False) -> list[PocketOptimum]:
     """Maximum damping in EVERY stability pocket of a chart (not only the first).
 
     The pockets are the connected components (4-neighbour, `scipy.ndimage.label`), with at
@@ -90,15 +153,14 @@ def pocket_optima(chart: StabilityChart, *, min_cells: int = 4, steps: int = 300
     stable set, so "stable" alone cannot separate them. In each, `max_damping` starts from
     the grid cell of most negative sigma; the Adam step is scaled to the pocket's extent
     (default lr = 0.02 x min(1, smaller side / 0.5), `max_damping`'s 0.02 for the first pocket)
-    so the ascent stays inside it. Returns one
-    dict per pocket, sorted by the delay of its start: ``label``, ``cells``, ``K_range``,
-    ``gamma_range``, ``grid`` (K, gamma, sigma of the best cell) and ``optimum`` (K, gamma,
-    sigma, lam after the ascent); ``inside`` says whether the optimum's nearest grid cell
-    belongs to the same pocket.
+    so the ascent stays inside it. Returns one `PocketOptimum` per pocket, sorted by the
+    delay of its start. ``progress``: False/None, True (a tqdm bar) or a callable
+    ``progress(done, total, message)``, one unit per pocket (`jaxshape._progress`).
     """
     from scipy import ndimage
 
     where = "crane.pocket_optima"
+    check_progress(progress, where)
     if not isinstance(chart, StabilityChart):
         raise TypeError(f"{where}: chart must be a StabilityChart, got {type(chart).__name__}")
     min_cells = static_int("min_cells", min_cells, 1, 2**31 - 1, where)
@@ -110,27 +172,28 @@ def pocket_optima(chart: StabilityChart, *, min_cells: int = 4, steps: int = 300
     g = np.asarray(chart.gamma)
     nu = float(concrete_values(jnp.asarray(chart.nu)))
     lab, n = ndimage.label(np.isfinite(sig) & (sig < -nu - 1e-9))
+    labels = [i for i in range(1, n + 1) if (lab == i).sum() >= min_cells]
     out = []
-    for i in range(1, n + 1):
-        m = lab == i
-        if m.sum() < min_cells:
-            continue
-        ig, ik = np.nonzero(m)
-        j = np.argmin(np.where(m, sig, np.inf))
-        jg, jk = divmod(int(j), sig.shape[1])
-        k_rng = (float(K[ik.min()]), float(K[ik.max()]))
-        g_rng = (float(g[ig.min()]), float(g[ig.max()]))
-        side = max(min(k_rng[1] - k_rng[0], g_rng[1] - g_rng[0]), 1e-3)
-        step = lr if lr is not None else 0.02 * min(1.0, side / 0.5)
-        opt = max_damping(chart.nu, float(K[jk]), float(g[jg]), steps=steps, lr=step,
-                          n_chain=n_chain)
-        ko, go = float(opt.K), float(opt.gamma)
-        near = lab[int(np.argmin(np.abs(g - go))), int(np.argmin(np.abs(K - ko)))]
-        out.append(dict(label=i, cells=int(m.sum()), K_range=k_rng, gamma_range=g_rng,
-                        grid=(float(K[jk]), float(g[jg]), float(sig[jg, jk])),
-                        optimum=(ko, go, float(opt.sigma), float(opt.lam)),
-                        inside=bool(near == i)))
-    out.sort(key=lambda d: (d["grid"][1], d["grid"][0]))
+    with Progress(progress, total=len(labels), desc="pocket_optima", where=where) as bar:
+        for i in labels:
+            m = lab == i
+            ig, ik = np.nonzero(m)
+            j = np.argmin(np.where(m, sig, np.inf))
+            jg, jk = divmod(int(j), sig.shape[1])
+            k_rng = (float(K[ik.min()]), float(K[ik.max()]))
+            g_rng = (float(g[ig.min()]), float(g[ig.max()]))
+            side = max(min(k_rng[1] - k_rng[0], g_rng[1] - g_rng[0]), 1e-3)
+            step = lr if lr is not None else 0.02 * min(1.0, side / 0.5)
+            opt = max_damping(chart.nu, float(K[jk]), float(g[jg]), steps=steps, lr=step,
+                              n_chain=n_chain)
+            ko, go = float(opt.K), float(opt.gamma)
+            near = lab[int(np.argmin(np.abs(g - go))), int(np.argmin(np.abs(K - ko)))]
+            out.append(PocketOptimum(label=i, cells=int(m.sum()), K_range=k_rng,
+                                     gamma_range=g_rng,
+                                     start=(float(K[jk]), float(g[jg]), float(sig[jg, jk])),
+                                     optimum=opt, inside=bool(near == i)))
+            bar.update(1, pocket=i, sigma=f"{float(opt.sigma):.4f}")
+    out.sort(key=lambda d: (d.start[1], d.start[0]))
     return out
 
 
@@ -141,7 +204,7 @@ def _sigma_and_grad(nu, x, n_chain):
 
 def trace_pocket_boundary(nu, K0, gamma0, *, ds: float = 0.01, max_points: int = 400,
                           n_chain: int = 12, gamma_max: float | None = None,
-                          direction: int = 1):
+                          direction: int = 1, progress=False):
     """Trace the boundary sigma(K, gamma) = 0 of the pocket containing (K0, gamma0).
 
     Pseudo-arclength continuation of the one equation sigma = Re z_rightmost = 0 in the plane
@@ -151,10 +214,13 @@ def trace_pocket_boundary(nu, K0, gamma0, *, ds: float = 0.01, max_points: int =
     corrector. Starts from the boundary point found by bisection from (K0, gamma0) (inside,
     sigma < 0) towards larger K. Stops on closing the loop or leaving |K| < 1, gamma > 0 (or
     gamma > gamma_max). ``direction`` = +1 / -1 picks the sense of travel. Returns an (m, 2)
-    numpy array of (K, gamma).
+    numpy array of (K, gamma) (K the loop gain of (3.11), gamma = tau_d / T).
+    ``progress``: False/None, True (a tqdm bar) or a callable ``progress(done, total,
+    message)``, one unit per traced point (total ``max_points``, an upper bound).
     """
     require_x64("crane.trace_pocket_boundary")
     where = "crane.trace_pocket_boundary"
+    check_progress(progress, where)
     finite_number("ds", ds, where, lo=0.0, strict=True)
     max_points = static_int("max_points", max_points, 1, 1_000_000, where)
     n_chain = static_int("n_chain", n_chain, 1, MAX_CHAIN_GUESSES, where)
@@ -187,47 +253,70 @@ def trace_pocket_boundary(nu, K0, gamma0, *, ds: float = 0.01, max_points: int =
     pts = [x.copy()]
     _, g = sig(x)
     tang = direction * np.array([-g[1], g[0]]) / np.linalg.norm(g)
-    for _ in range(max_points):
-        xp = x + ds * tang
-        for _ in range(8):
-            v, g = sig(xp)
-            xp = xp - v * g / max(float(g @ g), 1e-300)
-            if abs(v) < 1e-12:
+    with Progress(progress, total=max_points, desc="trace_pocket_boundary",
+                  where=where) as bar:
+        for _ in range(max_points):
+            xp = x + ds * tang
+            for _ in range(8):
+                v, g = sig(xp)
+                xp = xp - v * g / max(float(g @ g), 1e-300)
+                if abs(v) < 1e-12:
+                    break
+            if not np.all(np.isfinite(xp)):
                 break
-        if not np.all(np.isfinite(xp)):
-            break
-        _, g = sig(xp)
-        new_t = np.array([-g[1], g[0]]) / np.linalg.norm(g)
-        if new_t @ tang < 0:
-            new_t = -new_t
-        step = xp - x
-        if np.linalg.norm(step) > 0:
-            # follow the secant through corners (the gradient turns abruptly there)
-            sec = step / np.linalg.norm(step)
-            new_t = new_t if new_t @ sec > 0.5 else sec
-        x, tang = xp, new_t
-        pts.append(x.copy())
-        if abs(x[0]) >= 0.999 or x[1] <= 0 or (gamma_max is not None and x[1] > gamma_max):
-            break
-        if len(pts) > 10 and np.linalg.norm(x - pts[0]) < 1.5 * ds:
-            break
+            _, g = sig(xp)
+            new_t = np.array([-g[1], g[0]]) / np.linalg.norm(g)
+            if new_t @ tang < 0:
+                new_t = -new_t
+            step = xp - x
+            if np.linalg.norm(step) > 0:
+                # follow the secant through corners (the gradient turns abruptly there)
+                sec = step / np.linalg.norm(step)
+                new_t = new_t if new_t @ sec > 0.5 else sec
+            x, tang = xp, new_t
+            pts.append(x.copy())
+            bar.update(1, K=f"{x[0]:.4f}", gamma=f"{x[1]:.4f}")
+            if abs(x[0]) >= 0.999 or x[1] <= 0 or (gamma_max is not None and x[1] > gamma_max):
+                break
+            if len(pts) > 10 and np.linalg.norm(x - pts[0]) < 1.5 * ds:
+                break
     return np.array(pts)
 
 
 # ====================================================================== design in the time domain
 class FeedbackTuning(eqx.Module):
-    """Result of `tune_feedback`: the tuned ``gain`` K [1] and ``delay`` [s], the objective
-    there [m], and the path (gain, delay, objective) of the iterations."""
+    """Result of `tune_feedback`.
+
+    - ``gain`` [1]: the tuned `DelayedFeedback.gain`, K = khat / k_3 (NOT the loop gain:
+      the crane model's loop gain is c_4 K, see `DelayedFeedback`);
+    - ``delay`` [s]: the tuned loop delay tau_d;
+    - ``objective`` [m]: the soft maximum of the payload sway over the window there;
+    - ``path`` (steps, 3): (gain, delay [s], objective [m]) at every evaluated iterate;
+    - ``iterations``: steps evaluated; ``message``: why the optimizer stopped.
+    """
 
     gain: Array
     delay: Array
     objective: Array
     path: Array
+    iterations: Array
+    stop_code: Array
+
+    @property
+    def message(self) -> str:
+        from ...numerics import OptimizeResult
+
+        return OptimizeResult.message.fget(self)
+
+    def __repr__(self):
+        return module_repr(self, ("gain", "delay", "objective", "path", "iterations"),
+                           [("message", repr(self.message))] if is_concrete(self) else [])
 
 
-@eqx.filter_jit
 def _tuning_value_and_grad(x, model, params, trolley, hoist, fb0, hist, t_on, d0, t_samples,
                            n_per, n_int, pnorm):
+    # Not jitted here: `numerics.optimize` compiles `_tuning_step` around it (one program,
+    # no nested jit).
     from ...numerics.delay import solve_delay
 
     n = model.state_size
@@ -251,8 +340,9 @@ def _tuning_value_and_grad(x, model, params, trolley, hoist, fb0, hist, t_on, d0
 
 def tune_feedback(model, params, trolley, hoist, feedback: DelayedFeedback, t_measure: float,
                   t_end: float, *, steps: int = 30, lr: float = 0.03,
-                  delay_bounds: tuple[float, float] | None = None, steps_per_delay: int = 12,
-                  pnorm: float = 8.0, n_samples: int = 240, y0=None) -> FeedbackTuning:
+                  delay_bounds: tuple[float, float] | None = None,
+                  solver_options: DelaySolverOptions | None = None, pnorm: float = 8.0,
+                  n_samples: int = 240, y0=None, progress=False) -> FeedbackTuning:
     """Tune (gain, delay) of ``feedback`` for the sway over [t_measure, t_end] by gradient.
 
     Objective: the p-norm mean (a soft maximum) of the payload's horizontal CG offset
@@ -266,19 +356,27 @@ def tune_feedback(model, params, trolley, hoist, feedback: DelayedFeedback, t_me
     finite-time objective, where the switch-on transient counts. The open loop runs from
     t = 0 (state ``y0``, default rest). Verify the result with
     `simulate_feedback` and `check_gain` (the objective window does not guarantee stability).
+    ``solver_options``: a `DelaySolverOptions` (default 12 steps per delay here, half of
+    `simulate_feedback`'s: the objective is a smooth norm over many samples). The Adam
+    loop is `jaxshape.numerics.optimize` (``loop="python"``, best iterate kept).
+    ``progress``: False/None, True (a tqdm bar) or a callable ``progress(done, total,
+    message)``, one unit per gradient step (`jaxshape._progress`).
     """
     import optax
 
+    from ...numerics import box_projection, optimize
     from ..profiles import as_profile
     from ..simulate import simulate
 
     require_x64("crane.tune_feedback")
     where = "crane.tune_feedback"
+    check_progress(progress, where)
     if not isinstance(feedback, DelayedFeedback):
         raise TypeError(f"{where}: feedback must be a DelayedFeedback, got "
                         f"{type(feedback).__name__}")
     steps = static_int("steps", steps, 1, 100_000, where)
-    steps_per_delay = static_int("steps_per_delay", steps_per_delay, 2, 100_000, where)
+    opts = _solver_options(solver_options, where, DelaySolverOptions(steps_per_delay=12))
+    steps_per_delay, budget = opts.steps_per_delay, opts.step_budget
     n_samples = static_int("n_samples", n_samples, 1, 10_000_000, where)
     finite_number("lr", lr, where, lo=0.0, strict=True)
     finite_number("pnorm", pnorm, where, lo=1.0)
@@ -303,11 +401,10 @@ def tune_feedback(model, params, trolley, hoist, feedback: DelayedFeedback, t_me
     # derivatives): independent of the tuned parameters, so computed once
     dt = min(0.02, (hi - lo) / 50)
     m = int(np.ceil(hi / dt))
-    from ...numerics.delay import MAX_DELAY_STEPS
     n_int = int(np.ceil((t_end - ton) / lo)) + 1
-    if n_int * steps_per_delay + m > MAX_DELAY_STEPS:
+    if n_int * steps_per_delay + m > budget:
         raise ValueError(f"{where}: the delay grid needs {n_int} x {steps_per_delay} steps + "
-                         f"{m} history samples, over the budget of {MAX_DELAY_STEPS} "
+                         f"{m} history samples, over the budget of {budget} "
                          "(raise the lower delay bound or shorten the window)")
     ts_h = ton - hi + (hi / m) * np.arange(m + 1)
     ts_ol = np.concatenate([[0.0], ts_h]) if ts_h[0] > 0 else ts_h
@@ -333,23 +430,29 @@ def tune_feedback(model, params, trolley, hoist, feedback: DelayedFeedback, t_me
     fb0 = args[4]
     opt = optax.adam(optax.exponential_decay(lr, transition_steps=max(int(steps), 1),
                                              decay_rate=0.1))
-    x = jnp.array([float(concrete_values(jnp.asarray(feedback.gain))), 1.0])
-    st = opt.init(x)
-    path = []
-    best = (np.inf, x)
-    for _ in range(int(steps)):
-        val, g = _tuning_value_and_grad(x, *args[:4], fb0, hist, jnp.asarray(ton),
-                                        jnp.asarray(d0), t_samples, int(steps_per_delay),
-                                        n_int, float(pnorm))
-        v = float(val)
-        path.append([float(x[0]), float(x[1]) * d0, v])
-        if v < best[0]:
-            best = (v, x)
-        upd, st = opt.update(g, st, x)
-        x = x + upd
-        x = jnp.stack([x[0], jnp.clip(x[1], lo / d0, hi / d0)])
-        # (the schedule below decays the step: the finite-time objective is a soft max of
-        # oscillating samples, rough on the scale of a few per cent of the delay)
-    v, xb = best
-    return FeedbackTuning(gain=xb[0], delay=xb[1] * d0, objective=jnp.asarray(v),
-                          path=jnp.asarray(np.array(path)))
+    # (the schedule decays the step: the finite-time objective is a soft max of oscillating
+    # samples, rough on the scale of a few per cent of the delay). The Adam step is
+    # `numerics.optimize`'s compiled one (update + projection fused: an iterate can differ
+    # by one ulp from the former op-by-op update, which this rough objective amplifies:
+    # fig-3.8's tuned K moved by 8e-10 relative)
+    x0 = jnp.array([float(concrete_values(jnp.asarray(feedback.gain))), 1.0])
+    opt_args = (*args[:4], fb0, hist, jnp.asarray(ton), jnp.asarray(d0), t_samples,
+                int(steps_per_delay), n_int, float(pnorm))
+    with Progress(progress, total=int(steps), desc="tune_feedback", where=where) as bar:
+        res = optimize(None, x0, opt_args, optimizer=opt, max_steps=int(steps),
+                       value_and_grad=_tuning_step, has_aux=True, loop="python",
+                       projection=box_projection(jnp.array([-jnp.inf, lo / d0]),
+                                                 jnp.array([jnp.inf, hi / d0])),
+                       progress=((lambda k, v: bar.update(1, objective=f"{v:.4g} m"))
+                                 if bar.active else False))
+    xs = res.history["aux"]
+    path = jnp.stack([xs[:, 0], xs[:, 1] * d0, res.history["value"]], axis=1)
+    return FeedbackTuning(gain=res.params[0], delay=res.params[1] * d0, objective=res.value,
+                          path=path, iterations=res.iterations, stop_code=res.stop_code)
+
+
+def _tuning_step(x, args):
+    """``numerics.optimize``'s value_and_grad for `tune_feedback`: ((objective, x), grad)
+    (module level, so the compiled step is shared between calls)."""
+    val, g = _tuning_value_and_grad(x, *args)
+    return (val, x), g
