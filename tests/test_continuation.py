@@ -7,7 +7,7 @@ import pytest
 from scipy.optimize import brentq
 
 from jaxshape.numerics import RESULTS
-from jaxshape.numerics.continuation import continuation, switch_branch
+from jaxshape.numerics import PseudoArclength, continuation, switch_branch
 from jaxshape.numerics.periodic import floquet_multipliers, periodic_orbit
 from jaxshape.numerics.taylor import (
     monomial_coefficients,
@@ -76,7 +76,7 @@ def _duffing_folds():
 
 @pytest.fixture(scope="module")
 def duffing_branch():
-    return continuation(_duffing, jnp.zeros(2), -1.0, ds=0.05, steps=600, p_max=2.0)
+    return continuation(_duffing, jnp.zeros(2), -1.0, stepping=PseudoArclength(0.05), steps=600, p_max=2.0)
 
 
 def test_duffing_folds_located(duffing_branch):
@@ -101,7 +101,7 @@ def test_hopf_and_branch_point():
         r2 = x[0] ** 2 + x[1] ** 2
         return jnp.stack([mu * x[0] - x[1] - x[0] * r2, x[0] + mu * x[1] - x[1] * r2])
 
-    b = continuation(hopf, jnp.zeros(2), -1.0, ds=0.1, p_max=1.0)
+    b = continuation(hopf, jnp.zeros(2), -1.0, stepping=PseudoArclength(0.1), p_max=1.0)
     h = b.of_kind("hopf")
     assert len(h) == 1 and abs(h[0].p) < 1e-8 and not b.of_kind("branch-point")
     assert b.stable[b.p < -1e-6].all() and not b.stable[b.p > 1e-6].any()
@@ -109,10 +109,10 @@ def test_hopf_and_branch_point():
     def pitchfork(x, mu, a):
         return jnp.stack([mu * x[0] - x[0] ** 3])
 
-    b = continuation(pitchfork, jnp.zeros(1), -1.0, ds=0.1, p_max=1.0)
+    b = continuation(pitchfork, jnp.zeros(1), -1.0, stepping=PseudoArclength(0.1), p_max=1.0)
     bp = b.of_kind("branch-point")
     assert len(bp) == 1 and abs(bp[0].p) < 1e-8 and not b.of_kind("hopf")
-    nb = switch_branch(pitchfork, bp[0], ds=0.05, p_max=1.0)
+    nb = switch_branch(pitchfork, bp[0], stepping=PseudoArclength(0.05), p_max=1.0)
     assert np.allclose(np.abs(nb.x[:, 0]), np.sqrt(nb.p), atol=1e-9)
     assert nb.stable.all()
 
@@ -123,8 +123,8 @@ def test_continuation_failure_is_reported():
         return jnp.stack([x[0] - jnp.sqrt(0.5 - p)])
 
     with pytest.raises(RuntimeError, match="corrector failed"):
-        continuation(ending, jnp.ones(1), 0.0, ds=0.1, p_max=1.0)
-    b = continuation(ending, jnp.ones(1), 0.0, ds=0.1, p_max=1.0, throw=False)
+        continuation(ending, jnp.ones(1), 0.0, stepping=PseudoArclength(0.1), p_max=1.0)
+    b = continuation(ending, jnp.ones(1), 0.0, stepping=PseudoArclength(0.1), p_max=1.0, throw=False)
     assert b.result == RESULTS.continuation_failed
     assert np.all(np.isfinite(b.x)) and b.p.max() < 0.5
 
@@ -156,7 +156,15 @@ def test_bad_arguments():
     with pytest.raises(ValueError, match="direction"):
         continuation(_duffing, jnp.zeros(2), -1.0, direction=0)
     with pytest.raises(ValueError, match="ds"):
-        continuation(_duffing, jnp.zeros(2), -1.0, ds=-1.0)
+        continuation(_duffing, jnp.zeros(2), -1.0, stepping=PseudoArclength(-1.0))
+    with pytest.raises(ValueError, match="ds_min"):
+        PseudoArclength(0.01, ds_min=0.1)
+    with pytest.raises(ValueError, match="ds_max"):
+        PseudoArclength(0.1, ds_max=0.01)
+    with pytest.raises(ValueError, match="max_newton"):
+        PseudoArclength(max_newton=0)
+    with pytest.raises(TypeError, match="PseudoArclength"):
+        continuation(_duffing, jnp.zeros(2), -1.0, stepping=0.02)
 
 
 # ------------------------------------------------------------------ periodic orbits

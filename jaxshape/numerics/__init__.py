@@ -32,6 +32,7 @@ from .taylor import (
 )
 from .continuation import (
     continuation as continuation,
+    PseudoArclength as PseudoArclength,
     switch_branch as switch_branch,
     Branch as Branch,
     SpecialPoint as SpecialPoint,

@@ -47,6 +47,7 @@ import numpy as np
 from jaxtyping import Array
 
 from . import RESULTS, ShootingResidual, continuation, flow, fold_point, require_x64
+from .continuation import PseudoArclength
 
 
 class AbstractForcedOscillator(eqx.Module):
@@ -277,7 +278,8 @@ def frequency_response(oscillator: AbstractForcedOscillator, omega_span, *,
         residual = _shooting(method.num_steps)
         x0, scale_x, name, kind = y0, ys, "shooting", "periodic"
     scale = jnp.concatenate([scale_x, jnp.asarray([w0])])
-    branch = continuation(residual, x0, w0, oscillator, ds=ds, steps=steps,
+    branch = continuation(residual, x0, w0, oscillator, stepping=PseudoArclength(ds),
+                          steps=steps,
                           p_min=min(w0, w1), p_max=max(w0, w1),
                           direction=1 if w1 > w0 else -1, scale=scale, kind=kind,
                           refine_folds=False, throw=throw)

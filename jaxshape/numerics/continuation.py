@@ -48,6 +48,41 @@ from ._x64 import require_x64
 from .roots import RESULTS, fold_point, newton_solve
 
 
+class PseudoArclength(eqx.Module):
+    """Step control and corrector of the pseudo-arclength continuation (one object, as
+    diffrax groups its step-size controller's options in `PIDController`).
+
+    - ``ds``: initial step in scaled arclength (> 0);
+    - ``ds_min``: the smallest step before the run fails (0 < ds_min <= ds);
+    - ``ds_max``: the largest step (>= ds; default 10 ds);
+    - ``tol``: relative and absolute tolerance of the Newton corrector (0 < tol <= 1);
+    - ``max_newton``: Newton iterations per correction (1..1000).
+    """
+
+    ds: float = 0.02
+    ds_min: float = 1e-7
+    ds_max: float | None = None
+    tol: float = 1e-10
+    max_newton: int = 16
+
+    def __check_init__(self):
+        ds = _real("PseudoArclength: ds", self.ds, lo=0.0)
+        dmin = _real("PseudoArclength: ds_min", self.ds_min, lo=0.0)
+        if dmin > ds:
+            raise ValueError(f"PseudoArclength: ds_min = {self.ds_min!r} is invalid: must be "
+                             f"<= ds = {self.ds!r}")
+        if self.ds_max is not None and \
+                _real("PseudoArclength: ds_max", self.ds_max, lo=0.0) < ds:
+            raise ValueError(f"PseudoArclength: ds_max = {self.ds_max!r} is invalid: must be "
+                             f">= ds = {self.ds!r}")
+        _real("PseudoArclength: tol", self.tol, lo=0.0, hi=1.0)
+        _int("PseudoArclength: max_newton", self.max_newton, 1, 1000)
+
+    @property
+    def largest_step(self) -> float:
+        return 10.0 * float(self.ds) if self.ds_max is None else float(self.ds_max)
+
+
 @dataclasses.dataclass(frozen=True)
 class SpecialPoint:
     """A located bifurcation point.
@@ -206,24 +241,17 @@ def _int(name, v, lo, hi):
     return int(v)
 
 
-def _check_options(*, ds, steps, p_min, p_max, ds_min, ds_max, kind, tol, max_newton,
-                   residual, spectrum, stop):
+def _check_options(*, stepping, steps, p_min, p_max, kind, residual, spectrum, stop):
     """Every option of `continuation` (eager: they are Python scalars)."""
-    ds = _real("ds", ds, lo=0.0)
+    if not isinstance(stepping, PseudoArclength):
+        raise TypeError(f"stepping = {stepping!r}: must be a numerics.PseudoArclength")
     _int("steps", steps, 1, _MAX_STEPS)
     lo = _real("p_min", p_min, allow_inf=True)
     hi = _real("p_max", p_max, allow_inf=True)
     if not lo < hi:
         raise ValueError(f"p_min = {p_min!r}, p_max = {p_max!r}: need p_min < p_max")
-    dmin = _real("ds_min", ds_min, lo=0.0)
-    if dmin > ds:
-        raise ValueError(f"ds_min = {ds_min!r} is invalid: must be <= ds = {ds!r}")
-    if ds_max is not None and _real("ds_max", ds_max, lo=0.0) < ds:
-        raise ValueError(f"ds_max = {ds_max!r} is invalid: must be >= ds = {ds!r}")
     if kind not in ("equilibrium", "periodic"):
         raise ValueError(f"kind = {kind!r}: valid values are 'equilibrium' and 'periodic'")
-    _real("tol", tol, lo=0.0, hi=1.0)
-    _int("max_newton", max_newton, 1, 1000)
     for name, fn in (("residual", residual), ("spectrum", spectrum), ("stop", stop)):
         if fn is not None and not callable(fn):
             raise TypeError(f"{name} = {fn!r}: must be callable")
@@ -235,20 +263,16 @@ def continuation(
     p0,
     args: Any = None,
     *,
-    ds: float = 0.02,
+    stepping: PseudoArclength = PseudoArclength(),  # noqa: B008 (immutable)
     steps: int = 400,
     p_min: float = -np.inf,
     p_max: float = np.inf,
     direction: int = 1,
     scale=None,
-    ds_min: float = 1e-7,
-    ds_max: float | None = None,
     kind: Literal["equilibrium", "periodic"] = "equilibrium",
     spectrum: Callable | None = None,
     detect: bool = True,
     refine_folds: bool = True,
-    tol: float = 1e-10,
-    max_newton: int = 16,
     stop: Callable | None = None,
     tangent=None,
     throw: bool = True,
@@ -256,7 +280,8 @@ def continuation(
     """Continue the solution of ``residual(x, p, args) = 0`` in the scalar ``p``.
 
     - ``x0``: initial guess at ``p0`` (corrected by Newton at fixed p first).
-    - ``ds``: initial step in scaled arclength; ``ds_max`` defaults to 10 ds.
+    - ``stepping``: a `PseudoArclength` (initial, smallest and largest step in scaled
+      arclength, corrector tolerance and iterations); ``steps``: the most points.
     - ``direction``: +1 or -1, the initial sign of dp/ds.
     - ``scale``: (n + 1,) typical magnitudes of (x, p); default ones.
     - ``p_min``, ``p_max``: the run stops when p leaves this interval.
@@ -267,15 +292,16 @@ def continuation(
     - ``stop(x, p) -> bool``: an extra stopping rule (e.g. amplitude beyond pull-in).
     - ``tangent``: optional initial direction (scaled variables) instead of ``direction``.
 
-    Returns a `Branch`. On a failed corrector below ``ds_min`` (or a failed first
+    Returns a `Branch`. On a failed corrector below ``stepping.ds_min`` (or a failed first
     correction) ``result`` is ``RESULTS.continuation_failed``; ``throw=True`` raises.
     """
     require_x64("numerics.continuation")
     if direction not in (1, -1) or isinstance(direction, bool):
         raise ValueError(f"direction = {direction!r}: valid values are +1 and -1")
-    _check_options(ds=ds, steps=steps, p_min=p_min, p_max=p_max, ds_min=ds_min,
-                   ds_max=ds_max, kind=kind, tol=tol, max_newton=max_newton,
+    _check_options(stepping=stepping, steps=steps, p_min=p_min, p_max=p_max, kind=kind,
                    residual=residual, spectrum=spectrum, stop=stop)
+    ds, ds_min, tol = float(stepping.ds), float(stepping.ds_min), float(stepping.tol)
+    ds_max, max_newton = stepping.largest_step, int(stepping.max_newton)
     x0 = jnp.asarray(x0, dtype=float)
     if x0.ndim != 1 or x0.shape[0] < 1:
         raise ValueError(f"x0: expected a 1-D state vector, got shape {x0.shape}")
@@ -285,7 +311,6 @@ def continuation(
     scale = jnp.ones(n + 1) if scale is None else jnp.asarray(scale, dtype=float)
     if scale.shape != (n + 1,) or not bool(jnp.all(scale > 0)):
         raise ValueError(f"scale must be n + 1 = {n + 1} positive numbers, got {scale}")
-    ds_max = 10.0 * ds if ds_max is None else ds_max
     rtol = atol = tol
     def spec_of(zhat):
         if spectrum is None:
@@ -458,14 +483,16 @@ def _detect(residual, args, scale, kind, zs, ts, specs, spec_of, refine_folds, r
 
 
 def switch_branch(
-    residual, point: SpecialPoint, args=None, *, ds: float = 0.02, direction: int = 1,
-    scale=None, **kwargs,
+    residual, point: SpecialPoint, args=None, *,
+    stepping: PseudoArclength = PseudoArclength(),  # noqa: B008 (immutable)
+    direction: int = 1, scale=None, **kwargs,
 ) -> Branch:
     """Continue the other branch through a branch point (pitchfork / transcritical).
 
     At a simple branch point the Jacobian [R_x R_p] has a two-dimensional null space;
     the new branch leaves along the null vector orthogonal to the old tangent. The start
-    is predicted one step ``ds`` along it and corrected in the hyperplane normal to it.
+    is predicted one step ``stepping.ds`` along it and corrected in the hyperplane normal
+    to it; ``kwargs`` are `continuation`'s other options.
     """
     require_x64("numerics.switch_branch")
     if not isinstance(point, SpecialPoint):
@@ -473,7 +500,9 @@ def switch_branch(
                         f"{type(point).__name__}")
     if direction not in (1, -1) or isinstance(direction, bool):
         raise ValueError(f"direction = {direction!r}: valid values are +1 and -1")
-    _real("ds", ds, lo=0.0)
+    if not isinstance(stepping, PseudoArclength):
+        raise TypeError(f"stepping = {stepping!r}: must be a numerics.PseudoArclength")
+    ds = float(stepping.ds)
     if point.kind != "branch-point":
         raise ValueError(f"point.kind = {point.kind!r}: switch_branch needs a branch point")
     n = point.x.shape[0]
@@ -494,5 +523,5 @@ def switch_branch(
         raise RuntimeError(f"numerics.switch_branch: no branch found at p = {point.p:.6g}")
     zz = np.asarray(z * scale)
     # Continue from the corrected point, initially along v's parameter direction.
-    return continuation(residual, zz[:-1], zz[-1], args, ds=ds, tangent=v,
+    return continuation(residual, zz[:-1], zz[-1], args, stepping=stepping, tangent=v,
                         scale=scale, **kwargs)

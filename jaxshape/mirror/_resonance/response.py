@@ -10,7 +10,7 @@ import numpy as np
 
 from ..._progress import Progress, check_progress
 from ...numerics import require_x64
-from ...numerics.continuation import continuation, switch_branch
+from ...numerics.continuation import PseudoArclength, continuation, switch_branch
 from .._static_problem import _check_real
 from ..lumped import LumpedMirror
 from .checks import Case, _check_continuation, _check_q, _lumped, _prepared
@@ -42,9 +42,10 @@ def _mms_branches(eqs, res_fn, p0, p1, args, x_scale, p_scale, ds, steps, a_max,
     n = eqs.n_state
     scale = np.concatenate([np.full(n, x_scale), [p_scale]])
     direction = 1 if p1 > p0 else -1
-    br = continuation(res_fn, jnp.zeros(n), p0, args, ds=ds, steps=steps,
+    br = continuation(res_fn, jnp.zeros(n), p0, args,
+                      stepping=PseudoArclength(ds, ds_max=8 * ds), steps=steps,
                       p_min=min(p0, p1), p_max=max(p0, p1), direction=direction,
-                      scale=scale, stop=stop, ds_max=8 * ds)
+                      scale=scale, stop=stop)
     out = [br]
     if br.message != "left the parameter interval" or \
             abs(br.p[-1] - p1) > abs(br.p[-1] - p0):
@@ -56,9 +57,10 @@ def _mms_branches(eqs, res_fn, p0, p1, args, x_scale, p_scale, ds, steps, a_max,
             zz = np.concatenate([x, [p]]) / scale
             return stop(x, p) or bool(np.min(np.linalg.norm(first - zz, axis=1)) < 0.5 * ds)
 
-        br2 = continuation(res_fn, jnp.zeros(n), p1, args, ds=ds, steps=steps,
+        br2 = continuation(res_fn, jnp.zeros(n), p1, args,
+                           stepping=PseudoArclength(ds, ds_max=8 * ds), steps=steps,
                            p_min=min(p0, p1), p_max=max(p0, p1), direction=-direction,
-                           scale=scale, stop=stop2, ds_max=8 * ds, throw=False)
+                           scale=scale, stop=stop2, throw=False)
         if len(br2.p) > 2:
             out.append(br2)
     n_plain = len(out)
@@ -71,9 +73,11 @@ def _mms_branches(eqs, res_fn, p0, p1, args, x_scale, p_scale, ds, steps, a_max,
                                          axis=1)) < 16 * ds for b in out[n_plain:]):
                 continue  # a branch already found runs through this branch point
             try:
-                nb = switch_branch(res_fn, q, args, ds=ds, direction=1, scale=scale,
+                nb = switch_branch(res_fn, q, args,
+                                   stepping=PseudoArclength(ds, ds_max=8 * ds),
+                                   direction=1, scale=scale,
                                    steps=steps, p_min=min(p0, p1), p_max=max(p0, p1),
-                                   stop=stop, ds_max=8 * ds, throw=False)
+                                   stop=stop, throw=False)
             except RuntimeError:
                 continue
             if len(nb.p) > 2:
@@ -169,10 +173,11 @@ def find_isolated_branches(fr: FrequencyResponse, v_ac, sigmas, *,
         if _state_on_branches(known + found, s_, x_, 1e-3 * x_scale):
             continue  # on an isola already continued
         def cont(direction, n_steps, x_=x_, s_=s_):
-            return continuation(_mod_res_sigma, jnp.asarray(x_), s_, (eqs, vac), ds=ds,
+            return continuation(_mod_res_sigma, jnp.asarray(x_), s_, (eqs, vac),
+                                stepping=PseudoArclength(ds, ds_max=8 * ds),
                                 steps=n_steps, p_min=p_lo - 0.5 * (p_hi - p_lo),
                                 p_max=p_hi + 0.5 * (p_hi - p_lo), direction=direction,
-                                scale=scale, ds_max=8 * ds, throw=False, detect=False)
+                                scale=scale, throw=False, detect=False)
 
         # A candidate off a coarse known branch only by interpolation error continues
         # along that branch: a genuine isola never does. A short run decides.
@@ -182,10 +187,11 @@ def find_isolated_branches(fr: FrequencyResponse, v_ac, sigmas, *,
             continue
         parts = []
         for direction in (1, -1):
-            br = continuation(_mod_res_sigma, jnp.asarray(x_), s_, (eqs, vac), ds=ds,
+            br = continuation(_mod_res_sigma, jnp.asarray(x_), s_, (eqs, vac),
+                              stepping=PseudoArclength(ds, ds_max=8 * ds),
                               steps=steps, p_min=p_lo - 0.5 * (p_hi - p_lo),
                               p_max=p_hi + 0.5 * (p_hi - p_lo), direction=direction,
-                              scale=scale, ds_max=8 * ds, throw=False)
+                              scale=scale, throw=False)
             parts.append(br)
             if br.message.startswith("closed curve"):
                 break

@@ -6,7 +6,7 @@ import equinox as eqx
 import jax.numpy as jnp
 import numpy as np
 
-from ...numerics.continuation import continuation
+from ...numerics.continuation import PseudoArclength, continuation
 from ...numerics.periodic import ShootingResidual, flow
 from .multiple_scales import _rate_at
 from .results import FrequencyResponse, ResponseBranch
@@ -112,9 +112,10 @@ def _shooting_response(mirror, v_dc, eqs, which, p0, p1, vac, sigma, p_scale, ds
             zz = np.concatenate([np.asarray(yhat), [p]]) / scale
             return any(np.min(np.linalg.norm(q - zz, axis=1)) < 0.5 * ds for q in prev)
 
-        br = continuation(sr, y0 / y_scale, start, args, ds=ds, steps=steps,
+        br = continuation(sr, y0 / y_scale, start, args,
+                          stepping=PseudoArclength(ds, ds_max=8 * ds, tol=1e-9), steps=steps,
                           p_min=min(p0, p1), p_max=max(p0, p1), direction=direction,
-                          scale=scale, kind="periodic", stop=stop, ds_max=8 * ds, tol=1e-9)
+                          scale=scale, kind="periodic", stop=stop)
         previous.append(np.concatenate([br.x, br.p[:, None]], axis=1) / scale)
         a = np.array([np.asarray(amps(jnp.asarray(x) * y_scale, jnp.asarray(p)))
                       for x, p in zip(br.x, br.p)])
