@@ -463,15 +463,23 @@ def fig_9_10(ctx):
                             "solution", folds[-1], 0.315, unit="V", tolerance=0.1, reason=why,
                             note=f"all folds: {[f'{x:.4g}' for x in folds]}"))
     fig, axs = plt.subplots(1, 2, figsize=(10, 4))
+    seen = set()
     for b in fr.branches:
+        two = b.label.startswith("switched")
+        name = ("two-mode solution (from the pitchfork)" if two
+                else r"single-mode solution ($a_1 = 0$)")
         for j in range(2):
             _plot_branch(axs[j], b.parameter, b.amplitudes[:, j], b.stable,
-                         "tab:orange" if b.label.startswith("switched") else "tab:blue")
+                         "tab:orange" if two else "tab:blue",
+                         name if j == 0 and name not in seen else None)
+        seen.add(name)
     for j in range(2):
         for v in (0.011, 0.315):
-            axs[j].axvline(v, color="gray", ls=":", lw=0.8)
+            axs[j].axvline(v, color="gray", ls=":", lw=0.8,
+                           label="text's values" if j == 0 and v == 0.011 else None)
         axs[j].set_xlabel("$V_{ac}$ [V]")
         axs[j].set_ylabel(f"$a_{j + 1}$ [1]")
+    axs[0].legend(fontsize=7, loc="center right")  # the empty region of the panel
     fig.suptitle("Fig 9.10 (dotted: text's 0.011 V pitchfork, 0.315 V saddle-node)")
     ctx.savefig(fig, "fig-9.10.png")
     return rows
@@ -489,7 +497,8 @@ def fig_9_3(ctx):
              ("fig-9.7", 11.0, 0.0, "internal-second"),
              ("fig-9.8", 13.2, 0.0, "internal-second"),
              ("fig-9.9", 15.0, 0.0, "internal-second")]
-    fig, axs = plt.subplots(len(cases), 2, figsize=(11, 2.4 * len(cases)))
+    fig, axs = plt.subplots(len(cases), 2, figsize=(11, 2.5 * len(cases)))
+    T_ms = float(P.time_scale) * 1e3  # model time unit T in ms (axes in ms, no offsets)
     for i, (fid, vdc, s1, case) in enumerate(cases):
         eqs = mirror.modulation_equations(_lumped(250.0), vdc, case=case)
         w_exc = float(eqs.omega[eqs.resonant]) + s1
@@ -504,11 +513,12 @@ def fig_9_3(ctx):
         env = np.array([th[k:k + win].max() - th[k:k + win].min()
                         for k in range(0, 4000 - win + 1, win)])
         mod = float((env.max() - env.min()) / max(env.mean(), 1e-12))
-        axs[i, 0].plot(ts, th, lw=0.6)
-        axs[i, 0].set_xlabel("t [T]")
-        axs[i, 0].set_ylabel(r"$\theta$ [1]")
-        axs[i, 0].set_title(f"{fid}: V_dc = {vdc} V, sigma_1 = {s1}, {case}", fontsize=8)
-        axs[i, 1].plot(ys[:, 0], ys[:, 2], lw=0.5, label="simulation (7.8)")
+        axs[i, 0].plot((ts - ts[0]) * T_ms, th, lw=0.6)
+        axs[i, 0].set_xlabel(r"$t - t_0$ [ms]")
+        axs[i, 0].set_ylabel(r"$\theta$ [$\theta_{cr}$]")
+        axs[i, 0].set_title(f"{fid}: V_dc = {vdc} V, $\\sigma_1$ = {s1} /T, {case}; last 40 "
+                            f"periods, $t_0$ = {ts[0] * T_ms:.4g} ms", fontsize=8)
+        axs[i, 1].plot(ys[:, 0], ys[:, 2] / T_ms, lw=0.5, label="simulation of (7.8)")
         # modulation-equation equilibrium reconstructed to second order. Seeded from the
         # modal amplitudes the simulation reached (near 2:1 several solutions coexist and
         # a fixed guess may land on an unstable one, e.g. the single-mode solution of
@@ -527,18 +537,19 @@ def fig_9_3(ctx):
             tt = np.linspace(0, 2 * period * (2 if case == "internal-second" else 1), 400)
             yy = np.asarray(eqs.response(x, s1, 0.1, tt))
             dt = tt[1] - tt[0]
-            axs[i, 1].plot(yy[0], np.gradient(yy[0], dt), "r--", lw=0.8,
-                           label="multiple scales (2nd order, "
-                           f"{'stable' if stable else 'UNSTABLE'})")
+            axs[i, 1].plot(yy[0], np.gradient(yy[0], dt) / T_ms, "r--", lw=0.8,
+                           label="multiple scales, 2nd order (equilibrium of the "
+                           "modulation equations)")
+            axs[i, 1].set_title(f"phase portrait; multiple-scales solution "
+                                f"{'stable' if stable else 'UNSTABLE'}", fontsize=8)
             a_mms = np.asarray(eqs.amplitudes(x))
             seed_note = (f"multiple-scales equilibrium {'stable' if stable else 'unstable'}, "
                          f"Newton seeded {'from the simulated modal amplitudes' if seeded else 'by a fixed guess'}")
         else:
             a_mms = np.full(2, np.nan)
             seed_note = "no multiple-scales equilibrium found"
-        axs[i, 1].set_xlabel(r"$\theta$ [1]")
-        axs[i, 1].set_ylabel(r"$d\theta/dt$ [1/T]")
-        axs[i, 1].legend(fontsize=6)
+        axs[i, 1].set_xlabel(r"$\theta$ [$\theta_{cr}$]")
+        axs[i, 1].set_ylabel(r"$d\theta/dt$ [$\theta_{cr}$/ms]")
         Y1 = 2 * abs(np.mean(th[-1000:] * np.exp(-1j * w_exc * ts[-1000:])))
         Yh = 2 * abs(np.mean(th[-2000:] * np.exp(-0.5j * w_exc * ts[-2000:])))
         a_num = Yh if case == "internal-second" else Y1
@@ -554,6 +565,8 @@ def fig_9_3(ctx):
                             "multiple-scales "
                             f"a = {np.round(a_mms, 4).tolist()} ({seed_note})"))
         ctx.progress(f"{fid} {vdc} V done (modulation {mod:.3g})")
-    fig.tight_layout()
+    # one legend for all panels, above them (constrained layout keeps it clear)
+    fig.legend(*axs[0, 1].get_legend_handles_labels(), loc="outside upper center", ncol=2,
+               fontsize=8)
     ctx.savefig(fig, "fig-9.3.png")
     return rows
