@@ -254,3 +254,22 @@ def test_profile_and_operator_options_validated():
             crane.random_operator(3, p, **kw)
     with pytest.raises(ValueError, match="seed = -1 must be a non-negative integer"):
         crane.random_operator(-1, p)
+
+
+# ---------------------------------------------------------------- four-bar initial state
+def test_four_bar_initial_state_traced_cable_is_named():
+    """A traced cable length at or below |d - w| / 2 (or NaN) said "Newton failed"; now the
+    error names L and its range (throw=True) or the lane is NaN (throw=False), the other
+    lanes equal to the eager call."""
+    m = crane.FourBar()
+    ref = np.asarray(m.initial_state(P, 17.5, 0.1, 0.05, 0.01))
+    with pytest.raises(ValueError, match="too short"):
+        m.initial_state(P, 0.5 * float(P.min_cable_length))  # eager: the ValueError
+    f = jax.jit(lambda L: m.initial_state(P, L, 0.1, 0.05, 0.01))
+    with pytest.raises(Exception, match=r"L \(the cable length\) is too short .* must "
+                       r"exceed \|d - w\| / 2"):
+        jax.block_until_ready(f(0.5 * float(P.min_cable_length)))
+    g = jax.jit(jax.vmap(lambda L: m.initial_state(P, L, 0.1, 0.05, 0.01, throw=False)))
+    ys = np.asarray(g(jnp.array([17.5, -3.0, jnp.nan])))
+    np.testing.assert_allclose(ys[0], ref, rtol=1e-14, atol=1e-14)
+    assert np.all(np.isnan(ys[1:]))

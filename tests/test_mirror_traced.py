@@ -9,10 +9,18 @@ import numpy as np
 import pytest
 
 from jaxshape.mirror import (
-    MirrorParams, exact_pull_in, natural_frequencies, pull_in_map, rom_pull_in,
-    rom_static_equilibrium, static_equilibrium,
+    LumpedMirror,
+    MirrorParams,
+    exact_pull_in,
+    galerkin_model,
+    natural_frequencies,
+    pull_in_map,
+    rom_pull_in,
+    rom_static_equilibrium,
+    shape_voltage,
+    static_equilibrium,
+    target_voltage,
 )
-from jaxshape.mirror.shaping import shape_voltage, target_voltage
 from jaxshape.numerics import RESULTS
 
 P = MirrorParams()
@@ -55,14 +63,15 @@ def test_vmap_bad_lane_is_marked_and_others_keep_their_exact_values():
 
 
 def test_rom_pull_in_traced_parameters():
-    f = jax.jit(lambda a: rom_pull_in(MirrorParams(alpha=a), throw=False))
+    f = jax.jit(lambda a: rom_pull_in(galerkin_model(MirrorParams(alpha=a)), throw=False))
     out = f(-0.5)
     assert int(out.result._value) == BAD and np.isnan(float(out.voltage))
     good = f(0.06)
     assert int(good.result._value) == OK
-    assert abs(float(good.voltage) - float(rom_pull_in(P).voltage)) <= 1e-12 * 18
+    assert abs(float(good.voltage) - float(rom_pull_in(galerkin_model(P)).voltage)) <= 1e-12 * 18
     with pytest.raises(Exception, match=r"MirrorParams\.beta is invalid"):
-        jax.block_until_ready(jax.jit(lambda b: rom_pull_in(MirrorParams(beta=b)).voltage)(
+        jax.block_until_ready(jax.jit(
+            lambda b: rom_pull_in(galerkin_model(MirrorParams(beta=b))).voltage)(
             1.5))
 
 
@@ -99,10 +108,11 @@ def test_unstable_branch_at_zero_voltage_is_a_failure():
 
 
 def test_rom_unstable_branch_at_low_voltage():
-    eq = rom_static_equilibrium(P, jnp.array([0.3, 0.0]), branch="unstable", throw=False)
+    eq = rom_static_equilibrium(galerkin_model(P), jnp.array([0.3, 0.0]), branch="unstable",
+                                throw=False)
     res = np.asarray(eq.result._value)
     assert res[0] == OK and res[1] == RESULTS.branch_not_found._value
-    st = rom_static_equilibrium(P, 0.3)
+    st = rom_static_equilibrium(galerkin_model(P), 0.3)
     assert float(eq.theta[0]) > 10 * float(st.theta)
     assert float(P.beta) * float(eq.theta[0]) < 1.0 - float(eq.u[0])
 
@@ -116,10 +126,10 @@ def test_static_equilibrium_traced_voltage():
 
 
 def test_target_voltage_under_jit_beyond_pull_in_angle_raises():
-    f = jax.jit(lambda th: target_voltage(P, th).voltage)
+    f = jax.jit(lambda th: target_voltage(LumpedMirror(P), th).voltage)
     with pytest.raises(Exception, match="theta_d is outside the feasible range"):
         jax.block_until_ready(f(0.99))  # was 5.83 V
-    np.testing.assert_allclose(float(f(0.2)), float(target_voltage(P, 0.2).voltage),
+    np.testing.assert_allclose(float(f(0.2)), float(target_voltage(LumpedMirror(P), 0.2).voltage),
                                rtol=1e-13)
 
 
@@ -140,13 +150,13 @@ def test_pull_in_map_options():
 
 def test_shape_voltage_options():
     with pytest.raises(ValueError, match="max_iter = 0 is invalid"):
-        shape_voltage(P, 0.2, max_iter=0)  # was IndexError
+        shape_voltage(LumpedMirror(P), 0.2, max_iter=0)  # was IndexError
     with pytest.raises(ValueError, match="tol"):
-        shape_voltage(P, 0.2, tol=np.nan)
+        shape_voltage(LumpedMirror(P), 0.2, tol=np.nan)
 
 
 def test_natural_frequencies_traced_voltage_raises():
-    f = jax.jit(lambda v: natural_frequencies(P, v))
+    f = jax.jit(lambda v: natural_frequencies(galerkin_model(P), v).omega)
     with pytest.raises(Exception, match="voltage is invalid"):
         jax.block_until_ready(f(jnp.array([-1.0])))
 
@@ -210,3 +220,50 @@ def test_batched_fields_and_array_voltage_give_clear_errors():
         static_equilibrium(P, [1.0, 2.0])  # was an internal scan carry-type error
     with pytest.raises(TypeError, match="MirrorParams.gap = None"):
         MirrorParams(gap=None)
+
+
+def test_branches_vmap_bad_lane_is_marked_and_others_keep_their_exact_values():
+    """equilibrium_branches(throw=False) under vmap: an invalid lane (alpha < 0, NaN) is NaN
+    with RESULTS.invalid_input and no stable point; the others are bitwise the unbatched
+    call (it had no throw and no result: an invalid traced lane could only raise)."""
+    from jaxshape.mirror import equilibrium_branches
+
+    def one(a):
+        return equilibrium_branches(MirrorParams(alpha=a), 50, throw=False)
+
+    alphas = jnp.array([0.1, -0.5, 0.3, jnp.nan])
+    out = jax.jit(jax.vmap(one))(alphas)
+    assert list(np.asarray(out.result._value)) == [OK, BAD, OK, BAD]
+    for i in (1, 3):
+        assert np.isnan(np.asarray(out.voltage[i])).all()
+        assert np.isnan(np.asarray(out.theta[i])).all() and not np.any(out.stable[i])
+    clean = jax.jit(jax.vmap(one))(jnp.array([0.1, 0.2, 0.3, 0.2]))
+    for i in (0, 2):
+        single = equilibrium_branches(MirrorParams(alpha=float(alphas[i])), 50)
+        assert single.result == RESULTS.successful
+        for f in ("voltage", "theta", "u", "stable"):
+            # bitwise against a batch without the bad lanes; to rounding (the batched
+            # program fuses differently) against the unbatched call
+            np.testing.assert_array_equal(np.asarray(getattr(out, f)[i]),
+                                          np.asarray(getattr(clean, f)[i]))
+            np.testing.assert_allclose(np.asarray(getattr(out, f)[i], float),
+                                       np.asarray(getattr(single, f), float), rtol=1e-14)
+    with pytest.raises(Exception, match=r"MirrorParams\.alpha is invalid"):
+        jax.block_until_ready(jax.jit(lambda a: equilibrium_branches(
+            MirrorParams(alpha=a), 50).voltage)(-0.5))
+    with pytest.raises(TypeError, match="throw"):
+        equilibrium_branches(P, 50, throw="no")
+
+
+def test_static_equilibrium_vmap_bad_lane():
+    """static_equilibrium(throw=False) under vmap over the voltage: a lane beyond pull-in
+    or negative is NaN with its failure code; the others equal the unbatched call."""
+    vs = jnp.array([5.0, 40.0, -1.0, 10.0])
+    out = jax.jit(jax.vmap(lambda v: static_equilibrium(P, v, throw=False)))(vs)
+    res = np.asarray(out.result._value)
+    assert res[0] == OK and res[3] == OK
+    assert res[1] == RESULTS.beyond_pull_in._value and res[2] == BAD
+    th = np.asarray(out.theta)
+    assert np.isnan(th[1]) and np.isnan(th[2])
+    for i in (0, 3):
+        assert abs(th[i] - float(static_equilibrium(P, float(vs[i])).theta)) <= 1e-14 * abs(th[i])

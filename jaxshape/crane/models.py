@@ -41,7 +41,7 @@ import lineax as lx
 from jaxtyping import Array, ArrayLike
 
 from ..numerics import RESULTS, newton_solve, require_x64
-from .params import CraneParams
+from .params import CraneParams, traced_checks
 
 
 # ---------------------------------------------------------------- shared geometry
@@ -379,9 +379,18 @@ def _four_bar_ic(params, L, Ldot, sway, sway_rate, throw):
     b = jnp.stack([2.0 * L * Ldot, 2.0 * L * Ldot, sway_rate])
     qd = lx.linear_solve(lx.MatrixLinearOperator(A), b, lx.LU(), throw=False).value
     y = jnp.concatenate([q, qd])
+    # a traced invalid input (cable length at or below |d - w| / 2, NaN, a bad field) is
+    # named as such (issue 17: it used to surface as "Newton failed")
+    checks = traced_checks(params, L, "FourBar.initial_state: L (the cable length)")
+    bads = [b for b, _ in checks]
+    valid = jax.lax.stop_gradient(~jnp.any(jnp.stack(bads))) if bads else jnp.asarray(True)
     if throw:
-        y = result.error_if(y, result != RESULTS.successful)
-    return y
+        if checks:
+            y = eqx.branched_error_if(y, ~valid, jnp.argmax(jnp.stack(bads)),
+                                      [m for _, m in checks])
+        y = result.error_if(y, valid & (result != RESULTS.successful))
+    # throw=False: NaN for an invalid input or a failed solve (per lane under vmap)
+    return jnp.where(valid & (result == RESULTS.successful), y, jnp.nan)
 
 
 # ---------------------------------------------------------------- double pendulum

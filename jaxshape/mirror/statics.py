@@ -232,11 +232,12 @@ class Branches(eqx.Module):
     theta: Float[Array, " n"]
     u: Float[Array, " n"]
     stable: Array
+    result: RESULTS = eqx.field(default_factory=lambda: RESULTS.successful)
 
 
 def equilibrium_branches(
     params: MirrorParams, num: int = 400, *, electrostatics: Electrostatics = "small-angle",
-    r_max: float = 0.995,
+    r_max: float = 0.995, throw: bool = True,
 ) -> Branches:
     """Both equilibrium branches versus voltage, exact (no root solve in V).
 
@@ -244,21 +245,26 @@ def equilibrium_branches(
     Stability is decided by the Hessian of the total potential energy: an equilibrium is
     stable when the symmetric part of dR/dx (in energy-consistent scaling) is negative
     definite, which on this curve is the segment below the fold. Invalid traced
-    parameters raise (`equinox.error_if`), or give NaN under ``EQX_ON_ERROR=nan``.
+    parameters raise (``throw=True``, `equinox.error_if` naming the field) or, with
+    ``throw=False``, give NaN curves, ``stable`` False and ``result`` =
+    ``RESULTS.invalid_input`` (per lane under `jax.vmap`: the other lanes keep their exact
+    values).
     """
     require_x64("mirror.equilibrium_branches")
+    _check_throw(throw)
     _Static.check_electrostatics(electrostatics)
     _check_int("num", num, 2, _MAX_BRANCH_POINTS)
     _check_real("r_max", r_max, 1e-4, 1.0, lo_open=True, hi_open=True)
-    return _branches_core(_arrays(params), int(num), electrostatics, float(r_max))
+    return _branches_core(_arrays(params), int(num), electrostatics, float(r_max),
+                          bool(throw))
 
 
 _MAX_BRANCH_POINTS = 1_000_000
 
 
 @eqx.filter_jit
-def _branches_core(params, num, electrostatics, r_max):
-    params, bad = _guard(params, True)
+def _branches_core(params, num, electrostatics, r_max, throw):
+    params, bad = _guard(params, throw)
     problem = _Static.of(params, electrostatics)
     rs = jnp.linspace(1e-4, r_max, num)
     th, uu, nu = jax.vmap(lambda r: _branch_point(r, problem))(rs)
@@ -272,8 +278,9 @@ def _branches_core(params, num, electrostatics, r_max):
 
     stable = jax.vmap(is_stable)(th, uu, nu)
     out = Branches(voltage=params.voltage_scale * jnp.sqrt(nu), theta=th, u=uu,
-                   stable=stable & ~bad)
-    return _mask(out, bad)
+                   stable=stable & ~bad, result=RESULTS.successful)
+    out, result = _mask(out, bad, out.result)
+    return eqx.tree_at(lambda b: b.result, out, result)
 
 
 # Grid points of one pull-in map: without ``chunk`` all points are one vectorised solve
