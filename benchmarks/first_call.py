@@ -56,10 +56,11 @@ CASES = {
         "mirror.internal_resonance_voltage(p)", 2.0),
     "mirror.shape_voltage(p, 0.15)": (
         "p = mirror.MirrorParams.table_6_1()",
-        "mirror.shape_voltage(p, 0.15)", 2.0),
+        "mirror.shape_voltage(mirror.LumpedMirror(p), 0.15)", 2.0),
     "mirror.optimize_command (1 step)": (
         "p = mirror.MirrorParams.table_6_1()",
-        "mirror.optimize_command(p, 0.15, steps=1)", 10.0),
+        "mirror.optimize_command(mirror.galerkin_model(p, *mirror.ROM_MODES), 0.15, "
+        "mirror.CommandOptimizer(steps=1))", 10.0),
     "crane.frequency_coefficients(p, 17.5)": (
         "P = crane.CraneParams.full_scale()",
         "crane.frequency_coefficients(P, 17.5)", 2.0),

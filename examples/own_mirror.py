@@ -63,16 +63,17 @@ def main(quick: bool = False, shaping: bool = True, out_dir: Path | str = ".") -
     shaped = None
     if shaping:
         theta_d = 0.5 * float(pull_in.theta)
-        cmd = mirror.shape_voltage(params, theta_d, simulate=False)
+        lumped = mirror.LumpedMirror(params)  # undamped two-degree-of-freedom model (7.8)
+        cmd = mirror.shape_voltage(lumped, theta_d, simulate=False)
         V1, V2 = (float(v) for v in cmd.voltages)
         t_switch = float(cmd.times[1])  # the peak time t_p of the first step [T]
         print(f"shaped command: {V1:.3f} V until t_p = {1e6 * t_switch * T:.2f} us, "
               f"then {V2:.3f} V")
         t_end = t_switch * (3.0 if quick else 6.0)
         n_save = 300 if quick else 1200
-        resp = mirror.simulate_command(params, cmd.voltages, cmd.times[1:], t_end=t_end,
+        resp = mirror.simulate_command(lumped, cmd.voltages, cmd.times[1:], t_end=t_end,
                                        n_save=n_save)
-        step = mirror.simulate_command(params, cmd.voltages[1:], jnp.zeros((0,)),
+        step = mirror.simulate_command(lumped, cmd.voltages[1:], jnp.zeros((0,)),
                                        t_end=t_end, n_save=n_save)
         after = np.asarray(resp.t) >= t_switch
         ring = lambda r: float(np.max(np.abs(np.asarray(r.theta)[after] - theta_d)))  # noqa: E731

@@ -2,7 +2,7 @@
 (mirror rotation angle against the driving voltage, Table 6.3 mirror) and Fig. 10.2 (peak
 time t_p of the step response against the step voltage V_dc, Chapter 10 mirror).
 
-Public API only (`jaxshape.mirror`, and the public members of `jaxshape.mirror.shaping`).
+Public API only (`jaxshape.mirror`).
 
 Fig. 6.7 compares, for the mirror of Degani et al. (Table 6.3), the exact solution, the
 reduced-order model and the experiment. The exact curve is `equilibrium_branches` (both
@@ -14,7 +14,7 @@ ROM's deviation from the exact curve.
 Fig. 10.2 compares three peak times of the step response from rest (10.5): the linear
 solution about the equilibrium at V_dc, the first-order nonlinear (multiple-scales)
 solution (10.1)-(10.4), and the numerical solution of the lumped model (7.8). Both
-approximations are built from `shaping.modal_expansion` (linear modes, mass-normalised,
+approximations are built from `mirror.modal_expansion` (linear modes, mass-normalised,
 and the non-resonant cubic coefficients kappa about the equilibrium): with the state at
 rest at t = 0, q_i(t) = a_i cos((omega_i + beta_i') t), beta_i' = -sum_m kappa_im a_m^2 /
 (8 omega_i) (zero for the linear solution), theta(t) = theta_s + sum_i Phi_0i q_i(t); t_p
@@ -31,9 +31,8 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxshape.mirror import (LumpedMirror, MirrorParams, equilibrium_branches,
-                             exact_pull_in, rom_pull_in, rom_static_equilibrium,
-                             simulate_command, static_equilibrium)
-from jaxshape.mirror import shaping
+                             exact_pull_in, modal_expansion, rom_pull_in,
+                             rom_static_equilibrium, simulate_command, static_equilibrium)
 from jaxshape.report import HELD_OUT, compare, experiment, figure_style
 
 V_LINEAR_OK = 12.5  # Fig. 10.2 text: the linear t_p suffices for V_dc <= 12.5 V (reference)
@@ -139,7 +138,7 @@ def fig_10_2(ctx):
     x0 = np.array([float(rest.theta), float(rest.u)])
     volts = np.linspace(2.0, 0.9 * V_p, 10 if ctx.quick else 30)
     # one voltage at a time (each function compiles once for all of them)
-    expand = jax.jit(lambda v, x: shaping.modal_expansion(model, v, x))
+    expand = jax.jit(lambda v, x: modal_expansion(model, v, x))
     t_lin, t_nl, t_num = [], [], []
     n_save = 1500 if ctx.quick else 4000
     for v in volts:
@@ -152,7 +151,7 @@ def fig_10_2(ctx):
     # compilation): 1.6 x the longest linear t_p
     t_end = float(1.6 * np.nanmax(t_lin))
     for v in volts:
-        resp = simulate_command(p, jnp.asarray([float(v)]), jnp.zeros((0,)), t_end=t_end,
+        resp = simulate_command(model, jnp.asarray([float(v)]), jnp.zeros((0,)), t_end=t_end,
                                 n_save=n_save)
         t_num.append(_peak_time_numerical(resp))
     t_num = np.array(t_num)

@@ -6,7 +6,7 @@ Simulations: lumped model (7.8), small-angle electrostatics (as the statics (6.8
 Q applies to both modes (our stated choice; the text does not say; the Fig 10.5/10.6
 diagnosis rows also run Q on torsion only). The side-by-side ROM is 9 odd torsion + 3
 bending modes; the optimized commands of sec-10-opt run through the ROM of
-`shaping.ROM_MODES` (3 odd torsion + 1 bending).
+`mirror.ROM_MODES` (3 odd torsion + 1 bending).
 """
 
 import math
@@ -14,8 +14,14 @@ import math
 import jax.numpy as jnp
 import numpy as np
 
-from jaxshape.mirror import MirrorParams
-from jaxshape.mirror import shaping as sh
+from jaxshape import mirror
+from jaxshape.mirror import (
+    CommandOptimizer,
+    LumpedMirror,
+    MirrorParams,
+    galerkin_model,
+    target_voltage,
+)
 from jaxshape.report import HELD_OUT, compare, experiment, figure_style
 
 BAND = 0.02  # settling band, fraction of the step
@@ -25,41 +31,74 @@ def _params():
     return MirrorParams.table_6_1(beam_length=45e-6, alpha=0.3, beta=1.0)
 
 
-def _period(p, theta_d):
-    tgt = sh.target_voltage(p, theta_d)
-    from jaxshape.mirror import LumpedMirror
+def _lumped(p, Q=None):
+    return LumpedMirror(p, math.inf if Q is None else Q)
 
+
+def _rom(p, Q=None, n_torsion=9, n_bending=3):
+    return galerkin_model(p, n_torsion, n_bending,
+                          quality_factor=None if Q is None else float(Q))
+
+
+def _rom_static_tilt(rom, voltage):
+    # where a command ending at ``voltage`` settles on the ROM
+    return float(rom.mirror_state(rom.equilibrium(voltage))[0])
+
+
+def _period(p, theta_d):
+    tgt = target_voltage(_lumped(p), theta_d)
     w1 = float(LumpedMirror(p).frequencies_at(jnp.stack([tgt.theta, tgt.u]),
                                                tgt.voltage)[0])
     return 2 * math.pi / w1
 
 
-def _plot_case(ctx, p, name, title, curves, cmds, Q):
-    """curves: list of (label, Response); cmds: list of (label, ShapedCommand)."""
+def _plot_case(ctx, p, name, title, curves, cmds, Q, *, targets=(), text_iterations=None,
+               text_levels=(), text_note=""):
+    """curves: list of (label, Response); cmds: list of (label, ShapedCommand).
+
+    Dissertation values overlaid: ``targets`` (theta_d lines), ``text_levels`` (label,
+    tilt) dotted lines for the text's overshoot statements, ``text_iterations`` (the
+    text's iteration count, a vertical line in (c)), ``text_note`` under the title."""
     plt = figure_style()
-    T_us = float(p.time_scale) * 1e6
-    fig, ax = plt.subplots(1, 3, figsize=(15, 4))
+    fig, ax = plt.subplots(1, 3, figsize=(16, 5.4))
+    styles = {"shaped": "-", "unshaped": "--"}
     for lab, r in curves:
-        t = np.asarray(r.t) * T_us
+        t = np.asarray(r.t_us)
         th = np.asarray(r.theta)
-        ls = "--" if "ROM" in lab else "-"
-        ax[0].plot(t, th, ls, label=lab + (" (pulled in)" if bool(r.collapsed) else ""))
-        if "ROM" not in lab:
-            ax[1].plot(t, np.asarray(r.voltage), label=lab)
+        rom = "ROM" in lab
+        ax[0].plot(t, th, ":" if rom else styles.get(lab.split(" ")[0].rstrip(","), "-"),
+                   lw=1.2 if rom else 1.5,
+                   label=lab + (" (pulled in)" if bool(r.collapsed) else ""))
+        if not rom:
+            ax[1].plot(t, np.asarray(r.voltage), styles.get(lab.split(" ")[0].rstrip(","),
+                                                            "-"), label=lab)
+    for k, th in enumerate(targets):
+        ax[0].axhline(th, color="k", lw=0.6, alpha=0.6,
+                      label="target theta_d" if k == 0 else None)
+    for k, (lab, th) in enumerate(text_levels):
+        ax[0].axhline(th, color="gray", ls=(0, (1, 2)), lw=1.0, label=lab)
     ax[0].set_xlabel("time [us]")
-    ax[0].set_ylabel("tilt theta = theta_hat / theta_cr [1]")
-    ax[0].set_title(f"(a) response, {title}")
-    ax[0].legend(fontsize=8)
+    ax[0].set_ylabel("tilt theta_hat / theta_cr [1]")
+    ax[0].set_title(f"(a) response, {title}" + (f"\n{text_note}" if text_note else ""),
+                    fontsize=10)
     ax[1].set_xlabel("time [us]")
     ax[1].set_ylabel("voltage [V]")
-    ax[1].set_title("(b) command")
-    ax[1].legend(fontsize=8)
+    ax[1].set_title("(b) command", fontsize=10)
     for lab, c in cmds:
-        ax[2].plot(np.arange(1, len(c.v1_history) + 1), c.v1_history, "o-", label=lab)
+        ax[2].plot(np.arange(1, len(c.v1_history) + 1), c.v1_history, "o-", ms=4,
+                   label=lab)
+    if text_iterations is not None:
+        ax[2].axvline(text_iterations, color="gray", ls=":",
+                      label=f"text: converged within {text_iterations} iterations")
     ax[2].set_xlabel("iteration")
-    ax[2].set_ylabel("first-impulse voltage V_1 [V]")
-    ax[2].set_title("(c) convergence" + (f", Q = {Q:g}" if Q else ", undamped"))
-    ax[2].legend(fontsize=8)
+    ax[2].set_ylabel("V_1 [V]")
+    ax[2].set_title("(c) first-impulse voltage V_1 per iteration"
+                    + (f", Q = {Q:g}" if Q else ", undamped"), fontsize=10)
+    # legends below the axes, never over the curves
+    for a in ax:
+        if a.get_legend_handles_labels()[0]:
+            a.legend(loc="upper center", bbox_to_anchor=(0.5, -0.14), ncol=2, fontsize=8,
+                     frameon=False)
     ctx.savefig(fig, f"{name}.png")
 
 
@@ -70,8 +109,9 @@ N_SAVE_ROM = 300
 
 
 def _simulate(p, c, t_end, Q, n_save=N_SAVE):
-    shaped = sh.shaped_response(p, c, t_end=t_end, quality_factor=Q, n_save=n_save)
-    unshaped = sh.simulate_command(p, c.voltages[-1:], [], t_end=t_end, quality_factor=Q,
+    m = _lumped(p, Q)
+    shaped = mirror.shaped_response(m, c, t_end=t_end, n_save=n_save)
+    unshaped = mirror.simulate_command(m, c.voltages[-1:], [], t_end=t_end,
                                    x0=jnp.array([c.theta_0, c.u_0]), n_save=n_save)
     return shaped, unshaped
 
@@ -79,14 +119,12 @@ def _simulate(p, c, t_end, Q, n_save=N_SAVE):
 def _rom_rows(fid, case, p, c, t_end, Q, curves):
     """Simulate the lumped-model shaper on the Galerkin ROM (9 odd torsion + 3 bending
     modes) side by side; metrics about the ROM's own equilibrium at V_2."""
-    r = sh.simulate_command_rom(p, c.voltages, c.times[1:], t_end=t_end, quality_factor=Q,
-                                n_save=N_SAVE_ROM)
-    ru = sh.simulate_command_rom(p, c.voltages[-1:], [], t_end=t_end, quality_factor=Q,
-                                 n_save=N_SAVE_ROM)
-    th_rom, _ = sh.rom_target(p, c.voltages[-1])
-    T = float(p.time_scale)
-    m = sh.response_metrics(r, c.theta_0, th_rom, c.times[1], T, band=BAND)
-    mu = sh.response_metrics(ru, c.theta_0, th_rom, 0.0, T, band=BAND)
+    rom = _rom(p, Q)
+    r = mirror.simulate_command(rom, c.voltages, c.times[1:], t_end=t_end, n_save=N_SAVE_ROM)
+    ru = mirror.simulate_command(rom, c.voltages[-1:], [], t_end=t_end, n_save=N_SAVE_ROM)
+    th_rom = _rom_static_tilt(rom, c.voltages[-1])
+    m = mirror.response_metrics(r, c.theta_0, th_rom, c.times[1], band=BAND)
+    mu = mirror.response_metrics(ru, c.theta_0, th_rom, 0.0, band=BAND)
     curves += [("shaped, ROM", r), ("unshaped, ROM", ru)]
     return [
         compare(f"{fid}/{case}/theta_static_rom", "ROM static tilt at V_2 (where the ROM "
@@ -132,13 +170,15 @@ def _metric_rows(fid, case, c, note=""):
 def fig_10_3(ctx):
     p = _params()
     ctx.progress("energy-balance shaper theta_d = 0.15")
-    c = sh.shape_voltage(p, 0.15, band=BAND)
+    c = mirror.shape_voltage(_lumped(p), 0.15, band=BAND)
     t_end = c.times[1] + 6 * _period(p, 0.15)
     shaped, unshaped = _simulate(p, c, t_end, None)
     curves = [("shaped", shaped), ("unshaped", unshaped)]
     ctx.progress("ROM side by side")
     rom = _rom_rows("fig-10.3", "theta-0.15", p, c, t_end, None, curves)
-    _plot_case(ctx, p, "fig-10.3", "theta_d = 0.15", curves, [("energy balance", c)], None)
+    _plot_case(ctx, p, "fig-10.3", "theta_d = 0.15", curves, [("energy balance", c)], None,
+               targets=[0.15], text_iterations=5,
+               text_note="text: zero residual vibration with shaping")
     tol_it = next(i for i, v in enumerate(c.v1_history, 1)
                   if abs(v - c.v1_history[-1]) < 1e-3)
     rows = [
@@ -158,17 +198,19 @@ def fig_10_3(ctx):
 def fig_10_4(ctx):
     p = _params()
     ctx.progress("energy-balance shaper theta_d = 0.35 (with and without bending)")
-    c = sh.shape_voltage(p, 0.35, band=BAND)
-    cn = sh.shape_voltage(p, 0.35, method="no-bending", band=BAND)
+    c = mirror.shape_voltage(_lumped(p), 0.35, band=BAND)
+    cn = mirror.shape_voltage(_lumped(p), 0.35, method="no-bending", band=BAND)
     t_end = max(c.times[1], cn.times[1]) + 6 * _period(p, 0.35)
     shaped, unshaped = _simulate(p, c, t_end, None)
-    shaped_nb = sh.shaped_response(p, cn, t_end=t_end, n_save=N_SAVE)
+    shaped_nb = mirror.shaped_response(_lumped(p), cn, t_end=t_end, n_save=N_SAVE)
     curves = [("shaped (bending energy included)", shaped),
               ("shaped, bending energy neglected", shaped_nb), ("unshaped", unshaped)]
     ctx.progress("ROM side by side")
     rom = _rom_rows("fig-10.4", "theta-0.35", p, c, t_end, None, curves)
     _plot_case(ctx, p, "fig-10.4", "theta_d = 0.35", curves,
-               [("with bending", c), ("bending neglected", cn)], None)
+               [("with bending", c), ("bending neglected", cn)], None, targets=[0.35],
+               text_note="text: unshaped unstable; bending neglected: large residual "
+               "oscillations")
     rows = _metric_rows("fig-10.4", "theta-0.35", c) + rom
     rows += [
         compare("fig-10.4/theta-0.35-no-bending/V1", "V_1, bending energy neglected",
@@ -192,14 +234,16 @@ def fig_10_4(ctx):
 def fig_10_5(ctx):
     p = _params()
     ctx.progress("energy-balance shaper theta_d = 0.30, Q = 5")
-    c = sh.shape_voltage(p, 0.30, quality_factor=5.0, band=BAND)
+    c = mirror.shape_voltage(_lumped(p, 5.0), 0.30, band=BAND)
     t_end = c.times[1] + 4 * _period(p, 0.30)
     shaped, unshaped = _simulate(p, c, t_end, 5.0)
     curves = [("shaped", shaped), ("unshaped", unshaped)]
     ctx.progress("ROM side by side")
     rom = _rom_rows("fig-10.5", "theta-0.30-Q5", p, c, t_end, 5.0, curves)
     _plot_case(ctx, p, "fig-10.5", "theta_d = 0.30, Q = 5", curves,
-               [("energy balance with EL", c)], 5.0)
+               [("energy balance with EL", c)], 5.0, targets=[0.30],
+               text_levels=[("text: overshoot < 0.9 %", 0.30 * 1.009)], text_iterations=8,
+               text_note="text: unshaped unstable, shaped overshoot < 0.9 %")
     rows = _metric_rows("fig-10.5", "theta-0.30-Q5", c)
     rows[4] = compare("fig-10.5/theta-0.30-Q5/overshoot_shaped",
                       "overshoot, shaped (lumped model)", c.metrics.overshoot, 0.9, unit="%",
@@ -241,7 +285,7 @@ def fig_10_5(ctx):
                        ("EL-half-Q-torsion-only", dict(damping_loss_factor=0.5),
                         (5.0, math.inf)),
                        ("simulated", dict(method="simulated"), 5.0)]:
-        cd = sh.shape_voltage(p, 0.30, quality_factor=q, band=BAND, **kw)
+        cd = mirror.shape_voltage(_lumped(p, q), 0.30, band=BAND, **kw)
         rows.append(compare(
             f"fig-10.5/diagnosis-{tag}/overshoot_shaped", "overshoot, shaped (lumped), "
             + {"EL-half": "(10.8) as printed (with 1/2)",
@@ -266,7 +310,7 @@ def fig_10_6(ctx):
         cmds = []
         for th in seq:
             ctx.progress(f"shaper to theta_d = {th}")
-            c = sh.shape_voltage(p, th, quality_factor=q, x0=x0, band=BAND, simulate=False,
+            c = mirror.shape_voltage(_lumped(p, q), th, x0=x0, band=BAND, simulate=False,
                                  **kw)
             cmds.append(c)
             x0 = jnp.array([c.theta_d, c.u_d])
@@ -278,16 +322,18 @@ def fig_10_6(ctx):
             levels += [c.voltages[0], c.voltages[1]]
             switches += [s, s + c.times[1]]
         t_end = starts[-1] + dwell[-1]
-        shaped = sh.simulate_command(p, levels, switches[1:], t_end=t_end, quality_factor=q,
+        shaped = mirror.simulate_command(_lumped(p, q), levels, switches[1:], t_end=t_end,
                                      n_save=N_SAVE)
         return cmds, starts, t_end, shaped
 
     cmds, starts, t_end, shaped = successive(Q)
-    unshaped = sh.simulate_command(p, [c.voltages[1] for c in cmds], starts[1:], t_end=t_end,
-                                   quality_factor=Q, n_save=N_SAVE)
+    unshaped = mirror.simulate_command(_lumped(p, Q), [c.voltages[1] for c in cmds], starts[1:],
+                                   t_end=t_end, n_save=N_SAVE)
     _plot_case(ctx, p, "fig-10.6", "0.2 -> 0.1 -> 0.25, Q = 5",
                [("shaped", shaped), ("unshaped", unshaped)],
-               [(f"to {c.theta_d}", c) for c in cmds], Q)
+               [(f"to {c.theta_d}", c) for c in cmds], Q, targets=seq,
+               text_levels=[("text: unshaped first step M_p = 75 %", 0.2 * 1.75)],
+               text_note="text: M_p = 0.75 % shaped, 75 % unshaped (first step)")
 
     def max_overshoot(resp, starts_):
         t = np.asarray(resp.t)
@@ -340,15 +386,24 @@ def fig_10_6(ctx):
     return rows
 
 
+def _progress(ctx, what):
+    # a status line every 25 steps (the progress convention: done, total, message)
+    def cb(done, total, message):
+        if done % 25 == 1 or done == total:
+            ctx.progress(f"optimize {what}: step {done}/{total} {message}")
+    return cb
+
+
 @experiment("sec-10-opt", title="N-step commands (N = 2, 3, 4) optimized through the "
             "Galerkin ROM (theta_d = 0.15, undamped), robustness to +-5 % in h and d")
 def optimized_commands(ctx):
     p = _params()
     th = 0.15
-    nt, nb = sh.ROM_MODES
+    nt, nb = mirror.ROM_MODES
     T = float(p.time_scale)
-    c = sh.shape_voltage(p, th, band=BAND, simulate=False)
-    tg = sh.rom_target_voltage(p, th)
+    rom = _rom(p, None, nt, nb)
+    c = mirror.shape_voltage(_lumped(p), th, band=BAND, simulate=False)
+    tg = target_voltage(rom, th)
     v2r = float(tg.voltage)
     e_scale = float(tg.energy_scale)
     steps = 25 if ctx.quick else 100
@@ -359,8 +414,9 @@ def optimized_commands(ctx):
                ("energy balance, ROM V2 (N = 2)", np.array([c.voltages[0], v2r]), c.times_s)]
     for N in Ns:
         ctx.progress(f"optimize N = {N} through the ROM ({nt} odd torsion + {nb} bending)")
-        o = sh.optimize_command(p, th, n_steps=N, start=c, steps=steps, progress=ctx.progress,
-                                check_gradient=True)
+        o = mirror.optimize_command(rom, th, CommandOptimizer(n_steps=N, steps=steps,
+                                                          check_gradient=True),
+                                start=c, progress=_progress(ctx, f"N = {N}"))
         results.append((f"optimized N = {N}", o.voltages, o.times_s))
         nominal[N] = o
         # Gradient through the ROM simulation (reverse mode through Kvaerno5) vs central
@@ -377,19 +433,19 @@ def optimized_commands(ctx):
     Nr = 3 if not ctx.quick else 2
     ctx.progress(f"robust N = {Nr} through the ROM")
     # 9 perturbed sets per step: fewer steps, warm-started from the nominal optimum.
-    o = sh.optimize_command(p, th, n_steps=Nr, start=c, steps=max(steps * 3 // 5, 10),
-                            robust=True, progress=ctx.progress, init=nominal.get(Nr))
+    o = mirror.optimize_command(rom, th, CommandOptimizer(n_steps=Nr, steps=max(steps * 3 // 5, 10),
+                                                      robust=True),
+                            start=c, init=nominal.get(Nr), progress=_progress(ctx, "robust"))
     results.append((f"robust N = {Nr}", o.voltages, o.times_s))
     plt = figure_style()
-    fig, ax = plt.subplots(1, 2, figsize=(12, 4.2))
+    fig, ax = plt.subplots(1, 2, figsize=(13, 5.6))
     t_end = c.times[1] + 6 * _period(p, th)
     for lab, lv, ts in results:
-        r = sh.simulate_command_rom(p, lv, np.asarray(ts[1:]) / T, t_end=t_end,
-                                    n_torsion=nt, n_bending=nb, n_save=400)
-        th_eq, _ = sh.rom_target(p, lv[-1], nt, nb)
-        m = sh.response_metrics(r, 0.0, th_eq, float(ts[-1] / T), T, band=BAND)
-        e_nom = float(sh.command_residual_energy(p, lv, ts, model="rom"))
-        _, _, e_rob = sh.robustness(p, lv, ts, model="rom")
+        r = mirror.simulate_command(rom, lv, np.asarray(ts[1:]) / T, t_end=t_end, n_save=400)
+        th_eq = _rom_static_tilt(rom, lv[-1])
+        m = mirror.response_metrics(r, 0.0, th_eq, float(ts[-1] / T), band=BAND)
+        e_nom = float(mirror.command_residual_energy(rom, lv, ts))
+        e_rob = mirror.robustness(rom, lv, ts).energies
         ax[0].plot(np.asarray(r.t) * T * 1e6, np.asarray(r.theta), label=lab)
         ax[1].plot(np.arange(len(e_rob)), e_rob / e_scale, "o-", label=lab)
         key = (lab.replace(" ", "").replace("=", "").replace("(", "-").replace(")", "")
@@ -411,14 +467,17 @@ def optimized_commands(ctx):
                     f"over h, d in +-5 %, {lab}", float(np.mean(e_rob)) / e_scale),
         ]
     ax[0].set_xlabel("time [us]")
-    ax[0].set_ylabel("mirror tilt theta_m [1]")
-    ax[0].axhline(th, color="k", lw=0.5)
-    ax[0].legend(fontsize=8)
-    ax[0].set_title(f"nominal response, Galerkin ROM ({nt} odd torsion + {nb} bending)")
+    ax[0].set_ylabel("mirror tilt theta_m = theta_hat / theta_cr [1]")
+    ax[0].axhline(th, color="k", lw=0.5, label=f"target theta_d = {th}")
+    ax[0].set_title(f"(a) nominal response, ROM ({nt} odd torsion + {nb} bending)",
+                    fontsize=10)
     ax[1].set_yscale("log")
-    ax[1].set_xlabel("perturbed set (h, d) in {-5, 0, +5} % x {-5, 0, +5} %, index 3 i + j")
-    ax[1].set_ylabel("residual energy / (sum Lambda p^2 at theta_d) [1]")
-    ax[1].legend(fontsize=8)
-    ax[1].set_title("robustness (ROM)")
+    ax[1].set_xlabel("perturbed set 3 i + j: h x (1 + {-5, 0, 5} %)_i, d x (1 + {-5, 0, "
+                     "5} %)_j")
+    ax[1].set_ylabel("residual energy / sum Lambda_i p_i^2 [1]")
+    ax[1].set_title("(b) robustness to beam thickness h and gap d (ROM)", fontsize=10)
+    for a in ax:  # legends below the axes, never over the curves
+        a.legend(loc="upper center", bbox_to_anchor=(0.5, -0.13), ncol=2, fontsize=8,
+                 frameon=False)
     ctx.savefig(fig, "sec-10-opt.png")
     return rows

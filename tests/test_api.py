@@ -173,5 +173,4 @@ def test_no_library_module_is_huge():
 KNOWN_LARGE = {
     "jaxshape/crane/_impulse.py": 620,
     "jaxshape/mirror/rom.py": 850,
-    "jaxshape/mirror/shaping.py": 1345,
 }

@@ -1,4 +1,5 @@
-"""Tests of jaxshape.mirror.shaping (Chapter 10 shaper, simulation, optimized commands)."""
+"""Tests of the mirror voltage shaping (jaxshape.mirror: Chapter 10 shaper, simulation,
+optimized commands) on the lumped model and the Galerkin ROM."""
 
 import math
 
@@ -6,10 +7,17 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-
 from helpers import assert_rel
-from jaxshape.mirror import MirrorParams, static_equilibrium
-from jaxshape.mirror import shaping as sh
+
+from jaxshape import mirror as sh
+from jaxshape.mirror import (
+    CommandOptimizer,
+    LumpedMirror,
+    MirrorParams,
+    galerkin_model,
+    static_equilibrium,
+)
+from jaxshape.mirror._shaping.energy_balance import _torus_kappa
 
 
 @pytest.fixture(scope="module")
@@ -17,11 +25,16 @@ def params():
     return MirrorParams.table_6_1(beam_length=45e-6, alpha=0.3, beta=1.0)
 
 
+@pytest.fixture(scope="module")
+def lumped(params):
+    return LumpedMirror(params)
+
+
 def test_torus_kappa_matches_duffing_quadratic_cubic_closed_form():
     # q'' + w^2 q + a2 q^2 + a3 q^3 = 0: w_nl = w + (9 a3 w^2 - 10 a2^2) a^2 / (24 w^3)
     # (Nayfeh & Mook); here beta' = -kappa a^2 / (8 w), so kappa = -3 a3 + 10 a2^2/(3 w^2).
     w, a2, a3 = 1.7, 0.8, -0.45
-    k = jax.jit(sh._torus_kappa)(jnp.array([w]), -a2 * jnp.ones((1, 1, 1)),
+    k = jax.jit(_torus_kappa)(jnp.array([w]), -a2 * jnp.ones((1, 1, 1)),
                                  -a3 * jnp.ones((1, 1, 1, 1)))
     assert_rel(float(k[0, 0]), -3 * a3 + 10 * a2**2 / (3 * w**2), 1e-12, "kappa")
 
@@ -33,33 +46,46 @@ def test_torus_kappa_cross_coupling_two_modes():
     C = np.zeros((2, 2, 2, 2))
     for idx in [(0, 0, 1, 1), (0, 1, 0, 1), (0, 1, 1, 0)]:
         C[idx] = c / 3
-    k = jax.jit(sh._torus_kappa)(jnp.array([1.0, 2.9]), jnp.zeros((2, 2, 2)), jnp.asarray(C))
+    k = jax.jit(_torus_kappa)(jnp.array([1.0, 2.9]), jnp.zeros((2, 2, 2)), jnp.asarray(C))
     # c q0 q1^2 with q = 2 A cos: coefficient of e^{i phi0} is c * A0 * 2 |A1|^2
     assert_rel(float(k[0, 1]), 2 * c, 1e-12, "kappa_01")
     assert abs(float(k[0, 0])) < 1e-14 and abs(float(k[1, 1])) < 1e-14
 
 
 @pytest.mark.slow
-def test_target_voltage_inverts_statics(params):
-    tgt = sh.target_voltage(params, 0.3)
+def test_target_voltage_inverts_statics(params, lumped):
+    tgt = sh.target_voltage(lumped, 0.3)
     eq = static_equilibrium(params, tgt.voltage)
     assert_rel(float(eq.theta), 0.3, 1e-9, "theta")
     assert_rel(float(eq.u), float(tgt.u), 1e-8, "u")
 
 
-def test_bad_inputs(params):
+def test_bad_inputs(params, lumped):
     with pytest.raises(ValueError, match="theta_p"):
-        sh.shape_voltage(params, 0.45)
+        sh.shape_voltage(lumped, 0.45)
     with pytest.raises(ValueError, match="theta_d"):
-        sh.target_voltage(params, -0.1)
+        sh.target_voltage(lumped, -0.1)
     with pytest.raises(ValueError, match="levels"):
-        sh.simulate_command(params, [-1.0, 2.0], [1.0], t_end=2.0)
+        sh.simulate_command(lumped, [-1.0, 2.0], [1.0], t_end=2.0)
     with pytest.raises(ValueError, match="method"):
-        sh.shape_voltage(params, 0.1, method="zv")
+        sh.shape_voltage(lumped, 0.1, method="zv")
     with pytest.raises(ValueError, match="n_steps"):
-        sh.optimize_command(params, 0.1, n_steps=7)
+        CommandOptimizer(n_steps=7)
     with pytest.raises(ValueError, match="quality_factor"):
-        sh.shape_voltage(params, 0.1, quality_factor=-1.0)
+        LumpedMirror(params, -1.0)
+    # a model is required, and the shaper needs the lumped model's modal expansion
+    with pytest.raises(TypeError, match="model"):
+        sh.simulate_command(params, [1.0], [], t_end=2.0)
+    with pytest.raises(TypeError, match="LumpedMirror"):
+        sh.shape_voltage(galerkin_model(params, 3, 1), 0.1)
+    with pytest.raises(ValueError, match="exact"):
+        sh.shape_voltage(LumpedMirror(params, electrostatics="exact"), 0.1)
+    with pytest.raises(TypeError, match="CommandOptimizer"):
+        sh.optimize_command(lumped, 0.1, {"steps": 3})
+    with pytest.raises(TypeError, match="progress"):
+        sh.shape_voltage(lumped, 0.1, progress="yes")
+    with pytest.raises(TypeError, match="progress"):
+        sh.robustness(lumped, [11.0, 14.6], [0.0, 1e-5], progress=3)
 
 
 def test_residual_energy_gradient_wrt_switch_time_and_level(params):
@@ -69,7 +95,7 @@ def test_residual_energy_gradient_wrt_switch_time_and_level(params):
     v1, v2, tp = 11.03, 14.6465, 655.7 * T
 
     def f(x):
-        return sh.command_residual_energy(params, jnp.stack([x[0], v2]),
+        return sh.command_residual_energy(LumpedMirror(params), jnp.stack([x[0], v2]),
                                           jnp.stack([0.0, x[1]]))
 
     x = jnp.array([v1, tp])
@@ -83,46 +109,58 @@ def test_residual_energy_gradient_wrt_switch_time_and_level(params):
 
 
 @pytest.mark.slow
-def test_energy_balance_shaper_undamped_and_peak_time(params):
-    c = sh.shape_voltage(params, 0.15)
+def test_energy_balance_shaper_undamped_and_peak_time(params, lumped):
+    calls = []
+    c = sh.shape_voltage(lumped, 0.15, progress=lambda *a: calls.append(a))
+    # the progress convention: one (done, total, message) call per iteration
+    assert [a[0] for a in calls] == list(range(1, c.iterations + 1))
+    assert calls[0][1] == 40 and "V1" in calls[-1][2]
+    assert "ShapedCommand(voltages=[11.03" in repr(c)
+    np.testing.assert_allclose(c.times_us, c.times_s * 1e6, rtol=1e-15)
     assert c.converged and c.iterations < 30
     # V_1 below V_2 (overshoot is what carries the mirror to theta_d), t_p ~ half a period
     assert c.voltages[0] < c.voltages[1]
     assert c.metrics.overshoot < 1.0 and c.unshaped.overshoot > 80.0
     # Independent check of the first-order solution: simulate the step V_1 and find its
     # first peak; it must agree with t_p and reach theta_d.
-    r = sh.simulate_command(params, [c.voltages[0]], [], t_end=1.3 * c.times[1], n_save=4000)
+    r = sh.simulate_command(lumped, [c.voltages[0]], [], t_end=1.3 * c.times[1], n_save=4000)
     k = int(np.argmax(np.asarray(r.theta)))
     assert_rel(float(r.t[k]), c.times[1], 3e-3, "t_p vs simulation")
     assert_rel(float(r.theta[k]), 0.15, 5e-3, "peak tilt vs theta_d")
 
 
 @pytest.mark.slow
-def test_optimized_command_beats_energy_balance(params):
-    c = sh.shape_voltage(params, 0.15, simulate=False)
-    o = sh.optimize_command(params, 0.15, n_steps=2, start=c, steps=40, model="lumped")
-    e0 = float(sh.command_residual_energy(params, c.voltages, c.times_s))
+def test_optimized_command_beats_energy_balance(params, lumped):
+    c = sh.shape_voltage(lumped, 0.15, simulate=False)
+    o = sh.optimize_command(lumped, 0.15, CommandOptimizer(steps=40), start=c)
+    e0 = float(sh.command_residual_energy(lumped, c.voltages, c.times_s))
     assert o.residual_energy < e0
     assert np.all(o.voltages[:-1] <= o.v_max + 1e-9)
     assert math.isfinite(o.residual_energy)
-    # progress: a bar (True) or a status-line callable; both give the same command
-    lines = []
-    a = sh.optimize_command(params, 0.15, n_steps=2, start=c, steps=3, model="lumped",
-                            progress=True)
-    b = sh.optimize_command(params, 0.15, n_steps=2, start=c, steps=3, model="lumped",
-                            progress=lines.append)
-    assert np.allclose(a.voltages, b.voltages, rtol=0, atol=0) and len(lines) == 2
+    # progress: a bar (True) or a (done, total, message) callable; both give the same
+    # command
+    calls = []
+    a = sh.optimize_command(lumped, 0.15, CommandOptimizer(steps=3), start=c, progress=True)
+    b = sh.optimize_command(lumped, 0.15, CommandOptimizer(steps=3), start=c,
+                            progress=lambda *x: calls.append(x))
+    assert np.allclose(a.voltages, b.voltages, rtol=0, atol=0)
+    assert [x[:2] for x in calls] == [(1, 3), (2, 3), (3, 3)] and "J" in calls[0][2]
     with pytest.raises(TypeError, match="progress"):
-        sh.optimize_command(params, 0.15, n_steps=2, start=c, steps=3, model="lumped",
+        sh.optimize_command(lumped, 0.15, CommandOptimizer(steps=3), start=c,
                             progress="yes")
+    # robustness: progress, and the nominal set equals command_residual_energy
+    calls = []
+    r = sh.robustness(lumped, o.voltages, o.times_s, progress=lambda *x: calls.append(x))
+    assert calls and calls[-1][:2] == (1, 1)
+    assert_rel(float(r.energies[4]), o.residual_energy, 1e-6, "nominal lane")
+    sh.robustness(lumped, o.voltages, o.times_s, progress=True)
 
 
-def test_rom_model_bad_inputs(params):
-    with pytest.raises(ValueError, match="model"):
-        sh.optimize_command(params, 0.1, model="fem")
-    with pytest.raises(ValueError, match="rom_modes"):
-        sh.command_residual_energy(params, [11.0, 14.6], [0.0, 1e-5], model="rom",
-                                   rom_modes=(3, 0))
+def test_model_bad_inputs(params):
+    with pytest.raises(TypeError, match="model"):
+        sh.optimize_command("fem", 0.1)
+    with pytest.raises(TypeError, match="model"):
+        sh.command_residual_energy(params, [11.0, 14.6], [0.0, 1e-5])
 
 
 @pytest.mark.slow  # ~1-2 min of XLA compilation (gradient through Kvaerno5 on the ROM)
@@ -130,12 +168,13 @@ def test_rom_residual_gradient_vs_finite_differences(params):
     # Gradient of the ROM residual energy with respect to V_1 and the switching time,
     # through the diffrax (Kvaerno5) simulation of the Galerkin ROM, vs central FD.
     T = float(params.time_scale)
-    tg = sh.rom_target_voltage(params, 0.15)
+    rom = galerkin_model(params, *sh.ROM_MODES)
+    tg = sh.target_voltage(rom, 0.15)
     assert abs(float(tg.theta) - 0.15) < 1e-10
 
     def f(x):
-        return sh.command_residual_energy(params, jnp.stack([x[0], tg.voltage]),
-                                          jnp.stack([0.0, x[1]]), model="rom")
+        return sh.command_residual_energy(rom, jnp.stack([x[0], tg.voltage]),
+                                          jnp.stack([0.0, x[1]]))
 
     x = jnp.array([11.03, 655.7 * T])
     g = jax.grad(f)(x)

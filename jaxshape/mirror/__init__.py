@@ -57,17 +57,33 @@ from ._resonance.time_domain import (
     steady_state_amplitudes as steady_state_amplitudes,
     quasi_static_sweep as quasi_static_sweep,
 )
-from . import shaping as shaping
-from .shaping import (
-    shape_voltage as shape_voltage,
+from ._shaping.results import (
+    Target as Target,
+    Response as Response,
+    Metrics as Metrics,
     ShapedCommand as ShapedCommand,
-    target_voltage as target_voltage,
-    simulate_command as simulate_command,
-    simulate_command_rom as simulate_command_rom,
-    optimize_command as optimize_command,
     OptimizedCommand as OptimizedCommand,
+    Robustness as Robustness,
+)
+from ._shaping.target import target_voltage as target_voltage
+from ._shaping.energy_balance import (
+    shape_voltage as shape_voltage,
+    modal_expansion as modal_expansion,
+    ModalExpansion as ModalExpansion,
+)
+from ._shaping.simulate import (
+    SimulationOptions as SimulationOptions,
+    simulate_command as simulate_command,
+    shaped_response as shaped_response,
+    response_metrics as response_metrics,
+    residual_energy as residual_energy,
+)
+from ._shaping.optimize import (
+    ROM_MODES as ROM_MODES,
+    CommandOptimizer as CommandOptimizer,
+    optimize_command as optimize_command,
     command_residual_energy as command_residual_energy,
-    rom_target_voltage as rom_target_voltage,
+    robustness as robustness,
 )
 from . import design as design
 from .design import (
