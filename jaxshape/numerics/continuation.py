@@ -257,6 +257,12 @@ def _check_options(*, stepping, steps, p_min, p_max, kind, residual, spectrum, s
             raise TypeError(f"{name} = {fn!r}: must be callable")
 
 
+def _at_fixed_p(x, a):
+    # module level, not a closure: the same residual hits the same compiled Newton solve
+    residual, p, args = a
+    return residual(x, p, args)
+
+
 def continuation(
     residual: Callable[[Any, Any, Any], Any],
     x0,
@@ -323,7 +329,7 @@ def continuation(
 
     # First point: Newton in x at fixed p.
     p0 = jnp.asarray(p0, dtype=float)
-    x_init, res0 = newton_solve(lambda x, a: residual(x, p0, a), x0, args,
+    x_init, res0 = newton_solve(_at_fixed_p, x0, (residual, p0, args),
                                 rtol=rtol, atol=atol, max_steps=4 * max_newton)
     if not (bool(res0 == RESULTS.successful) and bool(jnp.all(jnp.isfinite(x_init)))):
         msg = f"the initial point at p = {float(p0):.6g} did not converge"

@@ -136,6 +136,17 @@ def _residual_first_rewrite(y, _, inputs):
     return fn(y, args)
 
 
+def _fold_extended(z, a):
+    # module level (residual, ell and args travel as arguments): a closure here was a
+    # new function per call, so every fold_point call compiled its Newton solve again
+    residual, ell, args = a
+    n = ell.shape[0]
+    x, phi, p = z[:n], z[n : 2 * n], z[2 * n]
+    r = residual(x, p, args)
+    jphi = jax.jvp(lambda xx: residual(xx, p, args), (x,), (phi,))[1]
+    return jnp.concatenate([r, jphi, (jnp.dot(ell, phi) - 1.0)[None]])
+
+
 class FoldSolution(eqx.Module):
     """A fold (saddle-node) point of ``residual(x, p, args) = 0`` in the parameter p."""
 
@@ -201,15 +212,10 @@ def fold_point(
         ell = phi / jnp.linalg.norm(phi)
     phi0 = ell
 
-    def extended(z, args):
-        x, phi, p = z[:n], z[n : 2 * n], z[2 * n]
-        r = residual(x, p, args)
-        jphi = jax.jvp(lambda xx: residual(xx, p, args), (x,), (phi,))[1]
-        return jnp.concatenate([r, jphi, (jnp.dot(ell, phi) - 1.0)[None]])
-
     z0 = jnp.concatenate([x0, phi0, jnp.asarray(p0)[None]])
     z, result = newton_solve(
-        extended, z0, args, rtol=rtol, atol=atol, max_steps=max_steps, throw=False,
+        _fold_extended, z0, (residual, ell, args), rtol=rtol, atol=atol,
+        max_steps=max_steps, throw=False,
         residual_first=residual_first,
     )
     x, phi, p = z[:n], z[n : 2 * n], z[2 * n]
