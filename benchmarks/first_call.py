@@ -84,10 +84,11 @@ CASES = {
         "p = mirror.MirrorParams.table_6_1()",
         "mirror.frequency_response(mirror.LumpedMirror(p, 50.0), 15.0, 0.2)", None),
     "crane optimize_shaper (1 step)": (
-        "from jaxshape.crane import optimize_shaper\n"
+        "from jaxshape.crane import ShaperOptimizer, optimize_shaper\n"
         "P = crane.CraneParams.full_scale()\n"
         "plan, lim = crane.HoistPlan.constant(P, 20.0), crane.TrolleyLimits.of(P)",
-        "optimize_shaper(P, 50.0, plan, lim, start=2.0, steps=1)['profile']", 10.0),
+        "optimize_shaper(P, 50.0, plan, lim, start=2.0, optimizer=ShaperOptimizer(steps=1))"
+        ".profile", 10.0),
 }
 QUICK = ("mirror.exact_pull_in", "crane.rightmost_root(0.4, 0.28, 0.0033)",
          "crane.frequency_coefficients(p, 17.5)", "mirror.pull_in_map (21 x 10)")

@@ -32,6 +32,7 @@ from jaxshape.crane import (
     CraneParams,
     DoubleStep,
     HoistPlan,
+    RobustOptimizer,
     TrolleyLimits,
     TwoHumpEI,
     optimize_robust,
@@ -74,12 +75,12 @@ def robust_criterion(ctx):
         S, lengths, cg, title = TRANSFERS[key]
         plan = _plan(p, lengths, cg)
         res = optimize_robust(p, S, plan, lim, design_samples, start=START, tolerance=TOLERANCE,
-                              settle=SETTLE, steps=80 if not ctx.quick else 8,
-                              progress=ctx.progress)
+                              settle=SETTLE, progress=_every(ctx),
+                              optimizer=RobustOptimizer(steps=80 if not ctx.quick else 8))
         profiles = {name: Convolved(s).command(p, S, plan, lim, start=START).trolley
                     for name, s in SHAPERS.items()}
         profiles["DS"] = DoubleStep().command(p, S, plan, lim, start=START).trolley
-        profiles["robust"] = res["profile"]
+        profiles["robust"] = res.profile
         curves[key] = {}
         for name, prof in profiles.items():
             r, t_stop = residual_after_stop(p, prof, plan, check_samples, settle=SETTLE)
@@ -105,14 +106,22 @@ def robust_criterion(ctx):
                     "ZVD's move time minus the robust command's", curves[key]["ZVD"][0] - t_rob,
                     unit="s"),
             compare(f"sec-3.3-robust/{key}/robust/adam_step", "Adam iterate returned "
-                    "(the fastest that passed the check)", res["step"]),
+                    "(the fastest that passed the check)", res.step),
             compare(f"sec-3.3-robust/{key}/robust/initial_worst_residual_mm",
                     "linear-model start design: worst residual over the design errors",
-                    1e3 * res["initial_worst_residual"], unit="mm",
-                    note=f"its move time {res['initial_move_time']:.2f} s"),
+                    1e3 * res.initial_worst_residual, unit="mm",
+                    note=f"its move time {res.initial_move_time:.2f} s"),
         ]
     _figure(ctx, keys, curves, check_err)
     return rows
+
+
+def _every(ctx, k=10):
+    """The progress convention's callable, a status line to ``ctx`` every ``k`` steps."""
+    def progress(done, total, message):
+        if done % k == 1 or done == total:
+            ctx.progress(f"{done}/{total}: {message}")
+    return progress
 
 
 def _figure(ctx, keys, curves, errs):

@@ -27,7 +27,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxshape.crane import shapers as sh
-from jaxshape.crane import optimize_shaper, robust_samples
+from jaxshape.crane import ShaperOptimizer, optimize_shaper, robust_samples
 from jaxshape.crane.models import DoublePendulum, FourBar
 from jaxshape.crane.params import CraneParams
 from jaxshape.crane.profiles import PiecewiseConstantAcceleration
@@ -653,8 +653,16 @@ def _rigid(lim, start):
     return PiecewiseConstantAcceleration(bt, jnp.cumsum(bj), start_time=start)
 
 
+def _every(ctx, k=10):
+    """The progress convention's callable, a status line to ``ctx`` every ``k`` steps."""
+    def progress(done, total, message):
+        if done % k == 1 or done == total:
+            ctx.progress(f"{done}/{total}: {message}")
+    return progress
+
+
 def _cost(res, which):
-    h = res["history"]
+    h = res.history
     return h[0]["loss"] if which == "initial" else min(x["loss"] for x in h)
 
 
@@ -670,15 +678,15 @@ def design(ctx):
     n_adam = _steps(ctx, 40, 4)
     for key in _TRANSFERS:
         p, plan, lim, c = _transfer(key)
-        res = optimize_shaper(p, 50.0, plan, lim, start=2.0, steps=_steps(ctx, 25, 6),
-                              progress=ctx.progress)
-        res_t = optimize_shaper(p, 50.0, plan, lim, start=2.0, method="adam", steps=n_adam,
-                                progress=ctx.progress)
-        res_lv = optimize_shaper(p, 50.0, plan, lim, start=2.0, levels=True, steps=n_adam,
-                                 progress=ctx.progress)
+        res = optimize_shaper(p, 50.0, plan, lim, start=2.0, progress=_every(ctx),
+                              optimizer=ShaperOptimizer(steps=_steps(ctx, 25, 6)))
+        res_t = optimize_shaper(p, 50.0, plan, lim, start=2.0, progress=_every(ctx),
+                                optimizer=ShaperOptimizer("adam", steps=n_adam))
+        res_lv = optimize_shaper(p, 50.0, plan, lim, start=2.0, progress=_every(ctx),
+                                 optimizer=ShaperOptimizer(levels=True, steps=n_adam))
         rb = _rigid(lim, 2.0)
-        runs = {"optimized": res["profile"], "adam-times": res_t["profile"],
-                "adam-levels": res_lv["profile"], "DS": c.trolley, "rigid-body": rb}
+        runs = {"optimized": res.profile, "adam-times": res_t.profile,
+                "adam-levels": res_lv.profile, "DS": c.trolley, "rigid-body": rb}
         ms = {}
         for nm, prof in runs.items():
             zt = np.asarray(prof.switch_times)
@@ -690,9 +698,9 @@ def design(ctx):
                              m["residual"], unit="m"),
                      compare(f"design/{key}/{nm}/total_time", f"{nm}: transfer time", te,
                              unit="s")]
-        lv = np.asarray(res_lv["design"].levels)
+        lv = np.asarray(res_lv.design.levels)
         rows += [compare(f"design/{key}/optimized/lm_steps", "Levenberg-Marquardt iterations",
-                         res["num_steps"]),
+                         res.num_steps),
                  compare(f"design/{key}/optimized/cost", "J at the LM optimum (DS: 1.02; "
                          "the time term alone is about 0.02)", _cost(res, "best"))]
         for nm, r in (("adam-times", res_t), ("adam-levels", res_lv)):
@@ -726,19 +734,19 @@ def robust(ctx):
     lim = sh.TrolleyLimits.of(p)
     plan = _hoist_plan(p, [20.0, 20.0])
     samples = robust_samples(p, [-1.0, 0.0, 1.0], [0.8, 1.2])
-    res = optimize_shaper(p, 50.0, plan, lim, start=0.0, samples=samples,
-                          steps=_steps(ctx, 30, 6), time_weight=0.01, progress=ctx.progress)
-    robust_prof = res["profile"]
+    res = optimize_shaper(p, 50.0, plan, lim, start=0.0, samples=samples, progress=_every(ctx),
+                          optimizer=ShaperOptimizer(steps=_steps(ctx, 30, 6), time_weight=0.01))
+    robust_prof = res.profile
     ds = sh.DoubleStep().command(p, 50.0, plan, lim)
     zvd = sh.Convolved(sh.ZVD()).command(p, 50.0, plan, lim)
     ndp = sh.SingleStep("NDP").command(p, 50.0, plan, sh.TrolleyLimits(0.5, 3.0, 8.0))
     dls = np.linspace(-1.5, 1.5, 7) if not ctx.quick else np.array([-1.0, 0.0, 1.0])
     curves, c5 = {}, {}
     rows = [compare("robust/robust/lm_steps", "Levenberg-Marquardt iterations",
-                    res["num_steps"]),
+                    res.num_steps),
             compare("robust/robust/sample_rms_mean_m", "mean RMS residual over the 6 design "
-                    "samples (DS start: see note)", float(np.mean(res["residual_rms"])),
-                    unit="m", note=f"initial {float(np.mean(res['initial_residual_rms'])):.4g} m")]
+                    "samples (DS start: see note)", float(np.mean(res.residual_rms)),
+                    unit="m", note=f"initial {float(np.mean(res.initial_residual_rms)):.4g} m")]
     for name, prof in (("robust", robust_prof), ("DS", ds.trolley), ("ZVD", zvd.trolley),
                        ("NDP", ndp.trolley)):
         te = float(prof.switch_times[-1])

@@ -124,14 +124,15 @@ def test_robust_worst_case_no_worse_than_nominal_design():
     p, lim, plan = _small()
     smp = crane.uncertainty_samples(p, np.linspace(-0.1, 0.1, 5))
     kw = dict(settle=1.0, window=5.0)
-    res = crane.optimize_robust(p, 5.0, plan, lim, smp, start=0.5, tolerance=0.004, steps=40,
-                                **kw)
+    res = crane.optimize_robust(p, 5.0, plan, lim, smp, start=0.5, tolerance=0.004,
+                                optimizer=crane.RobustOptimizer(steps=40), **kw)
     ds = crane.DoubleStep().command(p, 5.0, plan, lim, start=0.5)
     r_ds, _ = crane.residual_after_stop(p, ds.trolley, plan, smp, **kw)
-    r_rob, _ = crane.residual_after_stop(p, res["profile"], plan, smp, **kw)
-    assert np.max(r_rob) == pytest.approx(res["worst_residual"], rel=1e-6)
+    r_rob, _ = crane.residual_after_stop(p, res.profile, plan, smp, **kw)
+    assert np.max(r_rob) == pytest.approx(res.worst_residual, rel=1e-6)
     assert np.max(r_rob) <= np.max(r_ds)
-    assert res["feasible"] and res["worst_residual"] <= 0.004
+    assert res.feasible and res.worst_residual <= 0.004
+    assert "RobustResult(feasible=True" in repr(res)
 
 
 # ------------------------------------------------------------------ bad options (issue 17)
@@ -149,8 +150,17 @@ def test_robust_worst_case_no_worse_than_nominal_design():
     (dict(rtol=float("nan")), "rtol"),
     (dict(rtol=0.5), "rtol"),
     (dict(window=-1.0), "window"),
-    (dict(start=float("inf")), "start"),
     (dict(levels="yes"), "levels"),
+    (dict(method="sgd"), "method"),
+    (dict(method="levenberg-marquardt", levels=True), "levels=True needs method='adam'"),
+])
+def test_shaper_optimizer_rejects_bad_options(kw, name):
+    with pytest.raises(ValueError, match=name):
+        crane.ShaperOptimizer(**kw)
+
+
+@pytest.mark.parametrize("kw,name", [
+    (dict(start=float("inf")), "start"),
     (dict(samples=(1, 2, 3)), "samples"),
     (dict(samples=(crane.CraneParams.full_scale(), [float("nan")])), "samples"),
 ])
@@ -159,6 +169,8 @@ def test_optimize_shaper_rejects_bad_options(kw, name):
     plan = crane.HoistPlan.constant(p, 20.0)
     with pytest.raises(ValueError, match=name):
         crane.optimize_shaper(p, 50.0, plan, crane.TrolleyLimits.of(p), **kw)
+    with pytest.raises(TypeError, match="ShaperOptimizer"):
+        crane.optimize_shaper(p, 50.0, plan, crane.TrolleyLimits.of(p), optimizer={"steps": 3})
 
 
 def test_optimize_shaper_rejects_samples_too_short_or_mismatched():
@@ -173,18 +185,22 @@ def test_optimize_shaper_rejects_samples_too_short_or_mismatched():
 
 @pytest.mark.parametrize("kw,name", [
     (dict(tolerance=0.0), "tolerance"),
+    (dict(settle=-1.0), "settle"),
     (dict(learning_rate=float("nan")), "learning_rate"),
     (dict(steps=0), "steps"),
     (dict(margin=1.0), "margin"),
     (dict(penalty=-1.0), "penalty"),
-    (dict(settle=-1.0), "settle"),
     (dict(temperature=0.0), "temperature"),
+    (dict(verify_n=1), "verify_n"),
 ])
 def test_optimize_robust_rejects_bad_options(kw, name):
     p, lim, plan = _small()
     smp = crane.uncertainty_samples(p, [0.0])
     with pytest.raises(ValueError, match=name):
-        crane.optimize_robust(p, 5.0, plan, lim, smp, **kw)
+        if name in ("tolerance", "settle"):
+            crane.optimize_robust(p, 5.0, plan, lim, smp, **kw)
+        else:
+            crane.RobustOptimizer(**kw)
 
 
 @pytest.mark.parametrize("kw,name", [
@@ -377,11 +393,26 @@ def test_optimizers_run_on_a_user_model():
     mine, _ = crane.residual_after_stop(p, trolley, plan, settle=1.0, window=4.0, n=200,
                                         model=model)
     assert abs(four_bar[0] - mine[0]) > 1e-4 * mine[0]  # the default is another model
-    res = crane.optimize_shaper(p, 5.0, plan, lim, steps=2, n=16, model=model)
-    assert np.all(np.isfinite(res["residual_rms"]))
+    calls = []
+    res = crane.optimize_shaper(p, 5.0, plan, lim, model=model,
+                                optimizer=crane.ShaperOptimizer("adam", steps=3, n=16),
+                                progress=lambda *a: calls.append(a))
+    assert np.all(np.isfinite(res.residual_rms)) and "ShaperResult(method='adam'" in repr(res)
+    # the progress convention: (done, total, message) once per Adam step
+    assert [c[:2] for c in calls] == [(1, 3), (2, 3), (3, 3)] and "loss" in calls[0][2]
+    assert len(res.history) == 3 and res.optimization is not None
     rob = crane.optimize_robust(p, 5.0, plan, lim, crane.uncertainty_samples(p, [0.0]),
-                                steps=2, n=16, verify_n=50, model=model)
-    assert np.isfinite(rob["worst_residual"])
+                                optimizer=crane.RobustOptimizer(steps=2, n=16, verify_n=50),
+                                model=model, progress=True)
+    assert np.isfinite(rob.worst_residual) and len(rob.history) == 2
+
+
+def test_optimizers_reject_a_bad_progress():
+    p, plan, lim = _user_setup()
+    with pytest.raises(TypeError, match="optimize_shaper: progress"):
+        crane.optimize_shaper(p, 5.0, plan, lim, progress="yes")
+    with pytest.raises(TypeError, match="optimize_robust: progress"):
+        crane.optimize_robust(p, 5.0, plan, lim, crane.uncertainty_samples(p), progress=1)
 
 
 def test_design_functions_reject_a_non_model():

@@ -165,14 +165,11 @@ def test_two_step_design_levels(limits):
     np.testing.assert_allclose(np.asarray(prof.levels)[[0, 2, 4, 6]],
                                0.5 * np.array([0.6, 0.9, -0.8, -0.45]), rtol=1e-15)
     # drive-limit enforcement is by projection in Adam only: LM refuses free levels
-    from jaxshape.crane import optimize_shaper
-    from jaxshape.crane.params import CraneParams
-    p = CraneParams.full_scale()
+    from jaxshape.crane import ShaperOptimizer
     with pytest.raises(ValueError, match="levels=True needs method='adam'"):
-        optimize_shaper(p, 50.0, _plan(p, 20.0, 20.0), limits, levels=True,
-                        method="levenberg-marquardt")
+        ShaperOptimizer("levenberg-marquardt", levels=True)
     with pytest.raises(ValueError, match="method"):
-        optimize_shaper(p, 50.0, _plan(p, 20.0, 20.0), limits, method="sgd")
+        ShaperOptimizer("sgd")
 
 
 def test_ds_distance_too_short(params, limits):

@@ -17,8 +17,9 @@ import jax.numpy as jnp
 import numpy as np
 
 from ..crane import (
-    CraneDesign, load_design, optimize_robust, optimize_shaper, residual_after_stop,
-    robust_samples, save_design, sway_metrics, uncertainty_samples,
+    CraneDesign, RobustOptimizer, ShaperOptimizer, load_design, optimize_robust,
+    optimize_shaper, residual_after_stop, robust_samples, save_design, sway_metrics,
+    uncertainty_samples,
 )
 from ..crane.params import CraneParams
 from ..crane.shapers import DoubleStep, HoistPlan, TrolleyLimits
@@ -242,11 +243,11 @@ def cli_main(argv=None) -> int:
     if method == "robust":
         samples = design_samples if design_samples is not None else uncertainty_samples(params)
         res = optimize_robust(params, distance, hoist, limits, samples, start=start,
-                              tolerance=tol, settle=settle,
-                              steps=80 if args.steps is None else args.steps,
-                              progress=progress)
-        prof, dvars = res["profile"], res["design"]
-        info = dict(method="robust", feasible=res["feasible"], adam_step=res["step"])
+                              tolerance=tol, settle=settle, progress=_every(progress),
+                              optimizer=RobustOptimizer(
+                                  steps=80 if args.steps is None else args.steps))
+        prof, dvars = res.profile, res.design
+        info = dict(method="robust", feasible=res.feasible, adam_step=res.step)
     else:
         old = None
         if design_samples is not None:  # the legacy sample-mean objective over offsets
@@ -255,11 +256,11 @@ def cli_main(argv=None) -> int:
             old = robust_samples(params, offs, np.unique(np.asarray(
                 design_samples.params.radius_of_gyration)))
         res = optimize_shaper(params, distance, hoist, limits, start=start, samples=old,
-                              steps=30 if args.steps is None else args.steps,
-                              time_weight=args.time_weight, progress=progress, method=method,
-                              levels=args.levels)
-        prof, dvars = res["profile"], res["design"]
-        info = dict(method=res["method"], iterations=res["num_steps"])
+                              progress=_every(progress), optimizer=ShaperOptimizer(
+                                  method, steps=30 if args.steps is None else args.steps,
+                                  time_weight=args.time_weight, levels=args.levels))
+        prof, dvars = res.profile, res.design
+        info = dict(method=res.method, iterations=res.num_steps)
     check = None if spec is None else _robust_from_spec(params, spec, 2 * args.samples - 1)
     cmds = {"DS": ds.trolley, "optimized": prof}
     summary = dict(distance=distance, cable_lengths=L, length_is=length_is,
@@ -287,10 +288,19 @@ def cli_main(argv=None) -> int:
     m_opt = sway_metrics(params, prof, hoist.profile, zt[3], zt[4], float(zt[-1]))
     _plots(plt_, out, params, [("DS shaper", ds.trolley, m_ds), ("optimized", prof, m_opt)],
            hoist)
-    summary["history"] = res["history"]
+    summary["history"] = res.history
     (out / "summary.json").write_text(json.dumps(summary, indent=2, default=float))
     progress(f"wrote {saved}, {out}/summary.json, profile.png, sway.png, phase.png")
     return 0
+
+
+def _every(progress, k=10):
+    """The library's progress convention (done, total, message) as this CLI's status
+    lines, one every ``k`` steps."""
+    def report(done, total, message):
+        if done % k == 1 or done == total:
+            progress(f"{done}/{total}: {message}")
+    return report
 
 
 def _summarize(params, trolley, hoist, start, samples, tol, settle):

@@ -76,6 +76,8 @@ from ._design.two_step import (
     TwoStepDesign as TwoStepDesign,
     LEVEL_MIN as LEVEL_MIN,
     optimize_shaper as optimize_shaper,
+    ShaperOptimizer as ShaperOptimizer,
+    ShaperResult as ShaperResult,
     residual_rms as residual_rms,
     sway_metrics as sway_metrics,
     robust_samples as robust_samples,
@@ -90,6 +92,8 @@ from ._design.samples import (
 from ._design.robust import (
     MultiPulseDesign as MultiPulseDesign,
     optimize_robust as optimize_robust,
+    RobustOptimizer as RobustOptimizer,
+    RobustResult as RobustResult,
     robust_objective as robust_objective,
     robust_initial_design as robust_initial_design,
     smooth_max as smooth_max,

@@ -12,6 +12,7 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
+from ..._progress import Progress, check_progress
 from ...numerics import require_x64
 from ..models import AbstractCraneModel, FourBar
 from ..params import CraneParams
@@ -140,23 +141,6 @@ def _robust_loss(design, data, n, rtol, temperature, model):
     return stop / t_ref + mu * excess**2, (worst, stop, jnp.max(jnp.abs(x), axis=1))
 
 
-_ADAM = optax.scale_by_adam()  # one instance: its functions are static jit arguments
-
-
-@eqx.filter_jit
-def _robust_step(design, state, lr, data, n, rtol, temperature, model):
-    (val, aux), g = jax.value_and_grad(_robust_loss, has_aux=True)(design, data, n, rtol,
-                                                                   temperature, model)
-    upd, new_state = _ADAM.update(g, state, design)
-    # a failed solve (inf / NaN cost) must not move the design: keep the iterate
-    ok = jnp.isfinite(val) & jnp.all(jnp.stack([jnp.all(jnp.isfinite(u))
-                                                for u in jax.tree_util.tree_leaves(upd)]))
-    upd = jax.tree_util.tree_map(lambda u: jnp.where(ok, u, 0.0), upd)
-    new = jax.tree_util.tree_map(lambda d, u: d - lr * u, design, upd)
-    state = jax.tree_util.tree_map(lambda a, b: jnp.where(ok, a, b), new_state, state)
-    return new, state, val, aux, upd
-
-
 def robust_objective(design, params: CraneParams, distance, hoist: HoistPlan,
                      limits: TrolleyLimits, samples: UncertaintySamples, *, start=0.0,
                      settle=5.0, window=None, tolerance=0.05, penalty=100.0,
@@ -281,56 +265,139 @@ def robust_initial_design(params: CraneParams, distance, hoist: HoistPlan,
     return MultiPulseDesign(wa, ga, wd[::-1], gd[::-1])
 
 
+class RobustOptimizer(eqx.Module):
+    """Options of `optimize_robust` (checked at construction: a ValueError names the field).
+
+    - ``steps`` Adam steps, cosine-decayed rate from ``learning_rate`` [s] to 5 % of it;
+    - ``penalty`` [1] and ``margin`` [1] of the penalised constraint R <= (1 - margin) tol;
+    - ``temperature`` [m] of the log-sum-exp worst case (None: tolerance / 50);
+    - ``n``: window samples per simulation in the objective, ``rtol`` its tolerance;
+    - ``verify_n``: window samples of the final check (`residual_after_stop`).
+    """
+
+    steps: int = eqx.field(static=True)
+    learning_rate: float = eqx.field(static=True)
+    penalty: float = eqx.field(static=True)
+    margin: float = eqx.field(static=True)
+    temperature: float | None = eqx.field(static=True)
+    n: int = eqx.field(static=True)
+    rtol: float = eqx.field(static=True)
+    verify_n: int = eqx.field(static=True)
+
+    def __init__(self, *, steps=80, learning_rate=0.05, penalty=100.0, margin=0.1,
+                 temperature=None, n=48, rtol=1e-8, verify_n=600):
+        fn = "RobustOptimizer"
+        self.steps = check_int(fn, "steps", steps, 1)
+        self.learning_rate = check_pos(fn, "learning_rate", learning_rate)
+        self.penalty = check_pos(fn, "penalty", penalty)
+        self.margin = check_pos(fn, "margin", margin, zero_ok=True, upper=1.0)
+        self.temperature = (None if temperature is None
+                            else check_pos(fn, "temperature", temperature))
+        self.n = check_int(fn, "n", n, 2)
+        self.rtol = check_pos(fn, "rtol", rtol, upper=1e-2)
+        self.verify_n = check_int(fn, "verify_n", verify_n, 2)
+
+
+class RobustResult(eqx.Module):
+    """What `optimize_robust` returns.
+
+    - ``design`` (`MultiPulseDesign`) and its trolley ``profile``; ``step``: the Adam
+      iterate returned; ``initial``: the start design;
+    - ``stop_time`` [s] (when the trolley stops), ``move_time`` [s] (start to stop);
+    - ``worst_residual`` [m] and ``residuals`` (N,) [m]: verified by `residual_after_stop`;
+    - ``feasible``: some iterate met the criterion (if False the least-bad one is returned);
+    - ``initial_move_time`` [s], ``initial_worst_residual`` [m]: the start's;
+    - ``history``: per step a dict (step, loss, smooth_max_m, stop_time); ``window`` [s];
+    """
+
+    design: MultiPulseDesign
+    profile: PiecewiseConstantAcceleration
+    stop_time: float
+    move_time: float
+    worst_residual: float
+    residuals: np.ndarray
+    feasible: bool
+    initial: MultiPulseDesign
+    initial_move_time: float
+    initial_worst_residual: float
+    history: list
+    window: float
+    step: int
+
+    def __repr__(self):
+        return (f"RobustResult(feasible={self.feasible}, move_time={self.move_time:.4f} s, "
+                f"worst_residual={1e3 * self.worst_residual:.3f} mm, step={self.step}; "
+                f"initial move_time={self.initial_move_time:.4f} s, worst_residual="
+                f"{1e3 * self.initial_worst_residual:.3f} mm)")
+
+
+_ADAM = optax.scale_by_adam()  # one instance: its functions are static jit arguments
+
+
+@eqx.filter_jit
+def _robust_step(design, state, lr, data, n, rtol, temperature, model):
+    (val, aux), g = jax.value_and_grad(_robust_loss, has_aux=True)(design, data, n, rtol,
+                                                                   temperature, model)
+    upd, new_state = _ADAM.update(g, state, design)
+    # a failed solve (inf / NaN cost) must not move the design: keep the iterate
+    ok = jnp.isfinite(val) & jnp.all(jnp.stack([jnp.all(jnp.isfinite(u))
+                                                for u in jax.tree_util.tree_leaves(upd)]))
+    upd = jax.tree_util.tree_map(lambda u: jnp.where(ok, u, 0.0), upd)
+    new = jax.tree_util.tree_map(lambda d, u: d - lr * u, design, upd)
+    state = jax.tree_util.tree_map(lambda a, b: jnp.where(ok, a, b), new_state, state)
+    return new, state, val, aux, upd
+
+
 def optimize_robust(params: CraneParams, distance, hoist: HoistPlan, limits: TrolleyLimits,
                     samples: UncertaintySamples, *, start=0.0, tolerance=0.05, settle=5.0,
-                    window=None, init=None, steps=80, learning_rate=0.05, penalty=100.0,
-                    margin=0.1, temperature=None, n=48, rtol=1e-8, verify_n=600,
-                    progress=None, model: AbstractCraneModel = FourBar()):  # noqa: B008
+                    window=None, init: MultiPulseDesign | None = None,
+                    optimizer: RobustOptimizer = RobustOptimizer(),  # noqa: B008
+                    model: AbstractCraneModel = FourBar(),  # noqa: B008
+                    progress=None) -> RobustResult:
     """The fastest command whose worst-case residual over ``samples`` meets the criterion.
 
     Criterion: `residual_after_stop` <= ``tolerance`` [m] (default 50 mm) from ``settle``
-    [s] (default 5) after the trolley stops, at every sample. Method:
+    [s] (default 5) after the trolley stops, over a window ``window`` [s] (default
+    `default_window`), at every sample. Method (options in ``optimizer``, a
+    `RobustOptimizer`):
 
-    1. Design variables: a `MultiPulseDesign` (default `robust_initial_design`: ZVD in
-       pulse form at the stage frequencies), so distance, rest and the drive limits hold
-       for every iterate.
+    1. Design variables: a `MultiPulseDesign` (default ``init``: `robust_initial_design`,
+       ZVD in pulse form at the stage frequencies), so distance, rest and the drive limits
+       hold for every iterate.
     2. ``steps`` optax Adam steps (cosine-decayed rate from ``learning_rate`` [s]) on
        J = t_stop / t_ref + penalty max(0, R / ((1 - margin) tolerance) - 1)^2, R the
        `smooth_max` (log-sum-exp, an upper bound of the sampled max |x|) of the payload
-       offsets over all samples and ``n`` window times (vmapped four-bar simulations,
+       offsets over all samples and ``n`` window times (vmapped crane simulations,
        reverse mode through diffrax): the move time in the objective and the worst case
        as a penalised constraint, with a ``margin`` for the coarse design grid;
-       ``temperature`` [m] of the log-sum-exp defaults to tolerance / 50.
+       ``temperature`` [m] of the log-sum-exp defaults to tolerance / 50. A failed step
+       tightens rtol 100x once, then redoes the previous update with half the rate, else
+       stops with the iterates so far.
     3. Every iterate with R <= tolerance is a candidate; the candidates are checked
        from the fastest on by `residual_after_stop` (``verify_n`` window times, tighter
        rtol) and the first that meets the criterion at every sample is returned.
 
     ``model``: the crane model simulated (any `AbstractCraneModel`, e.g. a user's own
     subclass; default the four-bar `FourBar`). The initial design stays the linear one.
+    ``progress``: the package convention (True: a bar; a callable
+    ``progress(done, total, message)``; False/None: silent).
 
-    Returns dict: design, profile, stop_time [s] (when the trolley stops), move_time [s]
-    (trolley start to stop), worst_residual [m] (verified), residuals (N,) [m] (verified,
-    per sample), feasible (bool: some iterate met the criterion; if False the least-bad
-    iterate is returned), step (the Adam iterate returned), initial (design),
-    initial_move_time, initial_worst_residual, history (per step: loss, smooth max R,
-    stop time), window [s].
+    Returns a `RobustResult`.
     """
     require_x64("crane.optimize_robust")
     fn = "optimize_robust"
     check_model(fn, model)
+    check_progress(progress, fn)
+    if not isinstance(optimizer, RobustOptimizer):
+        raise TypeError(f"{fn}: optimizer must be a RobustOptimizer, got "
+                        f"{type(optimizer).__name__}")
+    opt = optimizer
+    steps, n, rtol = opt.steps, opt.n, opt.rtol
     tolerance = check_pos(fn, "tolerance", tolerance)
     settle = check_pos(fn, "settle", settle, zero_ok=True)
-    learning_rate = check_pos(fn, "learning_rate", learning_rate)
-    penalty = check_pos(fn, "penalty", penalty)
-    margin = check_pos(fn, "margin", margin, zero_ok=True, upper=1.0)
     # the log-sum-exp overestimates the max by at most temperature log(2 N n): scaled with
     # the tolerance (1 mm for 50 mm), so the bound stays a few % of it on any crane
-    temperature = check_pos(fn, "temperature", tolerance / 50 if temperature is None
-                             else temperature)
-    rtol = check_pos(fn, "rtol", rtol, upper=1e-2)
-    steps = check_int(fn, "steps", steps, 1)
-    n = check_int(fn, "n", n, 2)
-    verify_n = check_int(fn, "verify_n", verify_n, 2)
+    temperature = tolerance / 50 if opt.temperature is None else opt.temperature
     check_pos(fn, "distance", distance)
     start = check_pos(fn, "start", start, zero_ok=True)
     if not isinstance(samples, UncertaintySamples):
@@ -340,72 +407,69 @@ def optimize_robust(params: CraneParams, distance, hoist: HoistPlan, limits: Tro
     init = robust_initial_design(params, distance, hoist, limits, start=start,
                                  samples=samples, tolerance=tolerance) if init is None else init
     data = _robust_data(params, distance, hoist, limits, samples, start, settle, window,
-                        (1 - margin) * tolerance, penalty)
+                        (1 - opt.margin) * tolerance, opt.penalty)
     state = _ADAM.init(init)
     design, history, cands = init, [], []
     prev = None  # (design, Adam direction, rate) of the last update, to redo it shorter
     tightened = False
-    for k in range(steps):
-        # cosine decay from learning_rate to 5 % of it (optax's schedule, evaluated here so
-        # that the rate is a traced argument: one compilation for any rate and step count)
-        lr = jnp.asarray(optax.cosine_decay_schedule(learning_rate, steps, alpha=0.05)(k))
-        out = None
-        for retry in range(5):
-            try:
-                out = _robust_step(design, state, lr, data, n, rtol, temperature, model)
-                break
-            except (eqx.EquinoxRuntimeError, jax.errors.JaxRuntimeError):
-                # a simulation of this iterate failed inside the solver (its derivative met
-                # a non-finite value; seen at rtol 1e-8 on the 1:10 scale model, not at
-                # 1e-10): first tighten rtol 100x, then redo the previous update with half
-                # its rate (Adam's state does not depend on the rate)
-                if rtol > 1e-11 and not tightened:
-                    rtol, tightened = rtol / 100, True
-                    if progress is not None:
-                        progress(f"robust step {k}: simulation failed; rtol -> {rtol:g}")
-                    continue
-                if prev is None or retry == 4:
-                    if progress is not None:
-                        progress(f"robust step {k}: simulation failed; stopping here")
+    with Progress(progress, total=steps + 1, desc=fn) as bar:
+        for k in range(steps):
+            # cosine decay from learning_rate to 5 % of it (optax's schedule, evaluated here
+            # so that the rate is a traced argument: one compilation for any rate and count)
+            lr = jnp.asarray(optax.cosine_decay_schedule(opt.learning_rate, steps,
+                                                         alpha=0.05)(k))
+            out = None
+            for retry in range(5):
+                try:
+                    out = _robust_step(design, state, lr, data, n, rtol, temperature, model)
                     break
-                d_prev, u_prev, lr_prev = prev
-                prev = (d_prev, u_prev, lr_prev / 2)
-                half = lr_prev / 2
-                design = jax.tree_util.tree_map(lambda d, u, h=half: d - h * u, d_prev, u_prev)
-        if out is None:
-            break
-        new, state, val, (R, stop, _), upd = out
-        prev = (design, upd, lr)
-        R, stop = float(R), float(stop)
-        history.append(dict(step=k, loss=float(val), smooth_max_m=R, stop_time=stop))
-        cands.append((R > tolerance, stop if R <= tolerance else R, k, design))
-        if progress is not None and (k % 10 == 0 or k == steps - 1):
-            progress(f"robust step {k}: R = {1e3 * R:.1f} mm, t_stop = {stop:.3f} s")
-        design = new
-    if not cands:  # the very first simulation failed: report the start design
-        cands = [(True, np.inf, 0, init)]
-    cands.sort(key=lambda c: (c[0], c[1], c[2]))
-    r0, t0_ = residual_after_stop(params, init.profile(distance, limits, start), hoist,
-                                  samples, settle=settle, window=window, n=verify_n,
-                                  model=model)
-    chosen = None
-    for bad, _, k, d in cands[:8]:
-        r, stop = residual_after_stop(params, d.profile(distance, limits, start), hoist,
-                                      samples, settle=settle, window=window, n=verify_n,
-                                      model=model)
-        if chosen is None:
-            chosen = (d, r, stop, k)
-        if not bad and np.max(r) <= tolerance:
-            chosen = (d, r, stop, k)
-            break
-    d, r, stop, k = chosen
-    feasible = bool(np.max(r) <= tolerance)
-    if progress is not None:
-        progress(f"robust: step {k}, t_stop {stop:.3f} s, worst residual {1e3 * np.max(r):.1f}"
-                 f" mm ({'meets' if feasible else 'misses'} {1e3 * tolerance:g} mm); start "
-                 f"{t0_:.3f} s / {1e3 * np.max(r0):.1f} mm")
-    return dict(design=d, profile=d.profile(distance, limits, start), stop_time=stop,
-                move_time=stop - start, worst_residual=float(np.max(r)), residuals=r,
-                feasible=feasible, initial=init, initial_move_time=t0_ - start,
-                initial_worst_residual=float(np.max(r0)), history=history, window=window,
-                step=k)
+                except (eqx.EquinoxRuntimeError, jax.errors.JaxRuntimeError):
+                    # a simulation of this iterate failed inside the solver (its derivative
+                    # met a non-finite value; seen at rtol 1e-8 on the 1:10 scale model, not
+                    # at 1e-10): first tighten rtol 100x, then redo the previous update with
+                    # half its rate (Adam's state does not depend on the rate)
+                    if rtol > 1e-11 and not tightened:
+                        rtol, tightened = rtol / 100, True
+                        bar.update(0, f"step {k}: simulation failed; rtol -> {rtol:g}")
+                        continue
+                    if prev is None or retry == 4:
+                        bar.update(0, f"step {k}: simulation failed; stopping here")
+                        break
+                    d_prev, u_prev, lr_prev = prev
+                    prev = (d_prev, u_prev, lr_prev / 2)
+                    half = lr_prev / 2
+                    design = jax.tree_util.tree_map(lambda d, u, h=half: d - h * u, d_prev,
+                                                    u_prev)
+            if out is None:
+                break
+            new, state, val, (R, stop, _), upd = out
+            prev = (design, upd, lr)
+            R, stop = float(R), float(stop)
+            history.append(dict(step=k, loss=float(val), smooth_max_m=R, stop_time=stop))
+            cands.append((R > tolerance, stop if R <= tolerance else R, k, design))
+            bar.update(1, loss=f"{float(val):.4g}", R_mm=f"{1e3 * R:.1f}",
+                       t_stop=f"{stop:.3f}")
+            design = new
+        if not cands:  # the very first simulation failed: report the start design
+            cands = [(True, np.inf, 0, init)]
+        cands.sort(key=lambda c: (c[0], c[1], c[2]))
+        kw = dict(settle=settle, window=window, n=opt.verify_n, model=model)
+        r0, t0_ = residual_after_stop(params, init.profile(distance, limits, start), hoist,
+                                      samples, **kw)
+        chosen = None
+        for bad, _, k, d in cands[:8]:
+            r, stop = residual_after_stop(params, d.profile(distance, limits, start), hoist,
+                                          samples, **kw)
+            if chosen is None:
+                chosen = (d, r, stop, k)
+            if not bad and np.max(r) <= tolerance:
+                chosen = (d, r, stop, k)
+                break
+        d, r, stop, k = chosen
+        feasible = bool(np.max(r) <= tolerance)
+        bar.update(1, f"step {k}, t_stop {stop:.3f} s, worst residual "
+                   f"{1e3 * np.max(r):.1f} mm ({'meets' if feasible else 'misses'} "
+                   f"{1e3 * tolerance:g} mm); start {t0_:.3f} s / {1e3 * np.max(r0):.1f} mm")
+    return RobustResult(d, d.profile(distance, limits, start), stop, stop - start,
+                        float(np.max(r)), r, feasible, init, t0_ - start, float(np.max(r0)),
+                        history, window, k)

@@ -30,7 +30,8 @@ import numpy as np
 import optax
 import optimistix as optx
 
-from ...numerics import require_x64, sweep
+from ..._progress import Progress, check_progress
+from ...numerics import OptimizeResult, optimize, require_x64, sweep
 from ..models import AbstractCraneModel, FourBar
 from ..params import CraneParams
 from ..profiles import PiecewiseConstantAcceleration
@@ -90,7 +91,9 @@ class TwoStepDesign(eqx.Module):
         return PiecewiseConstantAcceleration(times, levels, start_time=t0)
 
 
-LEVEL_MIN = 0.25  # lowest step level [fraction of a_max] the level optimisation may use
+LEVEL_MIN = 0.25
+"""Lowest step level [fraction of a_max] that `optimize_shaper` with free levels may use
+(the levels are projected onto [LEVEL_MIN, 1] after every Adam step)."""
 
 
 # ------------------------------------------------------------------ metrics
@@ -164,65 +167,138 @@ def _shift_hoist(hoist: HoistPlan, dl):
 
 
 # ------------------------------------------------------------------ optimisation
+class ShaperOptimizer(eqx.Module):
+    """Options of `optimize_shaper` (checked at construction: a ValueError names the field).
+
+    - ``method``: ``"levenberg-marquardt"`` (default when ``levels`` is False) or
+      ``"adam"`` (default when ``levels`` is True);
+    - ``steps``: Levenberg-Marquardt iterations (at most) or Adam steps (exactly);
+    - ``learning_rate`` [s]: Adam's initial rate, cosine-decayed to 5 % of it;
+    - ``levels``: also optimise the four step levels (Adam only), projected onto
+      [`LEVEL_MIN`, 1] x a_max after every step;
+    - ``time_weight`` [1]: w of the cost's transfer-time term;
+    - ``window`` [s]: the residual window after the stop (None: two linear sway periods
+      at the initial cable length); ``n``: window samples; ``rtol``: the simulations'
+      tolerance (rtol = atol).
+    """
+
+    method: str | None = eqx.field(static=True)
+    steps: int = eqx.field(static=True)
+    learning_rate: float = eqx.field(static=True)
+    levels: bool = eqx.field(static=True)
+    time_weight: float = eqx.field(static=True)
+    window: float | None = eqx.field(static=True)
+    n: int = eqx.field(static=True)
+    rtol: float = eqx.field(static=True)
+
+    def __init__(self, method=None, *, steps=30, learning_rate=0.02, levels=False,
+                 time_weight=0.02, window=None, n=48, rtol=1e-8):
+        fn = "ShaperOptimizer"
+        if not isinstance(levels, (bool, np.bool_)):
+            raise ValueError(f"{fn}: levels = {levels!r} must be True or False")
+        if method not in (None, "adam", "levenberg-marquardt"):
+            raise ValueError(f"{fn}: method = {method!r}: 'adam' or 'levenberg-marquardt'")
+        if levels and method not in (None, "adam"):
+            raise ValueError(f"{fn}: levels=True needs method='adam' (the level bounds are "
+                             "enforced by projection after each Adam step)")
+        # every option checked up front (issue 17): a NaN rate or weight used to run one
+        # step and return the initial design as if converged
+        self.method = method
+        self.levels = bool(levels)
+        self.steps = check_int(fn, "steps", steps, 1)
+        self.n = check_int(fn, "n", n, 2)
+        self.learning_rate = check_pos(fn, "learning_rate", learning_rate)
+        self.time_weight = check_pos(fn, "time_weight", time_weight)
+        self.rtol = check_pos(fn, "rtol", rtol, upper=1e-2)
+        self.window = None if window is None else check_pos(fn, "window", window)
+
+    @property
+    def resolved_method(self) -> str:
+        """The method used: ``method``, or its default for ``levels``."""
+        if self.method is not None:
+            return self.method
+        return "adam" if self.levels else "levenberg-marquardt"
+
+
+class ShaperResult(eqx.Module):
+    """What `optimize_shaper` returns.
+
+    - ``design`` (`TwoStepDesign`) and its trolley ``profile``; ``initial``: the start;
+    - ``residual_rms`` / ``initial_residual_rms``: RMS payload offset [m] per sample over
+      the window after the stop, of ``design`` / ``initial``;
+    - ``total_time`` [s]: when the trolley stops (t_end of the cost);
+    - ``history``: per step a dict (step, loss, residual_rms_mean, residual_rms_max,
+      total_time); ``method``; ``num_steps``: iterations taken;
+    - ``optimization``: the driver's `jaxshape.numerics.OptimizeResult` (Adam), or None.
+    """
+
+    design: TwoStepDesign
+    profile: PiecewiseConstantAcceleration
+    initial: TwoStepDesign
+    initial_residual_rms: np.ndarray
+    residual_rms: np.ndarray
+    total_time: float
+    history: list
+    method: str = eqx.field(static=True)
+    num_steps: int = eqx.field(static=True)
+    optimization: OptimizeResult | None = None
+
+    def __repr__(self):
+        mm = lambda r: np.array2string(1e3 * np.asarray(r), precision=3)  # noqa: E731
+        return (f"ShaperResult(method={self.method!r}, num_steps={self.num_steps}, "
+                f"total_time={self.total_time:.4f} s, residual_rms={mm(self.residual_rms)}"
+                f" mm (initial {mm(self.initial_residual_rms)} mm))")
+
+
 def optimize_shaper(params: CraneParams, distance, hoist: HoistPlan, limits: TrolleyLimits, *,
                     start=0.0, init: TwoStepDesign | None = None, samples=None,
-                    time_weight=0.02, steps=30, learning_rate=0.02, window=None, n=48,
-                    rtol=1e-8, progress=None, method=None, levels=False, mesh=None,
-                    model: AbstractCraneModel = FourBar()):  # noqa: B008
-    """Optimise a two-step command by gradient through the four-bar simulation.
+                    optimizer: ShaperOptimizer = ShaperOptimizer(),  # noqa: B008
+                    model: AbstractCraneModel = FourBar(),  # noqa: B008
+                    mesh=None, progress=None) -> ShaperResult:
+    """Optimise a two-step command by gradient through the crane simulation.
 
-    ``samples`` = (stacked params, cable offsets) from `robust_samples` (vmapped expected
-    residual), or None for the nominal plant. Cost (the same for both methods):
+    ``distance`` [m] from ``start`` [s]; ``init``: the start design (default the DS
+    shaper's, `DoubleStep`). ``samples`` = (stacked params, cable offsets) from
+    `robust_samples` (vmapped expected residual), or None for the nominal plant. Cost
+    (the same for both methods):
 
         J = mean_s (r_s / r_ref)^2 + time_weight * t_end / t_ref,
 
     r_s the RMS payload offset over the window after the stop for sample s, r_ref = the
     initial design's nominal residual (or 10 mm if smaller), t_ref = its transfer time.
 
-    ``method``:
+    ``optimizer`` (`ShaperOptimizer`) chooses the method and its options:
     - ``"levenberg-marquardt"`` (default when ``levels`` is False): J is a sum of squares
       (the sampled offsets x_s(t_k) / (r_ref sqrt(N)) and sqrt(w t_end / t_ref)), minimised
       over the switching intervals with `optimistix.LevenbergMarquardt`; its Jacobian is
       forward-mode (`jax.linearize`) through diffrax (`diffrax.ForwardMode`), 4 tangents.
-      At most ``steps`` iterations.
+      At most ``steps`` iterations; never returns a design worse than the start.
     - ``"adam"`` (default when ``levels`` is True): ``steps`` optax Adam steps on J
       (reverse mode through diffrax) with a cosine-decayed learning rate (from
       ``learning_rate`` to 5 % of it; without the decay Adam oscillated and stopped far from
-      the optimum). With ``levels=True`` the four step levels are free too, projected after
-      every step onto [`LEVEL_MIN`, 1] x a_max (the trolley acceleration limit). The best
-      design seen is returned.
+      the optimum), run by `jaxshape.numerics.optimize`. With ``levels=True`` the four step
+      levels are free too, projected after every step onto [`LEVEL_MIN`, 1] x a_max (the
+      trolley acceleration limit). The best design seen is returned.
 
-    ``mesh`` (a `jax.sharding.Mesh`, e.g. `jaxshape.numerics.batch_mesh()`) shards the
-    robust-sample sweep over devices and hosts; the numbers do not depend on it.
     ``model``: the crane model simulated (any `AbstractCraneModel`, e.g. a user's own
-    subclass; default the four-bar `FourBar`).
+    subclass; default the four-bar `FourBar`). ``mesh`` (a `jax.sharding.Mesh`, e.g.
+    `jaxshape.numerics.batch_mesh()`) shards the robust-sample sweep over devices and
+    hosts; the numbers do not depend on it. ``progress``: the package convention (True: a
+    bar; a callable ``progress(done, total, message)``; False/None: silent).
 
-    Returns dict: design (TwoStepDesign), profile, initial, initial_residual_rms,
-    residual_rms (per sample, [m]), total_time [s], history, method, num_steps.
+    Returns a `ShaperResult`.
     """
     require_x64("crane.optimize_shaper")
     fn = "optimize_shaper"
     check_model(fn, model)
-    if not isinstance(levels, (bool, np.bool_)):
-        raise ValueError(f"{fn}: levels = {levels!r} must be True or False")
-    method = ("adam" if levels else "levenberg-marquardt") if method is None else method
-    if method not in ("adam", "levenberg-marquardt"):
-        raise ValueError(f"optimize_shaper: method = {method!r}: 'adam' or "
-                         "'levenberg-marquardt'")
-    if levels and method != "adam":
-        raise ValueError("optimize_shaper: levels=True needs method='adam' (the level bounds "
-                         "are enforced by projection after each Adam step)")
-    # every option checked up front (issue 17): a NaN rate or weight used to run one step
-    # and return the initial design as if converged
-    steps = check_int(fn, "steps", steps, 1)
-    n = check_int(fn, "n", n, 2)
-    learning_rate = check_pos(fn, "learning_rate", learning_rate)
-    time_weight = check_pos(fn, "time_weight", time_weight)
-    rtol = check_pos(fn, "rtol", rtol, upper=1e-2)
+    check_progress(progress, fn)
+    if not isinstance(optimizer, ShaperOptimizer):
+        raise TypeError(f"{fn}: optimizer must be a ShaperOptimizer, got "
+                        f"{type(optimizer).__name__}")
+    opt = optimizer
+    method, steps, n, rtol = opt.resolved_method, opt.steps, opt.n, opt.rtol
     check_pos(fn, "distance", distance)
     check_pos(fn, "start", start, zero_ok=True)
-    if window is not None:
-        window = check_pos(fn, "window", window)
     if samples is not None:
         _check_robust_samples(fn, params, hoist, samples)
     if init is None:
@@ -232,6 +308,7 @@ def optimize_shaper(params: CraneParams, distance, hoist: HoistPlan, limits: Tro
         init = init.with_levels(1.0)  # same pytree with or without free levels: one compile
     p_arr = jax.tree_util.tree_map(lambda x: jnp.asarray(x, float), params)
     L0 = hoist.profile.initial_position
+    window = opt.window
     if window is None:
         window = float(2 * 2 * np.pi / float(linear_frequency(params, float(L0))))
     if samples is None:
@@ -242,54 +319,62 @@ def optimize_shaper(params: CraneParams, distance, hoist: HoistPlan, limits: Tro
             jnp.asarray(window, float))
     r0, t_ref = _residuals(init, data, n, rtol, mesh, model)
     r_ref = jnp.maximum(jnp.sqrt(jnp.mean(r0**2)), 0.01)
-    weights = (r_ref, t_ref, jnp.asarray(time_weight, float))
+    weights = (r_ref, t_ref, jnp.asarray(opt.time_weight, float))
 
     def record(k, val, r, stop):
         return dict(step=k, loss=float(val), residual_rms_mean=float(jnp.mean(r)),
                     residual_rms_max=float(jnp.max(r)), total_time=float(stop))
 
+    def result(design, r, stop, history, nsteps, optimization=None):
+        return ShaperResult(design, design.profile(distance, limits, start), init,
+                            np.asarray(r0), np.asarray(r), float(stop), history, method,
+                            int(nsteps), optimization)
+
     if method == "levenberg-marquardt":
-        val0 = float(jnp.mean(r0**2) / r_ref**2 + weights[2])
-        u, result, nsteps = _lm_solve(init, data, weights, n, rtol, steps, mesh, model)
-        design = eqx.tree_at(lambda d: d.u, init, u)
-        r, stop = _residuals(design, data, n, rtol, mesh, model)
-        val = float(jnp.mean(r**2) / r_ref**2 + weights[2] * stop / t_ref)
-        history = [record(0, val0, r0, t_ref), record(int(nsteps), val, r, stop)]
-        if progress is not None:
-            progress(f"Levenberg-Marquardt: {int(nsteps)} steps ({_result_name(result)}), loss "
-                     f"{val0:.4g} -> {val:.4g}, rms residual {1e3 * float(jnp.mean(r0)):.2f} "
-                     f"-> {1e3 * float(jnp.mean(r)):.2f} mm, t_end {float(stop):.3f} s")
+        with Progress(progress, total=1, desc=fn) as bar:
+            val0 = float(jnp.mean(r0**2) / r_ref**2 + weights[2])
+            u, res, nsteps = _lm_solve(init, data, weights, n, rtol, steps, mesh, model)
+            design = eqx.tree_at(lambda d: d.u, init, u)
+            r, stop = _residuals(design, data, n, rtol, mesh, model)
+            val = float(jnp.mean(r**2) / r_ref**2 + weights[2] * stop / t_ref)
+            history = [record(0, val0, r0, t_ref), record(int(nsteps), val, r, stop)]
+            bar.update(1, f"Levenberg-Marquardt: {int(nsteps)} steps ({_result_name(res)}), "
+                       f"loss {val0:.4g} -> {val:.4g}, rms residual "
+                       f"{1e3 * float(jnp.mean(r0)):.2f} -> {1e3 * float(jnp.mean(r)):.2f} mm, "
+                       f"t_end {float(stop):.3f} s")
         if val > val0:  # never return something worse than the start
             design, r, stop = init, r0, t_ref
-        return dict(design=design, profile=design.profile(distance, limits, start),
-                    initial=init, initial_residual_rms=np.asarray(r0),
-                    residual_rms=np.asarray(r), total_time=float(stop), history=history,
-                    method=method, num_steps=int(nsteps))
+        return result(design, r, stop, history, nsteps)
 
-    free = jnp.asarray(1.0 if levels else 0.0)
-    lr0 = float(learning_rate)
-    state = optax.scale_by_adam().init(init)
-    design = init
-    best = (np.inf, init, None, None)
-    history = []
-    for k in range(steps):
-        # cosine decay from lr0 to 0.05 lr0 over the run
-        lr = jnp.asarray(lr0 * (0.05 + 0.95 * 0.5 * (1 + math.cos(math.pi * k / steps))))
-        new, state, val, r, stop = _step(design, state, lr, free, data, weights, n, rtol,
-                                         mesh, model)
-        val = float(val)
-        history.append(record(k, val, r, stop))
-        if val < best[0]:
-            best = (val, design, r, stop)
-        if progress is not None and (k % 10 == 0 or k == steps - 1):
-            progress(f"step {k}: loss {val:.4g}, rms residual {1e3 * float(jnp.mean(r)):.2f} "
-                     f"mm, t_end {float(stop):.3f} s")
-        design = new
-    _, bdesign, br, bstop = best
-    return dict(design=bdesign, profile=bdesign.profile(distance, limits, start),
-                initial=init, initial_residual_rms=np.asarray(r0),
-                residual_rms=np.asarray(br), total_time=float(bstop), history=history,
-                method=method, num_steps=steps)
+    # cosine decay from lr0 to 0.05 lr0 over the run; the rates are tabulated (Python
+    # floats, as the hand-written loop had them) and read by the step count
+    lr0 = float(opt.learning_rate)
+    rates = jnp.asarray([lr0 * (0.05 + 0.95 * 0.5 * (1 + math.cos(math.pi * k / steps)))
+                         for k in range(steps)])
+    adam = optax.chain(optax.scale_by_adam(), optax.scale_by_schedule(lambda c: rates[c]),
+                       optax.scale(-1.0))
+    if opt.levels:
+        # projected step on the levels: the drive limit |a| <= a_max holds for every iterate
+        def project(d):
+            return TwoStepDesign(d.u, jnp.clip(d.levels, LEVEL_MIN, 1.0))
+    else:
+        fixed = init.levels
+
+        def project(d):
+            return TwoStepDesign(d.u, fixed)
+
+    with Progress(progress, total=steps, desc=fn) as bar:
+        def report(k, v):
+            bar.update(1, loss=f"{v:.4g}")
+
+        out = optimize(None, init, (data, weights, n, rtol, mesh, model), optimizer=adam,
+                       max_steps=steps, projection=project, has_aux=True,
+                       value_and_grad=_shaper_value_and_grad, loop="python",
+                       progress=report if bar.active else False)
+    vals, (rs, stops) = np.asarray(out.history["value"]), out.history["aux"]
+    history = [record(k, vals[k], rs[k], stops[k]) for k in range(len(vals))]
+    r, stop = out.aux
+    return result(out.params, r, stop, history, int(out.iterations), out)
 
 
 def _check_robust_samples(fn, params, hoist, samples):
@@ -371,12 +456,10 @@ def _loss(design, data, weights, n, rtol, mesh, model):
     return jnp.mean(r**2) / r_ref**2 + w * stop / t_ref, (r, stop)
 
 
-@eqx.filter_jit
-def _step(design, state, lr, free, data, weights, n, rtol, mesh, model):
-    (val, (r, stop)), g = jax.value_and_grad(_loss, has_aux=True)(design, data, weights, n,
-                                                                  rtol, mesh, model)
-    upd, state = optax.scale_by_adam().update(g, state, design)
-    new_u = design.u - lr * upd.u
-    # projected step on the levels: the drive limit |a| <= a_max holds for every iterate
-    new_lv = jnp.clip(design.levels - free * lr * upd.levels, LEVEL_MIN, 1.0)
-    return TwoStepDesign(new_u, new_lv), state, val, r, stop
+def _shaper_value_and_grad(design, args):
+    """((J, (r, t_end)), dJ/d design): the Adam objective and its gradient (reverse mode
+    through diffrax), for `numerics.optimize`; module-level so that repeated optimisations
+    share one compilation."""
+    data, weights, n, rtol, mesh, model = args
+    return jax.value_and_grad(_loss, has_aux=True)(design, data, weights, n, rtol, mesh,
+                                                   model)
