@@ -17,7 +17,7 @@ from jaxshape.mirror import (
     galerkin_model,
     static_equilibrium,
 )
-from jaxshape.mirror._shaping.energy_balance import _torus_kappa
+from jaxshape.mirror._shaping.energy_balance import _eb_step_jit, _torus_kappa
 
 
 @pytest.fixture(scope="module")
@@ -116,6 +116,9 @@ def test_energy_balance_shaper_undamped_and_peak_time(params, lumped):
     assert [a[0] for a in calls] == list(range(1, c.iterations + 1))
     assert calls[0][1] == 40 and "V1" in calls[-1][2]
     assert "ShapedCommand(voltages=[11.03" in repr(c)
+    # issue 18: the iteration's step compiles once (a weakly typed 0.0 for EL in the loop
+    # carry made the second pass a second compilation of the whole step)
+    assert _eb_step_jit._cached._cache_size() == 1
     np.testing.assert_allclose(c.times_us, c.times_s * 1e6, rtol=1e-15)
     assert c.converged and c.iterations < 30
     # V_1 below V_2 (overshoot is what carries the mirror to theta_d), t_p ~ half a period
