@@ -47,13 +47,13 @@ CASES = {
         "g(a0)", 2.0),
     "mirror.rom_pull_in": (
         "p = mirror.MirrorParams.table_6_1()",
-        "mirror.rom_pull_in(p).voltage", 2.0),
-    "mirror.natural_frequencies(p, 10.0)": (
+        "mirror.rom_pull_in(mirror.galerkin_model(p)).voltage", 2.0),
+    "mirror.natural_frequencies(rom, 10.0)": (
         "p = mirror.MirrorParams.table_6_1()",
-        "mirror.natural_frequencies(p, 10.0)", 2.0),
+        "mirror.natural_frequencies(mirror.galerkin_model(p), 10.0).omega", 2.0),
     "mirror.internal_resonance_voltage": (
         "p = mirror.MirrorParams.table_6_1()",
-        "mirror.internal_resonance_voltage(p)", 2.0),
+        "mirror.internal_resonance_voltage(mirror.LumpedMirror(p))", 2.0),
     "mirror.shape_voltage(p, 0.15)": (
         "p = mirror.MirrorParams.table_6_1()",
         "mirror.shape_voltage(mirror.LumpedMirror(p), 0.15)", 2.0),

@@ -129,9 +129,11 @@ def main(quick: bool = False) -> dict:
     # F_p, F_q of the baseline are 0/0 at theta = 0 (jaxshape's capacitance is smooth there)
     volts = np.linspace(1.0, 17.5, nv)
 
+    model = galerkin_model(p, 9, 3)  # built once, as the baseline's NumpyROM(model)
+
     def jx():
-        pi = rom_pull_in(p, 9, 3)
-        om = natural_frequencies(p, volts, 9, 3)
+        pi = rom_pull_in(model)
+        om = natural_frequencies(model, volts).omega
         return float(pi.voltage), np.asarray(jax.block_until_ready(om))
 
     t0 = time.perf_counter()
@@ -143,9 +145,8 @@ def main(quick: bool = False) -> dict:
     _warm(jx, 0.05 if quick else 0.3)
     t_jax, (vp_jax, om_jax) = _best(jx, fast)
 
-    model = galerkin_model(p, 9, 3)
     base = NumpyROM(model)
-    pi_guess = rom_pull_in(p, 9, 3)  # same starting region for the baseline fold solve
+    pi_guess = rom_pull_in(model)  # same starting region for the baseline fold solve
     th0, u0 = 0.9 * float(pi_guess.theta), 0.9 * float(pi_guess.u)
     # initial guess for the baseline: the linear-ish equilibrium at 0.95 V_p, from (6.11)
     g_guess = float(p.gamma_6) * (0.99 * vp_jax) ** 2
@@ -164,8 +165,8 @@ def main(quick: bool = False) -> dict:
           f"compile {compile_s:.1f} s")
     print(f"numpy/scipy: {t_base * 1e3:.2f} ms; speedup {speed:.1f}x (target >= 50x)")
     print(f"agreement: V_p {err_vp:.1e}, omega_1..3 {err_om:.1e} (relative)")
-    part_pi = lambda: float(rom_pull_in(p, 9, 3).voltage)  # noqa: E731
-    part_sw = lambda: np.asarray(natural_frequencies(p, volts, 9, 3))  # noqa: E731
+    part_pi = lambda: float(rom_pull_in(model).voltage)  # noqa: E731
+    part_sw = lambda: np.asarray(natural_frequencies(model, volts).omega)  # noqa: E731
     _warm(part_pi, 0.05 if quick else 0.2)
     t_pi, _ = _best(part_pi, fast)
     _warm(part_sw, 0.05 if quick else 0.2)

@@ -78,11 +78,11 @@ def _chart(n):
 
 
 def _eigen(n):
-    from jaxshape.mirror import frequency_sweep
+    from jaxshape.mirror import LumpedMirror, frequency_sweep
 
     v = np.linspace(0.0, 17.0, n)
-    np.asarray(frequency_sweep(MirrorParams.table_6_1(), v, model="lumped",
-                               chunk=min(CHUNK, n))[0])
+    np.asarray(frequency_sweep(LumpedMirror(MirrorParams.table_6_1()), v,
+                               chunk=min(CHUNK, n)).omega)
 
 
 _ROBUST = {}

@@ -51,9 +51,10 @@ def main(quick: bool = False, shaping: bool = True, out_dir: Path | str = ".") -
     # 2. Natural frequencies of the ROM (n odd torsion modes, m bending modes) from 0 V to
     # just below pull-in. They come back in units of 1/T: divide by 2 pi T for Hz.
     voltages = jnp.linspace(0.0, 0.99 * V_p, 12 if quick else 60)
-    omega = mirror.natural_frequencies(params, voltages, n_torsion=3 if quick else 9,
-                                       n_bending=1 if quick else 3)
-    freq_khz = np.asarray(omega) / (2.0 * np.pi * T) / 1e3
+    rom = mirror.galerkin_model(params, n_torsion=3 if quick else 9,
+                                n_bending=1 if quick else 3)
+    freqs = mirror.natural_frequencies(rom, voltages)
+    freq_khz = np.asarray(freqs.frequency_hz) / 1e3
     print(f"first two natural frequencies at 0 V: {freq_khz[0, 0]:.2f} kHz, "
           f"{freq_khz[0, 1]:.2f} kHz; at {float(voltages[-1]):.2f} V: {freq_khz[-1, 0]:.2f} kHz")
     result = dict(pull_in_voltage=V_p, pull_in_angle_deg=float(np.degrees(pull_in.angle)),

@@ -30,9 +30,18 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxshape.mirror import (LumpedMirror, MirrorParams, equilibrium_branches,
-                             exact_pull_in, modal_expansion, rom_pull_in,
-                             rom_static_equilibrium, simulate_command, static_equilibrium)
+from jaxshape.mirror import (
+    LumpedMirror,
+    MirrorParams,
+    equilibrium_branches,
+    exact_pull_in,
+    galerkin_model,
+    modal_expansion,
+    rom_pull_in,
+    rom_static_equilibrium,
+    simulate_command,
+    static_equilibrium,
+)
 from jaxshape.report import HELD_OUT, compare, experiment, figure_style
 
 V_LINEAR_OK = 12.5  # Fig. 10.2 text: the linear t_p suffices for V_dc <= 12.5 V (reference)
@@ -47,10 +56,11 @@ def fig_6_7(ctx):
     br = equilibrium_branches(p, 400)  # explicit in r, no solve: cheap at any size
     V, th, st = np.asarray(br.voltage), np.asarray(br.theta), np.asarray(br.stable)
     pi = exact_pull_in(p)
-    rp = rom_pull_in(p)
+    rom_model = galerkin_model(p)  # 9 odd torsion + 3 bending modes
+    rp = rom_pull_in(rom_model)
     n = 12 if ctx.quick else 40
     v_rom = np.linspace(0.0, 0.995 * float(rp.voltage), n)
-    rom = rom_static_equilibrium(p, jnp.asarray(v_rom))
+    rom = rom_static_equilibrium(rom_model, jnp.asarray(v_rom))
     rom_deg = np.asarray(rom.theta) * deg
     ctx.progress(f"exact V_p = {float(pi.voltage):.3f} V, ROM V_p = {float(rp.voltage):.3f} V")
 

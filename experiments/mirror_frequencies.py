@@ -12,11 +12,9 @@ ones (they vanish at mid-span and decouple exactly, adding only frequencies 2 pi
 import numpy as np
 
 from jaxshape.mirror import (
-    MirrorParams, eigenfunctions, frequency_grid, frequency_sweep, galerkin_model,
-    internal_resonance_voltage,
+    LumpedMirror, MirrorParams, eigenfunctions, frequency_grid, frequency_sweep,
+    galerkin_model, internal_resonance_voltage, modal_analysis, padded_torsion_indices,
 )
-from jaxshape.mirror.modes import padded_torsion_indices
-from jaxshape.mirror.rom import modal_analysis
 from jaxshape.report import compare, experiment, figure_style
 
 V_2TO1_TEXT = 13.2  # Section 9.1, "V_dc ~ 13.2 V" (read off Fig. 9.1)
@@ -37,7 +35,8 @@ def fig_7_1(ctx):
     cases = [(1, 3), (3, 3), (8, 3), (9, 3), (33, 3)]
     res = {}
     for n, m in cases:
-        om, vp = frequency_sweep(p, volts, model="rom", n_torsion=_pad(n), n_bending=m)
+        sw = frequency_sweep(galerkin_model(p, _pad(n), m), volts)
+        om, vp = sw.omega, sw.pull_in_voltage
         # only the odd-torsion / symmetric-bending spectrum: drop the padding's 2 pi j
         om0 = np.asarray(om)
         res[(n, m)] = (om0, float(vp))
@@ -106,12 +105,13 @@ def mode_ordering(ctx):
     p = MirrorParams.table_6_1()
     rows = []
     # the symmetric basis the text uses (odd torsion, symmetric bending; n = 8, m = 3)
-    mm = modal_analysis(p, 0.0, 8, 3)
-    lab, _ = _labels(galerkin_model(p, 8, 3), mm.vectors)
+    mod_s = galerkin_model(p, 8, 3)
+    mm = modal_analysis(mod_s, 0.0)
+    lab, _ = _labels(mod_s, mm.vectors)
     sym_order = " ".join(lab[:7])
     # the complete basis: all torsion i = 1..16 and bending modes of both parities
-    mf = modal_analysis(p, 0.0, 16, 6, symmetric_only=False)
     mod_f = galerkin_model(p, 16, 6, symmetric_only=False)
+    mf = modal_analysis(mod_f, 0.0)
     labf, _ = _labels(mod_f, mf.vectors)
     full_order = " ".join(labf[:7])
     ctx.progress(f"symmetric basis: {sym_order}; complete basis: {full_order}")
@@ -134,11 +134,11 @@ def mode_ordering(ctx):
 def fig_7_4(ctx):
     p = MirrorParams.table_6_1()
     n, m = 8, 3
-    _, vp = frequency_sweep(p, [0.0], model="rom", n_torsion=n, n_bending=m)
+    model = galerkin_model(p, n, m)
+    vp = frequency_sweep(model, [0.0]).pull_in_voltage
     fr = np.array([0.0, 0.5, 0.8, 0.95, 0.995])
     volts = fr * float(vp)
-    mm = modal_analysis(p, volts, n, m)
-    model = galerkin_model(p, n, m)
+    mm = modal_analysis(model, volts)
     xi = np.linspace(0.0, 0.5, 101)  # left beam
     plt = figure_style()
     rows = []
@@ -169,9 +169,10 @@ def fig_7_4(ctx):
 def fig_7_9(ctx):
     p = MirrorParams.table_6_1()
     volts = np.linspace(0.0, 17.83, 60 if ctx.quick else 160)
-    oml, vpl = frequency_sweep(p, volts, model="lumped")
-    omr, vpr = frequency_sweep(p, volts, model="rom", n_torsion=_pad(9), n_bending=3)
-    oml, omr = np.asarray(oml), np.asarray(omr)[:, :2]
+    lumped = frequency_sweep(LumpedMirror(p), volts)
+    rom = frequency_sweep(galerkin_model(p, _pad(9), 3), volts)
+    oml, vpl = np.asarray(lumped.omega), lumped.pull_in_voltage
+    omr = np.asarray(rom.omega)[:, :2]
     plt = figure_style()
     fig, ax = plt.subplots(figsize=(6, 4.2))
     for k, c in ((0, "C0"), (1, "C1")):
@@ -207,8 +208,8 @@ def fig_7_10(ctx):
     for fig_id, alphas, betas, name, vals in (
             ("fig-7.10", [0.0, 0.15, 0.3], [0.84], "alpha", [0.0, 0.15, 0.3]),
             ("fig-7.11", [0.06], [0.7, 0.85, 1.0], "beta", [0.7, 0.85, 1.0])):
-        V, om, vp = frequency_grid(p, alphas, betas, fr, model="rom", n_torsion=_pad(9),
-                                   n_bending=3)
+        grid = frequency_grid(galerkin_model(p, _pad(9), 3), alphas, betas, fr)
+        V, om, vp = grid.voltage, grid.omega, grid.pull_in_voltage
         V, om, vp = (np.asarray(x).reshape((3,) + np.asarray(x).shape[2:]) for x in (V, om, vp))
         fig, (a1, a2) = plt.subplots(1, 2, figsize=(10, 4))
         for j, val in enumerate(vals):
@@ -235,12 +236,12 @@ def fig_7_10(ctx):
 @experiment("fig-9.1", title="Two-to-one internal resonance omega_2 = 2 omega_1 (Fig 9.1)")
 def fig_9_1(ctx):
     p = MirrorParams.table_6_1()
-    lump = internal_resonance_voltage(p, "lumped")
+    lump = internal_resonance_voltage(LumpedMirror(p))
     ns = [1, 3, 9, 17, 33, 65] if not ctx.quick else [1, 9, 33, 65]
     L = 65
     vs = []
     for n in ns:
-        c = internal_resonance_voltage(p, "rom", padded_torsion_indices(n, L), 3)
+        c = internal_resonance_voltage(galerkin_model(p, padded_torsion_indices(n, L), 3))
         vs.append(float(c.voltage))
         ctx.progress(f"ROM n = {n}: V_2to1 = {vs[-1]:.4f} V")
     vs = np.array(vs)
@@ -249,9 +250,8 @@ def fig_9_1(ctx):
     v_inf = (65 * vs[ns.index(65)] - 33 * vs[ns.index(33)]) / (65 - 33)
 
     volts = np.linspace(0, 17.8, 140)
-    oml, _ = frequency_sweep(p, volts, model="lumped")
-    omr, _ = frequency_sweep(p, volts, model="rom", n_torsion=_pad(9), n_bending=3)
-    oml, omr = np.asarray(oml), np.asarray(omr)
+    oml = np.asarray(frequency_sweep(LumpedMirror(p), volts).omega)
+    omr = np.asarray(frequency_sweep(galerkin_model(p, _pad(9), 3), volts).omega)
     plt = figure_style()
     fig, (a1, a2) = plt.subplots(1, 2, figsize=(11, 4.2))
     a1.plot(volts, 2 * oml[:, 0], "C0-", label="2 omega_1, lumped")

@@ -7,9 +7,9 @@ exact statics. "Increase" rows are (design - original) / original in percent.
 
 import numpy as np
 
-from jaxshape.mirror import (MirrorParams, equilibrium_branches, exact_pull_in,
-                             frequency_sweep, rom_pull_in)
-from jaxshape.mirror import design as de
+from jaxshape.mirror import (LumpedMirror, MirrorParams, equilibrium_branches, exact_pull_in,
+                             frequency_curve, frequency_sweep, galerkin_model,
+                             optimize_design, rom_pull_in)
 from jaxshape.report import HELD_OUT, compare, experiment, figure_style
 
 ORIGINAL = dict(beam_length=65e-6, alpha=0.06, beta=0.84)
@@ -60,7 +60,7 @@ def redesign(ctx):
     for key, kw in DESIGNS.items():
         ctx.progress(f"frequencies and pull-in, {key}")
         p = MirrorParams.table_6_1(**kw)
-        curves[key] = de.frequency_curve(p, N_CURVE)
+        curves[key] = frequency_curve(LumpedMirror(p), N_CURVE)
         pis[key] = exact_pull_in(p)
     _figs(ctx, "l65", "l45", curves, "fig-9.11", "fig-9.12")
     _figs(ctx, "l65", "l45-a0.2-b1", curves, "fig-9.13", "fig-9.14")
@@ -105,10 +105,10 @@ def redesign(ctx):
                             unit="%", note=f"max over [0, V_p): {100 * (r.max() - 1):.2f} %"))
         # The same ratio on the Galerkin ROM (9 odd torsion + 3 bending modes).
         p = MirrorParams.table_6_1(**DESIGNS[key])
-        vp_rom = rom_pull_in(p).voltage
+        vp_rom = rom_pull_in(galerkin_model(p)).voltage
         vps_rom[key] = float(vp_rom)
         vs = float(vp_rom) * np.linspace(0.0, 0.995, 40)
-        om, _ = frequency_sweep(p, vs, model="rom", num_modes=2)
+        om = frequency_sweep(galerkin_model(p), vs, num_modes=2).omega
         rr = np.asarray(om[:, 1] / (2 * om[:, 0]))
         kr = int(np.nanargmin(rr))
         rows.append(compare(
@@ -154,13 +154,14 @@ def gradient_redesign(ctx):
     margins = [0.4] if ctx.quick else [0.2, 0.3, 0.35, 0.4]
     steps = 60 if ctx.quick else 250
     hand = MirrorParams.table_6_1(**DESIGNS["l45-a0.2-b1"])
-    hand_c = de.frequency_curve(hand, N_CURVE)
+    hand_c = frequency_curve(LumpedMirror(hand), N_CURVE)
     hand_margin = float(np.min(np.asarray(hand_c.ratio))) - 1
     # The hand design's margin rides in the same vmapped run (one compilation, one scan).
     ctx.progress(f"optax redesign, margins {margins} + the hand design's {hand_margin:.4f} "
                  f"(one vmapped run), {steps} steps")
-    res = de.optimize_design(base, margins + [hand_margin], vary=("l", "alpha", "beta"),
-                             steps=steps, learning_rate=0.05, n_grid=16)
+    res = optimize_design(LumpedMirror(base), margins + [hand_margin],
+                          vary=("l", "alpha", "beta"), steps=steps, learning_rate=0.05,
+                          n_grid=16)
     res, at_hand = res[:-1], res[-1]
     plt = figure_style()
     r04 = next(r for r in res if abs(r.margin - 0.4) < 1e-12)
@@ -181,7 +182,8 @@ def gradient_redesign(ctx):
     ax[1].plot(ms * 100, vs, "o-", label="gradient optimum (l, alpha, beta)")
     ax[1].plot([hand_margin * 100], [float(hand_c.pull_in_voltage)], "s",
                label="hand design of Sec. 9.3 (l 45, alpha 0.2, beta 1)")
-    ax[1].plot([100 * (float(np.min(np.asarray(de.frequency_curve(base, N_CURVE).ratio))) - 1)],
+    ax[1].plot([100 * (float(np.min(np.asarray(frequency_curve(LumpedMirror(base),
+                                                               N_CURVE).ratio))) - 1)],
                [float(exact_pull_in(base).voltage)], "^", label="original (l 65, 0.06, 0.84)")
     ax[1].set_xlabel("margin: min omega_2/(2 omega_1) - 1 [%]")
     ax[1].set_ylabel("pull-in voltage V_p [V]")
@@ -192,8 +194,7 @@ def gradient_redesign(ctx):
     for r in res + [at_hand]:
         tag = f"margin-{r.margin:.3f}"
         # Verify on a finer grid than the optimization's.
-        p = de.design_params(base, r)
-        fine = float(np.min(np.asarray(de.frequency_curve(p, N_CURVE).ratio)))
+        fine = float(np.min(np.asarray(frequency_curve(r.model, N_CURVE).ratio)))
         rows += [
             compare(f"sec-9.3-opt/{tag}/V_p", f"optimal pull-in voltage, margin {r.margin:.3f}",
                     r.pull_in_voltage, unit="V",

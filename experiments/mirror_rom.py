@@ -5,7 +5,7 @@ Dissertation Section 6.3. The ROM is (5.29)-(5.30) built from the Lagrangian (5.
 n odd torsion modes and m symmetric bending modes (`jaxshape.mirror.rom`). Every ROM
 point solves the full (n + m) system. To share one XLA compilation between different n,
 the odd modes are padded with even ones, which vanish at mid-span and decouple exactly
-(`jaxshape.mirror.modes.padded_torsion_indices`); the reported models are the n-odd-mode
+(`jaxshape.mirror.padded_torsion_indices`); the reported models are the n-odd-mode
 ROMs.
 """
 
@@ -15,10 +15,9 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxshape.mirror import (
-    MirrorParams, equilibrium_branches, exact_pull_in, galerkin_model, rom_pull_in,
-    rom_static_equilibrium, static_equilibrium,
+    MirrorParams, equilibrium_branches, exact_pull_in, galerkin_model,
+    padded_torsion_indices, rom_pull_in, rom_static_equilibrium, static_equilibrium,
 )
-from jaxshape.mirror.modes import padded_torsion_indices
 from jaxshape.report import HELD_OUT, compare, experiment, figure_style
 
 # Dissertation values: references only.
@@ -47,7 +46,7 @@ _REASON_ROM = (
 def table_6_2_rom(ctx):
     p = MirrorParams.table_6_1()
     ex = exact_pull_in(p)
-    rom = rom_pull_in(p, _pad(9), 3)
+    rom = rom_pull_in(galerkin_model(p, _pad(9), 3))
     ctx.progress(f"ROM(9,3): V_p = {float(rom.voltage):.6f} V, theta_p = "
                  f"{float(rom.theta):.6f}, u_p = {float(rom.u):.7f}")
     m = galerkin_model(p, 9, 3)
@@ -83,7 +82,7 @@ def table_6_2_rom(ctx):
 @experiment("table-6.4-rom", title="ROM pull-in of the Degani et al. mirror (Table 6.3)")
 def table_6_4_rom(ctx):
     p = MirrorParams.table_6_3()
-    rom = rom_pull_in(p, _pad(9), 3)
+    rom = rom_pull_in(galerkin_model(p, _pad(9), 3))
     ex = exact_pull_in(p)
     ctx.progress(f"Table 6.3 ROM(9,3): V_p = {float(rom.voltage):.5f} V")
     return [
@@ -107,7 +106,7 @@ def rom_convergence(ctx):
     ns = [1, 2, 3, 5, 9, 17, 33, 65, 129] if not ctx.quick else [1, 3, 9, 33, 129]
     res = []
     for n in ns:
-        r = rom_pull_in(p, _pad(n), 3)
+        r = rom_pull_in(galerkin_model(p, _pad(n), 3))
         res.append((float(r.voltage), float(r.theta), float(r.u)))
         ctx.progress(f"n = {n:3d}: V_p = {res[-1][0]:.6f} V")
     res = np.array(res)
@@ -121,7 +120,7 @@ def rom_convergence(ctx):
     lo = max(n for n, e in zip(ns, err) if e > 1e-3)
     n01 = None
     for n in range(lo + 1, hi + 1):
-        e = abs(float(rom_pull_in(p, _pad(n), 3).voltage) / vp_ex - 1.0)
+        e = abs(float(rom_pull_in(galerkin_model(p, _pad(n), 3)).voltage) / vp_ex - 1.0)
         if e <= 1e-3:
             n01 = n
             break
@@ -130,7 +129,7 @@ def rom_convergence(ctx):
     ms = [1, 3]  # each m is its own compilation (basis size); m = 2 adds nothing new
     em = []
     for m in ms:
-        r = rom_pull_in(p, _pad(129), m)
+        r = rom_pull_in(galerkin_model(p, _pad(129), m))
         em.append(float(r.voltage))
 
     plt = figure_style()
@@ -193,7 +192,8 @@ def fig_6_4(ctx):
         ctx.savefig(fig, f"{fig_id}.png")
     # numbers: the stable branch at 5, 10, 15 V (full-ROM Newton solves) against exact
     volts = np.array([5.0, 10.0, 15.0])
-    eqs = {c: rom_static_equilibrium(p, volts, _pad(c[0]), c[1]) for c in cases}
+    eqs = {c: rom_static_equilibrium(galerkin_model(p, _pad(c[0]), c[1]), volts)
+           for c in cases}
     for k, v in enumerate(volts):
         e = static_equilibrium(p, v)
         for n, m in cases:
@@ -245,8 +245,8 @@ def fig_6_6(ctx):
     rows = []
     cases = [(1, 3), (3, 3), (9, 3), (33, 3)]
     for n, m in cases:
-        eq = rom_static_equilibrium(p, np.array([5.0, 10.0, 15.0]), _pad(n), m)
         model = galerkin_model(p, _pad(n), m)
+        eq = rom_static_equilibrium(model, np.array([5.0, 10.0, 15.0]))
         th, u = model.shapes(eq.x[1], xi)
         th, u = np.asarray(th), np.asarray(u)
         a1.plot(xi, th, "--", label=f"ROM n={n}, m={m}")

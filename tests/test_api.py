@@ -172,5 +172,4 @@ def test_no_library_module_is_huge():
 # feedback into linear theory / controller / closed loop / tuning, the robust crane design.
 KNOWN_LARGE = {
     "jaxshape/crane/_impulse.py": 620,
-    "jaxshape/mirror/rom.py": 850,
 }

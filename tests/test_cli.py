@@ -40,7 +40,9 @@ def _one_line_error(err: str, *words):
     (["bench", "--help"], ["--only", "--out", "--json", "--quick"]),
     (["design", "--help"], ["crane", "mirror"]),
     (["design", "crane", "--help"], ["--distance", "--hoist", "--robust", "--steps"]),
-    (["design", "mirror", "--help"], ["--margin", "--vary", "--steps", "--grid"]),
+    (["design", "mirror", "--help"], ["--margin", "--vary", "--steps", "--grid", "--params",
+                                      "--load", "--save", "--model", "--beam-length",
+                                      "--progress"]),
 ])
 def test_help_of_each_subcommand_lists_its_options(argv, options, capsys):
     code, out, err = _run(argv + (["--help"] if not argv else []), capsys)
@@ -62,6 +64,10 @@ def test_help_of_each_subcommand_lists_its_options(argv, options, capsys):
      ["--hoist", "35"]),
     (["design", "mirror", "--steps", "1.5"], ["--steps", "1.5"]),
     (["design", "mirror", "--bogus"], ["--bogus"]),
+    (["design", "mirror", "--model", "fem"], ["--model", "fem"]),
+    (["design", "mirror", "--beam-length", "long"], ["--beam-length", "long"]),
+    (["design", "mirror", "--params", "/nonexistent/mirror.toml"], ["--params", "TOML"]),
+    (["design", "mirror", "--margin", "nan"], ["margin"]),
 ])
 def test_bad_arguments_one_line_status_2(argv, words, capsys):
     code, out, err = _run(argv, capsys)

@@ -1,12 +1,12 @@
-"""Galerkin bases of the micromirror (jaxshape.mirror.modes, dissertation (5.19)-(5.25))."""
+"""Galerkin bases of the micromirror (jaxshape.mirror torsion_basis / bending_basis, dissertation (5.19)-(5.25))."""
 
 import equinox as eqx
 import numpy as np
 import pytest
 from scipy.optimize import brentq
 
-from jaxshape.mirror import MirrorParams
-from jaxshape.mirror.modes import (
+from jaxshape.mirror import (
+    MirrorParams,
     antisymmetric_characteristic, bending_basis, mass_weighted_gram, printed_characteristic,
     symmetric_characteristic, torsion_basis, torsion_indices,
 )

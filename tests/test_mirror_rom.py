@@ -8,10 +8,11 @@ import pytest
 from scipy.optimize import brentq
 
 from jaxshape.mirror import (
-    MirrorParams, frequency_sweep, galerkin_model, internal_resonance_voltage,
-    natural_frequencies, rom_pull_in, rom_static_equilibrium,
+    LumpedMirror, MirrorParams, frequency_grid, frequency_sweep, galerkin_model,
+    internal_resonance_voltage, natural_frequencies, rom_pull_in, rom_static_equilibrium,
 )
-from jaxshape.mirror.rom import modal_analysis
+from jaxshape.mirror import modal_analysis
+from jaxshape.numerics import RESULTS
 
 P = MirrorParams.table_6_1()
 
@@ -81,7 +82,7 @@ def model9():
 
 @pytest.fixture(scope="module")
 def pull9():
-    return rom_pull_in(P, 9, 3)
+    return rom_pull_in(galerkin_model(P, 9, 3))
 
 
 @pytest.fixture(scope="module")
@@ -174,7 +175,7 @@ def test_pull_in_converges_to_exact_like_one_over_n(model9, pull9, exact):
 # ------------------------------------------------------------------ frequencies
 @pytest.fixture(scope="module")
 def modes_at_0_5_10():
-    return modal_analysis(P, jnp.array([0.0, 5.0, 10.0]), 9, 3)
+    return modal_analysis(galerkin_model(P, 9, 3), jnp.array([0.0, 5.0, 10.0]))
 
 
 def test_frequencies_at_zero_voltage_closed_forms(modes_at_0_5_10, model9):
@@ -224,7 +225,8 @@ def test_rom_statics_at_10V_against_exact(modes_at_0_5_10, model9):
 
 
 def test_vmap_equals_loop_and_independent_path(modes_at_0_5_10):
-    loop = np.stack([np.asarray(natural_frequencies(P, v, 9, 3)) for v in (0.0, 5.0, 10.0)])
+    rom = galerkin_model(P, 9, 3)
+    loop = np.stack([np.asarray(natural_frequencies(rom, v).omega) for v in (0.0, 5.0, 10.0)])
     # Equal to the Newton tolerance: under vmap the equilibrium solve may take one more
     # iteration than alone (the loop runs until every lane has converged).
     np.testing.assert_allclose(np.asarray(modes_at_0_5_10.frequencies), loop, rtol=1e-8)
@@ -233,10 +235,11 @@ def test_vmap_equals_loop_and_independent_path(modes_at_0_5_10):
 def test_structured_eigenvalues_match_dense_eigh():
     # natural_frequencies solves diag(d) - c S c^T (numerics.rank2_eigvalsh), modal_analysis
     # the dense whitened eigh of the autodiff Hessian: independent paths
-    vp = float(rom_pull_in(P, 9, 3).voltage)
+    model = galerkin_model(P, 9, 3)
+    vp = float(rom_pull_in(model).voltage)
     volts = np.concatenate([np.linspace(0.0, 0.9 * vp, 12), [0.99 * vp, 0.9999 * vp]])
-    fast = np.asarray(natural_frequencies(P, volts, 9, 3))
-    dense = np.asarray(modal_analysis(P, volts, 9, 3).frequencies)
+    fast = np.asarray(natural_frequencies(model, volts).omega)
+    dense = np.asarray(modal_analysis(model, volts).frequencies)
     rel = np.abs(fast / dense - 1)
     assert rel[:12].max() < 1e-8
     # next to the fold omega_1 -> 0: the dense solver's error is relative to the largest
@@ -246,9 +249,8 @@ def test_structured_eigenvalues_match_dense_eigh():
     # (one inertia count) settle every eigenvalue at every voltage (rank2_eigvalsh)
     from jaxshape.numerics import rank2_eigvalsh
 
-    model = galerkin_model(P, 9, 3)
     d, c = model.modal_structure()
-    eq = rom_static_equilibrium(P, volts, 9, 3)
+    eq = rom_static_equilibrium(model, volts)
     S = jax.vmap(model.electrostatic_hessian)(eq.x, model.gamma_6(volts))
     lam, ok = rank2_eigvalsh(d, c, S, blocks=9, psd=True, max_steps=1)
     assert np.all(np.asarray(ok))
@@ -261,7 +263,8 @@ def test_natural_frequencies_gradient():
     import equinox as eqx
 
     def om(a):
-        return jnp.sum(natural_frequencies(eqx.tree_at(lambda m: m.alpha, P, a), 10.0, 9, 3)[:2])
+        rom = galerkin_model(eqx.tree_at(lambda m: m.alpha, P, a), 9, 3)
+        return jnp.sum(natural_frequencies(rom, 10.0).omega[:2])
 
     a0 = jnp.asarray(float(P.alpha))
     h = 1e-6
@@ -273,40 +276,48 @@ def test_natural_frequencies_gradient():
 def test_structured_eigenvalues_full_basis_and_exact_electrostatics():
     # the full basis (decoupled even / antisymmetric modes: deflated, exact) and the
     # exact electrostatics take the same structured path
-    vp = float(rom_pull_in(P, 9, 3).voltage)
+    vp = float(rom_pull_in(galerkin_model(P, 9, 3)).voltage)
     volts = np.linspace(0.0, 0.9 * vp, 12)
-    full = np.asarray(natural_frequencies(P, volts[:12], 8, 4, symmetric_only=False))
-    full_d = np.asarray(modal_analysis(P, volts[:12], 8, 4, symmetric_only=False).frequencies)
+    full_m = galerkin_model(P, 8, 4, symmetric_only=False)
+    full = np.asarray(natural_frequencies(full_m, volts[:12]).omega)
+    full_d = np.asarray(modal_analysis(full_m, volts[:12]).frequencies)
     np.testing.assert_allclose(full, full_d, rtol=1e-8)
-    ex = np.asarray(natural_frequencies(P, volts[:12], 9, 3, electrostatics="exact"))
-    ex_d = np.asarray(modal_analysis(P, volts[:12], 9, 3, electrostatics="exact").frequencies)
+    ex_m = galerkin_model(P, 9, 3, electrostatics="exact")
+    ex = np.asarray(natural_frequencies(ex_m, volts[:12]).omega)
+    ex_d = np.asarray(modal_analysis(ex_m, volts[:12]).frequencies)
     np.testing.assert_allclose(ex, ex_d, rtol=1e-8)
 
 
 @pytest.mark.slow
 def test_frequency_sweep_and_rom_equilibrium_paths_agree(modes_at_0_5_10):
-    om, vp = frequency_sweep(P, [0.0, 5.0, 10.0], model="rom")
+    om = frequency_sweep(galerkin_model(P), [0.0, 5.0, 10.0]).omega
     np.testing.assert_allclose(np.asarray(om), np.asarray(modes_at_0_5_10.frequencies),
                                rtol=1e-9)
-    eq = rom_static_equilibrium(P, 10.0)
+    eq = rom_static_equilibrium(galerkin_model(P), 10.0)
     np.testing.assert_allclose(np.asarray(eq.x), np.asarray(modes_at_0_5_10.x[2]), rtol=1e-9)
 
 
 def test_voltage_outside_range_is_rejected():
+    rom = galerkin_model(P, 9, 3)
     with pytest.raises(ValueError, match=r"voltage V = 18.*V_p = 17\.8"):
-        natural_frequencies(P, 18.0, 9, 3)
+        natural_frequencies(rom, 18.0)
     with pytest.raises(ValueError, match="voltage"):
-        natural_frequencies(P, -1.0, 9, 3)
+        natural_frequencies(rom, -1.0)
     with pytest.raises(ValueError, match="n_torsion"):
-        natural_frequencies(P, 1.0, 0, 3)
+        galerkin_model(P, 0, 3)
     with pytest.raises(ValueError, match="n_bending"):
-        rom_pull_in(P, 9, -1)
+        galerkin_model(P, 9, -1)
     with pytest.raises(ValueError, match="even-only"):
-        rom_pull_in(P, (2, 4), 3)
+        galerkin_model(P, (2, 4), 3)
+    # the model strings and the parameters alone are gone: a clear TypeError
+    with pytest.raises(TypeError, match="pass galerkin_model"):
+        rom_pull_in(P)
+    with pytest.raises(TypeError, match="exact_pull_in"):
+        rom_static_equilibrium(LumpedMirror(P), 1.0)
 
 
 def test_lumped_internal_resonance_is_a_2_to_1_point():
-    c = internal_resonance_voltage(P, "lumped")
+    c = internal_resonance_voltage(LumpedMirror(P))
     th, u, v = float(c.theta), float(c.u), float(c.voltage)
     # independent lumped frequencies (numpy): (7.8) at (theta, u), FD Jacobian of (5.11)
     a, b = float(P.alpha), float(P.beta)
@@ -337,14 +348,16 @@ def test_lumped_internal_resonance_is_a_2_to_1_point():
 
 @pytest.mark.slow
 def test_rom_pull_in_gradient_matches_finite_differences():
-    f = lambda L: rom_pull_in(eqx.tree_at(lambda p: p.beam_length, P, L), 9, 3).voltage
+    f = lambda L: rom_pull_in(galerkin_model(eqx.tree_at(lambda p: p.beam_length, P, L),
+                                             9, 3)).voltage
     L0 = jnp.asarray(P.beam_length)
     g = float(jax.grad(f)(L0))
     h = 1e-9
     fd = (float(f(L0 + h)) - float(f(L0 - h))) / (2 * h)
     np.testing.assert_allclose(g, fd, rtol=1e-5)
     # through the bending eigenvalues too (the mass ratio depends on the plate length)
-    f2 = lambda Lm: rom_pull_in(eqx.tree_at(lambda p: p.mirror_length, P, Lm), 9, 3).u
+    f2 = lambda Lm: rom_pull_in(galerkin_model(eqx.tree_at(lambda p: p.mirror_length, P,
+                                                           Lm), 9, 3)).u
     L1 = jnp.asarray(P.mirror_length)
     g2 = float(jax.grad(f2)(L1))
     fd2 = (float(f2(L1 + 1e-9)) - float(f2(L1 - 1e-9))) / 2e-9
@@ -353,7 +366,104 @@ def test_rom_pull_in_gradient_matches_finite_differences():
 
 @pytest.mark.slow
 def test_full_rom_pull_in_converges_with_n(exact):
-    errs = [float(rom_pull_in(P, n, 3).voltage) / exact[0] - 1 for n in (3, 27)]
+    errs = [float(rom_pull_in(galerkin_model(P, n, 3)).voltage) / exact[0] - 1
+            for n in (3, 27)]
     assert errs[0] > errs[1] > 0
     rate = np.log(errs[0] / errs[1]) / np.log(9)
     assert 0.85 < rate < 1.15
+
+
+# ------------------------------------------------ frequency capabilities take a model
+def test_frequency_sweep_takes_a_model_and_gives_si():
+    volts = [0.0, 10.0]
+    lm = LumpedMirror(P)
+    sw = frequency_sweep(lm, volts)
+    # independent: the model's own per-voltage linearisation (static solve + eigen)
+    ref = np.stack([np.asarray(lm.natural_frequencies(v)) for v in volts])
+    np.testing.assert_allclose(np.asarray(sw.omega), ref, rtol=1e-10)
+    T = float(P.time_scale)
+    np.testing.assert_allclose(np.asarray(sw.frequency_hz), ref / (2 * np.pi * T), rtol=1e-14)
+    np.testing.assert_allclose(np.asarray(sw.frequency_rad_s), ref / T, rtol=1e-14)
+    assert "Hz" in repr(sw) and "V_p=17.68" in repr(sw)
+    ex = frequency_sweep(LumpedMirror(P, electrostatics="exact"), volts)
+    assert not np.allclose(np.asarray(ex.omega[1]), np.asarray(sw.omega[1]), rtol=1e-9)
+    with pytest.raises(TypeError, match="model strings"):
+        frequency_sweep("lumped", volts)
+    with pytest.raises(TypeError, match="model must be a mirror model"):
+        internal_resonance_voltage(P)
+
+
+def test_frequency_grid_varies_alpha_beta_through_the_model():
+    lm = LumpedMirror(P)
+    g = frequency_grid(lm, [0.0, 0.1], [0.9], [0.0, 0.5])
+    assert g.omega.shape == (2, 1, 2, 2) and g.voltage.shape == (2, 1, 2)
+    p1 = eqx.tree_at(lambda q: (q.alpha, q.beta), P, (jnp.asarray(0.1), jnp.asarray(0.9)))
+    sw = frequency_sweep(LumpedMirror(p1), np.asarray(g.voltage[1, 0]))
+    np.testing.assert_allclose(np.asarray(g.omega[1, 0]), np.asarray(sw.omega), rtol=1e-10)
+    np.testing.assert_allclose(float(g.pull_in_voltage[1, 0]), float(sw.pull_in_voltage),
+                               rtol=1e-12)
+    assert "FrequencyGrid(2 alphas x 1 betas" in repr(g)
+
+
+def test_internal_resonance_crossing_si_and_repr():
+    c = internal_resonance_voltage(LumpedMirror(P))
+    hz = np.asarray(c.frequency_hz)
+    np.testing.assert_allclose(hz[1], 2 * hz[0], rtol=1e-9)
+    np.testing.assert_allclose(hz[0], float(c.omega_1) / (2 * np.pi * float(P.time_scale)),
+                               rtol=1e-14)
+    assert "ResonanceCrossing(voltage=13.0" in repr(c)
+
+
+# ------------------------------------- per-lane masking under vmap (issue 17)
+def _alpha_model(a):
+    return galerkin_model(eqx.tree_at(lambda q: q.alpha, P, a), 3, 1)
+
+
+_lanes = jnp.asarray([0.06, -0.5, 0.1])  # the middle lane is invalid (alpha < 0)
+_BAD = RESULTS.invalid_input._value
+
+
+@pytest.mark.parametrize("solve", ["natural_frequencies", "modal_analysis",
+                                   "rom_static_equilibrium", "rom_pull_in"])
+def test_vmapped_bad_lane_is_nan_with_a_code_and_others_exact(solve):
+    call = {
+        "natural_frequencies": lambda m: natural_frequencies(m, 5.0, throw=False),
+        "modal_analysis": lambda m: modal_analysis(m, 5.0, throw=False),
+        "rom_static_equilibrium": lambda m: rom_static_equilibrium(m, 5.0, throw=False),
+        "rom_pull_in": lambda m: rom_pull_in(m, throw=False),
+    }[solve]
+    value = {"natural_frequencies": lambda o: o.omega, "modal_analysis": lambda o: o.frequencies,
+             "rom_static_equilibrium": lambda o: o.x, "rom_pull_in": lambda o: o.voltage}[solve]
+    out = jax.vmap(lambda a: call(_alpha_model(a)))(_lanes)
+    codes = np.asarray(out.result._value)
+    assert codes.tolist() == [0, _BAD, 0], codes
+    v = np.asarray(value(out))
+    assert np.all(np.isnan(v[1])) and np.all(np.isfinite(v[[0, 2]]))
+    # the good lanes: the same numbers as each model alone, eagerly
+    for i in (0, 2):
+        alone = np.asarray(value(call(_alpha_model(_lanes[i]))))
+        np.testing.assert_allclose(v[i], alone, rtol=1e-12, atol=0)
+    # with throw=True the bad lane raises, naming the field
+    with pytest.raises(Exception, match=r"MirrorParams\.alpha is invalid"):
+        jax.block_until_ready(jax.vmap(lambda a: value({
+            "natural_frequencies": lambda m: natural_frequencies(m, 5.0),
+            "modal_analysis": lambda m: modal_analysis(m, 5.0),
+            "rom_static_equilibrium": lambda m: rom_static_equilibrium(m, 5.0),
+            "rom_pull_in": lambda m: rom_pull_in(m)}[solve](_alpha_model(a))))(_lanes))
+
+
+def test_rom_results_give_si():
+    rom = galerkin_model(P, 3, 1)
+    nf = natural_frequencies(rom, jnp.asarray([0.0, 5.0]))
+    T = float(P.time_scale)
+    np.testing.assert_allclose(np.asarray(nf.frequency_hz),
+                               np.asarray(nf.omega) / (2 * np.pi * T), rtol=1e-14)
+    assert "NaturalFrequencies(voltage=array(2,)" in repr(nf) and "frequency_hz=[" in repr(nf)
+    eq = rom_static_equilibrium(rom, 5.0)
+    np.testing.assert_allclose(float(eq.angle), float(eq.theta) * float(P.theta_cr),
+                               rtol=1e-14)
+    np.testing.assert_allclose(float(eq.deflection), float(eq.u) * float(P.gap), rtol=1e-14)
+    assert "RomEquilibrium(voltage=5 V" in repr(eq) and "result=successful" in repr(eq)
+    ma = modal_analysis(rom, 5.0)
+    np.testing.assert_allclose(np.asarray(ma.frequency_hz), np.asarray(nf.frequency_hz[1]),
+                               rtol=1e-8)

@@ -75,7 +75,7 @@ _SCRIPT = textwrap.dedent("""
     diffs.append(float(np.max(np.abs(np.asarray(c0.sigma) - np.asarray(c1.sigma)))))
     chart_devices = len(c1.sigma.sharding.device_set)
     vs = np.linspace(0.0, 15.0, 8)
-    f0, f1 = (frequency_sweep(p, vs, model="lumped", mesh=m)[0] for m in (None, mesh))
+    f0, f1 = (frequency_sweep(LumpedMirror(p), vs, mesh=m).omega for m in (None, mesh))
     diffs.append(float(np.max(np.abs(np.asarray(f0) - np.asarray(f1)))))
     om = np.linspace(0.0055, 0.0065, 4)
     a0, a1 = (steady_state_amplitudes(LumpedMirror(p, 20.0), 10.0, 0.05, om, n_periods=20,

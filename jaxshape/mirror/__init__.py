@@ -13,20 +13,40 @@ from .statics import (
 )
 from ._model import AbstractMirrorModel as AbstractMirrorModel
 from .lumped import LumpedMirror as LumpedMirror
-from . import modes as modes
+from ._modes import (
+    TorsionBasis as TorsionBasis,
+    BendingBasis as BendingBasis,
+    torsion_basis as torsion_basis,
+    torsion_indices as torsion_indices,
+    padded_torsion_indices as padded_torsion_indices,
+    bending_basis as bending_basis,
+    bending_eigenvalues as bending_eigenvalues,
+    mass_weighted_gram as mass_weighted_gram,
+    symmetric_characteristic as symmetric_characteristic,
+    antisymmetric_characteristic as antisymmetric_characteristic,
+    printed_characteristic as printed_characteristic,
+)
 from .rom import (
     GalerkinMirror as GalerkinMirror,
     galerkin_model as galerkin_model,
+    eigenfunctions as eigenfunctions,
+)
+from ._rom_solves import (
     rom_pull_in as rom_pull_in,
     rom_static_equilibrium as rom_static_equilibrium,
     modal_analysis as modal_analysis,
     natural_frequencies as natural_frequencies,
-    eigenfunctions as eigenfunctions,
+    NaturalFrequencies as NaturalFrequencies,
+    RomEquilibrium as RomEquilibrium,
+    RomModes as RomModes,
 )
-from .frequencies import (
+from ._frequencies import (
     frequency_sweep as frequency_sweep,
     frequency_grid as frequency_grid,
     internal_resonance_voltage as internal_resonance_voltage,
+    FrequencySweep as FrequencySweep,
+    FrequencyGrid as FrequencyGrid,
+    ResonanceCrossing as ResonanceCrossing,
 )
 from ._resonance.taylor import (
     ALPHA_MONOMIALS as ALPHA_MONOMIALS,
@@ -85,11 +105,16 @@ from ._shaping.optimize import (
     command_residual_energy as command_residual_energy,
     robustness as robustness,
 )
-from . import design as design
-from .design import (
+from ._design import (
     optimize_design as optimize_design,
+    MirrorDesign as MirrorDesign,
+    FrequencyCurve as FrequencyCurve,
     frequency_curve as frequency_curve,
     min_frequency_ratio as min_frequency_ratio,
+    evaluate_design as evaluate_design,
+    save_mirror_design as save_mirror_design,
+    load_mirror_design as load_mirror_design,
+    DESIGN_VARIABLES as DESIGN_VARIABLES,
 )
 from ._actuator import (
     AbstractElectrostaticActuator as AbstractElectrostaticActuator,
