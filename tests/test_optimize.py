@@ -107,11 +107,25 @@ def test_progress_callback_and_bar(capsys):
     fn = lambda x, _: jnp.sum(x**2)  # noqa: E731
     seen = []
     optimize(fn, jnp.array([1.0]), None, optimizer=optax.sgd(0.1), max_steps=10,
-             loop="python", progress=lambda k, v: seen.append((k, v)), progress_every=3)
-    assert [k for k, _ in seen] == [0, 3, 6, 9]
+             loop="python", callback=lambda k, v: seen.append((k, v)))
+    assert [k for k, _ in seen] == list(range(10))
+    np.testing.assert_allclose([v for _, v in seen], [0.8 ** (2 * k) for k in range(10)],
+                               rtol=1e-12)
+    calls = []  # the package's progress convention: (done, total, message)
+    optimize(fn, jnp.array([1.0]), None, optimizer=optax.sgd(0.1), max_steps=10,
+             loop="python", progress=lambda d, t, m: calls.append((d, t, m)),
+             progress_every=3)
+    assert [(d, t) for d, t, _ in calls] == [(1, 10), (4, 10), (7, 10), (10, 10)]
+    assert calls[0][2].startswith("value 1")
     res = optimize(fn, jnp.array([1.0]), None, optimizer=optax.sgd(0.1), max_steps=5,
                    loop="python", progress=True)
     assert int(res.iterations) == 5
+    eager = optimize(fn, jnp.array([1.0]), None, optimizer=optax.sgd(0.1), max_steps=5,
+                     loop="python", jit=False)
+    np.testing.assert_allclose(np.asarray(eager.params), np.asarray(res.params), rtol=1e-15)
+    with pytest.raises(TypeError, match="progress"):
+        optimize(fn, jnp.array([1.0]), None, optimizer=optax.sgd(0.1), max_steps=5,
+                 loop="python", progress=3)
 
 
 def test_bad_options_name_the_argument():

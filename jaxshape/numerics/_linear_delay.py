@@ -344,8 +344,8 @@ def maximize_decay_rate(model: AbstractDelayModel, p0, lower, upper, *, nodes: i
     schedule = optax.exponential_decay(learning_rate, steps, 0.01)
     opt = optax.adam(schedule) if optimizer is None else optimizer
     with Progress(progress, total=steps, desc="maximize_decay_rate") as bar:
-        cb = (lambda *a: bar.update(1, value=f"{float(a[-1]):.6g}")) if bar.active else False
+        cb = (lambda k, v: bar.update(1, value=f"{v:.6g}")) if bar.active else None
         return optimize(objective, p0, model, optimizer=opt, max_steps=steps,
                         projection=box_projection(lo, hi), loop="python" if bar.active
-                        else "scan", progress=cb)
+                        else "scan", callback=cb)
 

@@ -3,8 +3,9 @@
 `optimize` runs an optax `GradientTransformation` on a scalar objective: optional
 projection onto a feasible set after each step (box bounds through `box_projection`),
 best-so-far tracking, a per-step history of the objective and its auxiliary outputs,
-stopping on a small relative change of the objective, and progress (a tqdm bar, or a
-callback). It returns one `OptimizeResult` Module.
+stopping on a small relative change of the objective, progress (the package's convention:
+a tqdm bar, or ``progress(done, total, message)``) and a per-step ``callback(step,
+value)``. It returns one `OptimizeResult` Module.
 
 Two loops, the same iteration:
 
@@ -36,6 +37,7 @@ import numpy as np
 import optax
 from jaxtyping import Array, PyTree
 
+from .._progress import Progress, check_progress
 from ._x64 import concrete_values, require_x64
 
 __all__ = ["OptimizeResult", "optimize", "box_projection"]
@@ -138,8 +140,11 @@ def optimize(
     rtol: float | None = None,
     keep_best: bool = True,
     loop: str = "scan",
-    progress: bool | Callable[[int, float], None] = False,
+    progress: bool | Callable[[int, int | None, str], Any] | None = False,
     progress_every: int = 1,
+    callback: Callable[[int, float], Any] | None = None,
+    jit: bool = True,
+    description: str = "optimize",
 ) -> OptimizeResult:
     """Minimise the scalar ``fn(x, args)`` (``-> value`` or ``(value, aux)`` with
     ``has_aux``) from ``x0`` with the optax ``optimizer`` for at most ``max_steps`` steps.
@@ -152,18 +157,29 @@ def optimize(
     - ``keep_best``: return the best visited iterate (default) or the last.
     - ``loop``: ``"scan"`` (jit/vmap-able, fixed step count) or ``"python"`` (real early
       stop, progress).
-    - ``progress``: True shows a tqdm bar with the objective (Python loop only; under
-      ``loop="scan"`` it is rejected); a callable gets ``(step, value)`` every
-      ``progress_every`` steps.
+    - ``progress`` (Python loop only; under ``loop="scan"`` it is rejected): True shows a
+      tqdm bar (titled ``description``) with the objective; a callable gets
+      ``(done, total, message)`` every ``progress_every`` steps (the package's progress
+      convention, `jaxshape._progress`), the message ``"value <objective>"``.
+    - ``callback(step, value)``: called after every evaluation with the step index and the
+      objective as a float (Python loop only), e.g. for a caller's own logging.
+    - ``jit``: with ``loop="python"``, compile the value-and-gradient and the update
+      (default); False calls ``value_and_grad`` as given (a caller that compiles its own
+      per-sample functions) and applies the update op by op.
 
     A non-finite objective or gradient stops the run (``stop_code`` 2) and keeps the best
     finite iterate; it is never reported as converged.
     """
     require_x64("numerics.optimize")
     _check_options(max_steps, rtol, optimizer, loop)
+    check_progress(progress, "optimize")
     if progress and loop == "scan":
         raise ValueError("optimize: progress needs loop='python' (a scan loop is one "
                          "compiled call)")
+    if callback is not None and (loop == "scan" or not callable(callback)):
+        raise ValueError("optimize: callback must be a callable and needs loop='python'")
+    if not isinstance(jit, bool):
+        raise TypeError(f"optimize: jit = {jit!r}: must be True or False")
     if isinstance(progress_every, bool) or not isinstance(progress_every, int) \
             or progress_every < 1:
         raise ValueError(f"optimize: progress_every = {progress_every!r}: must be an "
@@ -181,12 +197,17 @@ def optimize(
     if loop == "scan":
         return _scan(vg, split, x0, args, optimizer, max_steps, project, rt, keep_best)
     return _python(vg, split, x0, args, optimizer, max_steps, project, rt, keep_best,
-                   progress, progress_every)
+                   progress, progress_every, callback, jit, str(description))
 
 
 def _update(optimizer, project, x, g, state):
     upd, state = optimizer.update(g, state, x)
     return project(optax.apply_updates(x, upd)), state
+
+
+# Module level, so that repeated runs with the same optimizer and projection objects reuse
+# one compiled update (a per-run wrapper compiled it again on every call).
+_update_jit = eqx.filter_jit(_update)
 
 
 def _scan(vg, split, x0, args, optimizer, max_steps, project, rtol, keep_best):
@@ -230,31 +251,25 @@ def _scan(vg, split, x0, args, optimizer, max_steps, project, rtol, keep_best):
 
 
 def _python(vg, split, x0, args, optimizer, max_steps, project, rtol, keep_best, progress,
-            progress_every):
-    step_vg = eqx.filter_jit(vg)
-    step_update = eqx.filter_jit(lambda x, g, state: _update(optimizer, project, x, g, state))
+            progress_every, callback, jit, description):
+    step_vg = eqx.filter_jit(vg) if jit else vg
     x, state = x0, optimizer.init(x0)
     best = (x0, np.inf, None, 0)
     values, auxes = [], []
     code, prev = 1, None
-    bar = None
-    if progress is True:
-        from tqdm.auto import tqdm
-
-        bar = tqdm(total=max_steps, desc="optimize", leave=False)
-    k = 0
-    try:
+    with Progress(progress, total=max_steps, desc=description, where="optimize") as bar:
         for k in range(max_steps):
             val, aux, g = split(step_vg(x, args))
             v = float(val)
             finite = math.isfinite(v) and bool(_finite_tree(g))
             values.append(v)
             auxes.append(aux)
-            if bar is not None:
-                bar.update(1)
-                bar.set_postfix(value=f"{v:.4e}")
-            elif callable(progress) and (k % progress_every == 0 or k == max_steps - 1):
-                progress(k, v)
+            if callback is not None:
+                callback(k, v)
+            if progress is True:
+                bar.update(1, value=f"{v:.4e}")
+            elif bar.active and (k % progress_every == 0 or k == max_steps - 1):
+                bar.update(k + 1 - bar.done, f"value {v:.6g}")
             if not finite:
                 code = 2
                 break
@@ -264,10 +279,7 @@ def _python(vg, split, x0, args, optimizer, max_steps, project, rtol, keep_best,
                 code = 0
                 break
             prev = v
-            x, state = step_update(x, g, state)
-    finally:
-        if bar is not None:
-            bar.close()
+            x, state = (_update_jit if jit else _update)(optimizer, project, x, g, state)
     n_it = len(values)
     if keep_best and best[1] < np.inf:
         px, pv, pa, pk = best

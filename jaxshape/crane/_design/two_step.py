@@ -370,7 +370,7 @@ def optimize_shaper(params: CraneParams, distance, hoist: HoistPlan, limits: Tro
         out = optimize(None, init, (data, weights, n, rtol, mesh, model), optimizer=adam,
                        max_steps=steps, projection=project, has_aux=True,
                        value_and_grad=_shaper_value_and_grad, loop="python",
-                       progress=report if bar.active else False)
+                       callback=report if bar.active else None)
     vals, (rs, stops) = np.asarray(out.history["value"]), out.history["aux"]
     history = [record(k, vals[k], rs[k], stops[k]) for k in range(len(vals))]
     r, stop = out.aux

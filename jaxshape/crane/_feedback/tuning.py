@@ -443,8 +443,8 @@ def tune_feedback(model, params, trolley, hoist, feedback: DelayedFeedback, t_me
                        value_and_grad=_tuning_step, has_aux=True, loop="python",
                        projection=box_projection(jnp.array([-jnp.inf, lo / d0]),
                                                  jnp.array([jnp.inf, hi / d0])),
-                       progress=((lambda k, v: bar.update(1, objective=f"{v:.4g} m"))
-                                 if bar.active else False))
+                       callback=((lambda k, v: bar.update(1, objective=f"{v:.4g} m"))
+                                 if bar.active else None))
     xs = res.history["aux"]
     path = jnp.stack([xs[:, 0], xs[:, 1] * d0, res.history["value"]], axis=1)
     return FeedbackTuning(gain=res.params[0], delay=res.params[1] * d0, objective=res.value,

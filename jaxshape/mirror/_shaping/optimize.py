@@ -316,8 +316,8 @@ def optimize_command(model: AbstractMirrorModel, theta_d,
     with Progress(progress, total=o.steps, desc=desc) as bar:
         res = optimize(None, z, args, optimizer=_adam(float(o.learning_rate), int(o.steps)),
                        max_steps=int(o.steps), value_and_grad=vg, loop="python",
-                       progress=(lambda k, v: bar.update(1, J=f"{v:.3e}"))
-                       if bar.active else False)
+                       callback=(lambda k, v: bar.update(1, J=f"{v:.3e}"))
+                       if bar.active else None)
     levels, sw = _unpack(res.params, pr)
     levels, sw = np.asarray(levels), np.asarray(sw)
     # Drop the zero-length padding slots.
