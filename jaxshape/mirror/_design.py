@@ -347,8 +347,8 @@ def _run_python(model, z0, margins, base, vary, bounds, steps, lr, penalty, v_re
     with Progress(progress, total=steps, desc="optimize_design") as bar:
         r = optimize(total, zs, margins, optimizer=opt, max_steps=steps, has_aux=True,
                      keep_best=False, loop="python",
-                     progress=(lambda k, v: bar.update(1, loss=f"{v:.5g}"))
-                     if bar.active else False)
+                     callback=(lambda k, v: bar.update(1, loss=f"{v:.5g}"))
+                     if bar.active else None)
     vals, aux = r.aux
     hv, ha = r.history["aux"]
     # per-margin: (params, aux, history, iterations, code) as the scan's
