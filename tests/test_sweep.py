@@ -25,7 +25,7 @@ def test_chunked_equals_plain():
     b = (jnp.linspace(0, 1, 37), jnp.linspace(-1, 2, 37))
     plain = sweep(_f, b, 2.0)
     seen = []
-    chunked = sweep(_f, b, 2.0, chunk=8, progress=lambda d, n: seen.append((d, n)))
+    chunked = sweep(_f, b, 2.0, chunk=8, progress=lambda d, n, m: seen.append((d, n)))
     for p, c in zip(plain, chunked):
         np.testing.assert_allclose(np.asarray(p), np.asarray(c), rtol=0, atol=1e-15)
     assert seen[-1] == (40, 40) and len(seen) == 5  # 37 padded to 5 chunks of 8

@@ -302,7 +302,7 @@ def delay_stability_chart(model: AbstractDelayModel, p1, p2, *, nodes: int = 32,
         point = _chart_point(int(nodes), int(count))
         if bar.active:  # eager chunks: one compiled chunk function, progress after each
             out = sweep(point, grid, model, chunk=chunk,
-                        progress=lambda done, _total: bar.update(done - bar.done))
+                        progress=lambda done, _total, _m: bar.update(done - bar.done))
         else:
             out = _chart_jit(point, grid, model, chunk)
     out = jnp.asarray(out).reshape(p1.size, p2.size, 2)

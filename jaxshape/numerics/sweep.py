@@ -24,6 +24,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec as P
 
+from .._progress import Progress, check_progress
 from ._x64 import is_tracer
 
 
@@ -104,7 +105,7 @@ def sweep(
     chunk: int | None = None,
     mesh: Mesh | None = None,
     axis: str | None = None,
-    progress: Callable[[int, int], None] | bool | None = None,
+    progress: Callable[[int, int | None, str], Any] | bool | None = None,
 ) -> Any:
     """Evaluate ``fn`` on every element of ``batch`` (a pytree with a leading batch axis).
 
@@ -121,11 +122,14 @@ def sweep(
       mesh and one sharded jit runs (chunk by chunk with `chunk`); called under `jax.jit`,
       sharding constraints on the batch and the outputs let GSPMD partition the traced
       sweep (a public sweep's jitted core passes its ``mesh`` here).
-    - `progress`: ``True`` prints chunk progress; a callable gets ``(done, total)``.
+    - `progress`: the package's convention (`jaxshape._progress`): ``True`` shows a tqdm
+      bar over the chunks, a callable gets ``(done, total, message)`` after each chunk
+      (elements done, elements in all).
 
     **Returns:** the stacked outputs, identical (to rounding) whichever of plain, chunked
     or sharded evaluation is used.
     """
+    check_progress(progress, "numerics.sweep")
     traced = is_tracer(batch)
     has_args = args is not None
     _leading(batch)  # a clear error for ragged batches (static shapes: also when traced)
@@ -188,13 +192,11 @@ def _replicate_multihost(out, mesh: Mesh):
 def _chunks(f, batch, step, progress):
     n = _leading(batch)
     outs = []
-    for start in range(0, n, step):
-        part = jax.tree_util.tree_map(lambda x: x[start:start + step], batch)
-        outs.append(jax.tree_util.tree_map(np.asarray, f(part)))
-        if progress is True:
-            print(f"  sweep: {min(start + step, n)}/{n}", flush=True)
-        elif callable(progress):
-            progress(min(start + step, n), n)
+    with Progress(progress, total=n, desc="sweep", where="numerics.sweep") as bar:
+        for start in range(0, n, step):
+            part = jax.tree_util.tree_map(lambda x: x[start:start + step], batch)
+            outs.append(jax.tree_util.tree_map(np.asarray, f(part)))
+            bar.update(min(start + step, n) - bar.done)
     return jax.tree_util.tree_map(lambda *xs: np.concatenate(xs, axis=0), *outs)
 
 
