@@ -10,6 +10,7 @@ import pytest
 from helpers import assert_rel, central_difference
 from jaxshape.crane.params import CraneParams
 from jaxshape.crane import shapers as sh
+from jaxshape.numerics import RESULTS
 from jaxshape.crane import _ds_solve as plant  # the linear plant (3.22), private
 
 
@@ -449,45 +450,158 @@ def test_exact_ds_gradient_matches_finite_difference(params, limits):
 
 
 # ------------------------------------------------------------------ robust DS solves (issue 17)
-def _random_plans(params, n, seed):
+def _random_plans(params, n, seed, wide=False):
+    """Random transfers inside what the constructors accept: CG depth 10-45 m (wide: 5-50 m),
+    hoist at 0.2-0.75 m/s^2 and 0.5-2 m/s (full scale allows 0.75 and 2), S 30-120 m; the
+    hoist starts during the acceleration stage (0-4 s; wide: anywhere in the transfer, and
+    trolley limits a 0.2-0.5 m/s^2, v 1-3 m/s)."""
     rng = np.random.default_rng(seed)
-    d0, d1 = rng.uniform(10.0, 45.0, n), rng.uniform(10.0, 45.0, n)  # CG depths [m]
+    lo, hi = (5.0, 50.0) if wide else (10.0, 45.0)
+    d0, d1 = rng.uniform(lo, hi, n), rng.uniform(lo, hi, n)  # CG depths [m]
     L0 = np.asarray(params.cable_length_for_cg_depth(d0))
     L1 = np.asarray(params.cable_length_for_cg_depth(d1))
-    return tuple(jnp.asarray(x) for x in (L0, L1, rng.uniform(30.0, 120.0, n),
-                                          rng.uniform(0.0, 4.0, n), rng.uniform(0.2, 0.75, n),
-                                          rng.uniform(0.5, 2.0, n)))
+    S = rng.uniform(30.0, 120.0, n)
+    ha, hv = rng.uniform(0.2, 0.75, n), rng.uniform(0.5, 2.0, n)
+    if wide:
+        a, v = rng.uniform(0.2, 0.5, n), rng.uniform(1.0, 3.0, n)
+        hs = rng.uniform(0.0, 1.0, n) * S / v
+    else:
+        a, v = np.full(n, 0.5), np.full(n, 3.0)
+        hs = rng.uniform(0.0, 4.0, n)
+    return [dict(L0=L0[k], L1=L1[k], S=S[k], hs=hs[k], ha=ha[k], hv=hv[k], a=a[k], v=v[k])
+            for k in range(n)]
 
 
-def _check_random_plans(params, limits, n, seed, max_fail):
-    # Random transfers (hoist starting during the acceleration stage, CG depth 10-45 m,
-    # hoist 0.2-0.75 m/s^2, 0.5-2 m/s, S 30-120 m): every lane marked successful is a
-    # realisable DS profile that covers S and stops; failures are marked (never a wrong
-    # value marked successful). Measured failure rate (seed 1, 200 plans): 15 % with plain
-    # Newton from the fixed-length guess, 11 % with the hoist-amplitude continuation.
-    def one(L0, L1, S, hs, ha, hv):
-        plan = sh.HoistPlan.move(params, L0, L1, start=hs, max_acceleration=ha,
-                                 max_velocity=hv)
-        c = sh.DoubleStep().command(params, S, plan, limits, throw=False)
+def _plan_of(params, q):
+    return sh.HoistPlan.move(params, q["L0"], q["L1"], start=q["hs"],
+                             max_acceleration=q["ha"], max_velocity=q["hv"])
+
+
+@jax.jit
+def _ds_checks(z, S, a, v, L0, L1, hs, ha, hv):
+    """Residuals of the solved equations ((3.36), (3.45)-(3.47) in the solved form, both
+    stages), evaluated by the public function."""
+    p = CraneParams.full_scale()
+    plan = sh.HoistPlan.move(p, L0, L1, start=hs, max_acceleration=ha, max_velocity=hv)
+    r1 = sh.double_step_residual(z[:4], p, plan, 0.0, a, v)
+    r2 = sh.double_step_residual(z[5:], p, plan, z[4], a, v)
+    return jnp.concatenate([r1, r2])
+
+
+def _check_random_plans(params, plans, verify_infeasible):
+    # Every plan: either switching times that solve the DS equations (checked here by the
+    # public residual functions: the solved form and the printed (3.45)-(3.47)) and give a
+    # realisable profile that covers S and stops, or invalid_input (with throw=True: the
+    # ValueError naming the transfer distance and max_velocity), which
+    # `verify_infeasible` confirms independently. Before the global search of `_ds_search`
+    # 22 of these 200 plans failed ("nonlinear solve diverged"); the continuation alone
+    # from the fixed-length closed form misses the roots where the first step takes almost
+    # all of v / a.
+    infeasible = []
+    for q in plans:
+        plan = _plan_of(params, q)
+        lim = sh.TrolleyLimits(q["a"], q["v"])
+        c = sh.DoubleStep().command(params, q["S"], plan, lim, throw=False)
+        rc = int(c.result._value)
+        if rc == int(RESULTS.invalid_input._value):
+            infeasible.append(q)
+            with pytest.raises(ValueError, match="transfer distance .* shorter than the "
+                               "distance .* max_velocity"):
+                sh.DoubleStep().command(params, q["S"], plan, lim)
+            continue
+        assert rc == 0, (q, rc)
+        z = np.asarray(c.switching_times)
+        r = _ds_checks(c.switching_times, *(jnp.asarray(q[k]) for k in
+                                            ("S", "a", "v", "L0", "L1", "hs", "ha", "hv")))
+        assert np.max(np.abs(np.asarray(r))) < 1e-9, (q, z)
+        for zz in (z[:4], z[5:]):
+            assert zz[0] > 0 and zz[2] >= zz[0] and zz[3] > zz[2], (q, z)
+        assert z[4] >= z[3] - 1e-9
         te = c.end_time
-        return (c.switching_times, c.result._value, c.trolley.position(te + 1.0),
-                c.trolley.velocity(te))
-
-    L0, L1, S, hs, ha, hv = _random_plans(params, n, seed)
-    z, rc, pos, vel = (np.asarray(x) for x in jax.jit(jax.vmap(one))(L0, L1, S, hs, ha, hv))
-    ok = rc == 0
-    assert np.all(np.isfinite(z[ok]))
-    for zz in (z[ok, :4], z[ok, 5:]):
-        assert np.all(zz[:, 0] > 0) and np.all(zz[:, 2] >= zz[:, 0]) and np.all(zz[:, 3] > zz[:, 2])
-    np.testing.assert_allclose(pos[ok], np.asarray(S)[ok], rtol=0, atol=1e-8)
-    assert np.max(np.abs(vel[ok])) < 1e-10
-    assert np.mean(~ok) <= max_fail, f"{np.sum(~ok)} of {n} DS solves failed"
+        assert abs(float(c.trolley.position(te + 1.0)) - q["S"]) < 1e-8
+        assert abs(float(c.trolley.velocity(te))) < 1e-10
+    for q in infeasible:
+        verify_infeasible(params, q)
+    return infeasible
 
 
-def test_ds_random_plans(params, limits):
-    _check_random_plans(params, limits, 40, 1, 0.2)
+def test_ds_random_plans(params):
+    # 200 plans, eager (one compiled solve, the module's): all solved (22 failed before).
+    infeasible = _check_random_plans(params, _random_plans(params, 200, 1), None)
+    assert not infeasible
+
+
+def _stage_roots_np(params, plan, s_of, a, v, D, cmax):
+    """All roots (d_1, c) in 0 < d_1 < D, 0 <= c <= cmax of one stage's reduced equation
+    F = A e^{-M_c} e^{-i theta_c} - C (see `_ds_search`), independently: the phases by
+    scipy quad of `linear_frequency`, the damping by `damping_integral`, roots by
+    scipy.optimize.root from an 8 x 20 grid of starts. ``s_of(y)``: the stage start."""
+    import scipy.integrate as si
+    import scipy.optimize as so
+
+    w = jax.jit(lambda t: sh.linear_frequency(params, *plan.kinematics(t)))
+    M = jax.jit(lambda t1, t2: sh.damping_integral(params, plan, t1, t2))
+    bps = np.asarray(plan.breakpoints)
+
+    def ph(t1, t2):
+        pts = [b for b in bps if min(t1, t2) < b < max(t1, t2)]
+        return si.quad(lambda t: float(w(t)), t1, t2, points=pts or None, epsabs=1e-12,
+                       epsrel=1e-12, limit=200)[0]
+
+    def F(y):
+        d1, c = y
+        s = s_of(y)
+        a1, th, a2 = ph(s, s + d1), ph(s + d1, s + d1 + c), ph(s + d1 + c, s + c + D)
+        M1, Mc = float(M(s, s + d1)), float(M(s + d1, s + d1 + c))
+        M2 = float(M(s + d1 + c, s + c + D))
+        A = 1 - np.exp(-M1 - 1j * a1)
+        C = 1 - np.exp(M2 + 1j * a2)
+        f = A * np.exp(-Mc - 1j * th) - C
+        return [f.real, f.imag]
+
+    roots = []
+    for d1 in np.linspace(0.06, 0.94, 8) * D:
+        for c in np.linspace(0.0, 1.0, 20) * cmax:
+            sol = so.root(F, [d1, c], tol=1e-12)
+            y = sol.x
+            if (sol.success and np.max(np.abs(F(y))) < 1e-9 and 0 < y[0] < D
+                    and 0 <= y[1] <= cmax
+                    and not any(np.allclose(y, r, atol=1e-6) for r in roots)):
+                roots.append(y)
+    return roots
+
+
+def _verify_distance_too_short(params, q):
+    """No DS root pair (stage coasts up to 2 slowest periods) fits the transfer: for every
+    stage-1 root and every stage-2 root (its start T eliminated by the distance equation),
+    T < the end of stage 1, i.e. the stages need more than S."""
+    plan = _plan_of(params, q)
+    a, v, S = q["a"], q["v"], q["S"]
+    D = v / a
+    Lmax = max(q["L0"], q["L1"])
+    cmax = 2 * 2 * np.pi / float(sh.linear_frequency(params, Lmax))
+
+    def dist(y, sign, v0):
+        ta1, tc1, ta2 = y[0], y[0] + y[1], y[1] + D
+        return v0 * ta2 + sign * a * (0.5 * ta2**2 - 0.5 * (ta2 - ta1) ** 2
+                                      + 0.5 * (ta2 - tc1) ** 2)
+
+    roots1 = _stage_roots_np(params, plan, lambda y: 0.0, a, v, D, cmax)
+    assert roots1, q
+    for y1 in roots1:
+        def T_of(y2, y1=y1):
+            return y1[1] + D + (S - dist(y1, 1.0, 0.0) - dist(y2, -1.0, v)) / v
+        for y2 in _stage_roots_np(params, plan, T_of, a, v, D, cmax):
+            assert T_of(y2) < y1[1] + D, (q, y1, y2)
 
 
 @pytest.mark.slow
-def test_ds_random_plans_200(params, limits):
-    _check_random_plans(params, limits, 200, 1, 0.12)
+def test_ds_random_plans_wide(params):
+    # 400 plans over a wider range (hoisting anywhere in the transfer, CG depth 5-50 m,
+    # trolley limits varied): all solved but those whose stages need more than S, each
+    # confirmed by the independent scipy root scan. Measured (seed 3): 0 of 400 left; when
+    # the search took the shortest-coast root instead of the shortest-distance one, 2 were
+    # reported too short and this scan found root pairs that fit (fixed).
+    infeasible = _check_random_plans(params, _random_plans(params, 400, 3, wide=True),
+                                     _verify_distance_too_short)
+    assert len(infeasible) <= 4

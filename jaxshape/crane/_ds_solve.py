@@ -357,7 +357,8 @@ def _scaled_plan(hoist, lam, t_anchor):
 _HOMOTOPY_STEPS = 4  # lam = 1/4, 1/2, 3/4, 1 after the closed form at lam = 0
 
 
-def _homotopy_solve(residual, params, S, hoist, t0, a, v, guess, max_steps=32):
+def _homotopy_solve(residual, params, S, hoist, t0, a, v, guess, max_steps=32,
+                    fallback=None):
     """Solve the nine DS equations ``residual(z, (params, S, h1, h2, t0, a, v))`` (stage 1
     under plan h1, stage 2 under h2) by continuation in the hoist amplitude: at lam = 0 the
     plans are frozen at the cable length at t0 (stage 1) and at the guessed T0 (stage 2),
@@ -392,6 +393,19 @@ def _homotopy_solve(residual, params, S, hoist, t0, a, v, guess, max_steps=32):
         z, _ = jax.lax.scan(step, sp(z0), lams)
         args = (params, S, hoist, hoist, t0, a, v)
         z, result = newton_solve(residual, z, args, max_steps=max_steps)
+        if fallback is not None:
+            # a root that is not realisable (or none): Newton from the global search's
+            # start instead (the primary path, and so every value it gives, is unchanged)
+            ok = ((result == RESULTS.successful) & _ordered(z[:4]) & _ordered(z[5:])
+                  & (z[4] >= t0 + z[3] - 1e-9) & jnp.all(jnp.isfinite(z))
+                  & (jnp.max(jnp.abs(residual(z, args))) < 1e-9))
+
+            def retry(ops):
+                zs = fallback(*sp(ops[2]))
+                return newton_solve(residual, zs, args, max_steps=max_steps)
+
+            z, result = jax.lax.cond(jax.lax.stop_gradient(ok), lambda ops: (ops[0], ops[1]),
+                                     retry, (z, result, (params, S, hoist, t0, a, v)))
         ok = jnp.max(jnp.abs(residual(z, args))) < 1e-9
         result = RESULTS.where((result == RESULTS.successful) & ~ok,
                                RESULTS.nonlinear_divergence, result)
@@ -430,5 +444,12 @@ def _ds_core(flags, nonlinear, wkb, params, S, hoist, t0, a, v):
                 + _stage_distance(z2, a, v, -1.0))
         return jnp.concatenate([r1, ((dist - S) / S)[None], r2])
 
+    from ._ds_search import search_guess
+
+    def fallback(*args):
+        return search_guess(*args, printed_signs=jax.lax.stop_gradient(ps),
+                            wkb=1.0 if wkb else None)
+
     return _homotopy_solve(residual, params, S, hoist, t0, a, v,
-                           _ds_guess(params, S, hoist, t0, a, v), max_steps=64)
+                           _ds_guess(params, S, hoist, t0, a, v), max_steps=64,
+                           fallback=fallback)

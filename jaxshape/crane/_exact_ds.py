@@ -163,7 +163,8 @@ def exact_residual(z, params, S, h1, h2, t0, a, v, k2):
 @eqx.filter_jit
 def exact_ds_core(params, S, hoist, t0, a, v, fourbar):
     """The nine exact-DS equations solved by `shapers._homotopy_solve` (continuation in
-    the hoist amplitude from the fixed-length closed form, Newton, implicit gradients):
+    the hoist amplitude from the fixed-length closed form, else the global search of
+    `_ds_search`; Newton, implicit gradients):
     (z, result). ``fourbar`` (static): scale omega_o^2 of each stage by
     (omega_o(2.15) / omega_o(3.22))^2 at the stage's initial cable length (see
     `frequency_ratio`)."""
@@ -179,7 +180,12 @@ def exact_ds_core(params, S, hoist, t0, a, v, fourbar):
     def residual(z, args):
         return exact_residual(z, *args, k2)
 
-    return _homotopy_solve(residual, params, S, hoist, t0, a, v, guess, max_steps=32)
+    from ._ds_search import search_guess
+
+    # when the continuation misses a realisable root: the approximate design's global
+    # search (its roots are within ~0.05 s of the exact ones), then this Newton
+    return _homotopy_solve(residual, params, S, hoist, t0, a, v, guess, max_steps=32,
+                           fallback=search_guess)
 
 
 def frequency_ratio(params, L):
