@@ -374,7 +374,10 @@ def _homotopy_solve(residual, params, S, hoist, t0, a, v, guess, max_steps=32,
     decouple: at fixed length any split t_a1 / t_a2 with a full-period coast is a root, so
     the hoisted root moves far, often to t_a1 < 0); the error message names these
     (`_ds_diagnosis`). (A retry from the next branch, beta + pi, for a non-realisable
-    stage took it to 18 of 200 but doubled the compiled solve: left out.) Gradients are
+    stage took it to 18 of 200 but doubled the compiled solve: left out.) Issue 17: those
+    roots exist (the first step then takes almost all of v / a); ``fallback(params, S,
+    hoist, t0, a, v)`` (the global search of `_ds_search`) gives the start of one more
+    Newton when the continuation's root is not realisable: 0 of 200 fail. Gradients are
     implicit at the final (lam = 1) solve."""
 
     def run(branches):
