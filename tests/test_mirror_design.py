@@ -95,7 +95,7 @@ def test_infeasible_margin_and_bad_vary(tmp_path, capsys):
     code, _, err = _run(["--margin", "5", "--vary", "l", "--out", str(tmp_path)], capsys)
     assert code == 2
     _one_line(err, "jaxshape design mirror: error:", "margin")
-    code, _, err = _run(["--beam-length", "-1e-6", "--out", str(tmp_path)], capsys)
+    code, _, err = _run(["--beam-length=-1e-6", "--out", str(tmp_path)], capsys)
     assert code == 2
     _one_line(err, "beam_length")
     bad = tmp_path / "bad.toml"
