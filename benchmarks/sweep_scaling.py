@@ -1,7 +1,7 @@
 """Benchmark: how every kind of sweep scales with its size, and bounded memory (issue 9).
 
 One scaling curve (wall time after compile vs number of points N) per vmapped sweep of
-jaxshape, each through `jaxshape.numerics.sweep`:
+jaxshape, each through `jaxshape.numerics._sweep`:
 
 - exact pull-in map (Figs. 6.2-6.3), `mirror.pull_in_map(..., chunk=4096)`;
 - delayed-feedback stability chart (Fig. 3.7), `crane.stability_chart`;

@@ -8,8 +8,8 @@ from scipy.optimize import brentq
 
 from jaxshape.numerics import RESULTS
 from jaxshape.numerics import PseudoArclength, continuation, switch_branch
-from jaxshape.numerics.periodic import floquet_multipliers, periodic_orbit
-from jaxshape.numerics.taylor import (
+from jaxshape.numerics._periodic import floquet_multipliers, periodic_orbit
+from jaxshape.numerics._taylor import (
     monomial_coefficients,
     monomial_coefficients_jet,
     taylor_eval,

@@ -28,7 +28,7 @@ def test_alpha_matches_closed_form_log_capacitance(coeffs):
     """alpha_ij from `electrostatics.capacitance_function` (Gauss-Legendre h near 0)
     against the Taylor-mode expansion of the closed form (5.11) away from theta = 0,
     c = [log(1 - u - alpha theta) - log(1 - u - beta theta)] / theta."""
-    from jaxshape.numerics.taylor import monomial_coefficients_jet
+    from jaxshape.numerics._taylor import monomial_coefficients_jet
 
     alpha, gamma, x_s = coeffs
     a, b = P.alpha, P.beta

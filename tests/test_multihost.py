@@ -48,7 +48,7 @@ _WORKER = textwrap.dedent("""
     # device just before the results are shared: in the eager sweep the addressable
     # shards before `_gather`; in the traced one (inside the chart's jit) the local shard
     # seen by a partitioned callback before the all-gather.
-    sw = sys.modules["jaxshape.numerics.sweep"]  # the module (the package exports the function)
+    sw = sys.modules["jaxshape.numerics._sweep"]  # the module (the package exports the function)
     shares = {"pull_in": [], "chart": []}
     gather, replicate = sw._gather, sw._replicate_multihost
     def recording_gather(out):

@@ -47,7 +47,7 @@ _SCRIPT = textwrap.dedent("""
     import numpy as np
     import jax.numpy as jnp
     from jaxshape.numerics import sweep, batch_mesh
-    from jaxshape.numerics.sweep import _sharded_fn, _place
+    from jaxshape.numerics._sweep import _sharded_fn, _place
     from jaxshape.mirror import MirrorParams, pull_in_map
 
     assert jax.device_count() == 4, jax.devices()

@@ -21,7 +21,7 @@ from jaxtyping import Array, Float
 
 from ..numerics import RESULTS, fold_point, require_x64
 from ..numerics._x64 import concrete_values
-from ..numerics.secular import rank2_eigvalsh
+from ..numerics._secular import rank2_eigvalsh
 from ._rom_branch import (
     RomEquilibrium, RomModes, _condensed_fold, _equilibrium, _modes, _prepare, _repr,
 )

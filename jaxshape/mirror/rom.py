@@ -240,7 +240,7 @@ class GalerkinMirror(AbstractMirrorModel):
         is block-structured exactly (the first n modes see theta_m only, the last m
         see u_m only; `rank2_eigvalsh(..., blocks=n)`). The eigenvalues at every voltage
         are those of a diagonal matrix minus a rank-two update
-        (`jaxshape.numerics.secular`).
+        (`jaxshape.numerics.rank2_eigvalsh`).
         """
         n = self.n_torsion
         pr = self.params

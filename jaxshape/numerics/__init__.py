@@ -1,20 +1,20 @@
 """System-independent numerics, each a thin layer over the JAX stack."""
 
 from ._x64 import require_x64 as require_x64, is_tracer as is_tracer
-from .roots import (
+from ._roots import (
     RESULTS as RESULTS,
     newton_solve as newton_solve,
     fold_point as fold_point,
     FoldSolution as FoldSolution,
 )
-from .sweep import sweep as sweep, batch_mesh as batch_mesh
+from ._sweep import sweep as sweep, batch_mesh as batch_mesh
 from ._optimize import (
     optimize as optimize,
     OptimizeResult as OptimizeResult,
     box_projection as box_projection,
 )
-from .secular import rank2_eigvalsh as rank2_eigvalsh
-from .delay import solve_delay as solve_delay, DDESolution as DDESolution
+from ._secular import rank2_eigvalsh as rank2_eigvalsh
+from ._delay import solve_delay as solve_delay, DDESolution as DDESolution
 from ._multi_delay import solve_multi_delay as solve_multi_delay
 from ._linear_delay import (
     LinearDelaySystem as LinearDelaySystem,
@@ -24,20 +24,20 @@ from ._linear_delay import (
     delay_stability_chart as delay_stability_chart,
     maximize_decay_rate as maximize_decay_rate,
 )
-from .taylor import (
+from ._taylor import (
     taylor_tensors as taylor_tensors,
     taylor_eval as taylor_eval,
     monomial_coefficients as monomial_coefficients,
     monomial_coefficients_jet as monomial_coefficients_jet,
 )
-from .continuation import (
+from ._continuation import (
     continuation as continuation,
     PseudoArclength as PseudoArclength,
     switch_branch as switch_branch,
     Branch as Branch,
     SpecialPoint as SpecialPoint,
 )
-from .periodic import (
+from ._periodic import (
     flow as flow,
     monodromy as monodromy,
     floquet_multipliers as floquet_multipliers,

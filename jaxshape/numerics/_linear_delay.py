@@ -39,7 +39,7 @@ from .._progress import Progress, check_progress
 from ._multi_delay import solve_multi_delay
 from ._optimize import OptimizeResult, box_projection, optimize
 from ._x64 import concrete_values, require_x64
-from .sweep import sweep
+from ._sweep import sweep
 
 
 def _check(name, x, bad_fn, what):

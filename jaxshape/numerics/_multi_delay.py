@@ -37,8 +37,8 @@ import numpy as np
 from jaxtyping import Array
 
 from ._x64 import concrete_values, require_x64
-from .delay import MAX_DELAY_STEPS, DDESolution, _Constant, _history_arrays, _is_int
-from .roots import RESULTS
+from ._delay import MAX_DELAY_STEPS, DDESolution, _Constant, _history_arrays, _is_int
+from ._roots import RESULTS
 
 
 def _grid(delays_c, steps_per_delay):

@@ -47,7 +47,7 @@ import numpy as np
 from jaxtyping import Array
 
 from . import RESULTS, ShootingResidual, continuation, flow, fold_point, require_x64
-from .continuation import PseudoArclength
+from ._continuation import PseudoArclength
 
 
 class AbstractForcedOscillator(eqx.Module):

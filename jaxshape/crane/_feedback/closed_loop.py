@@ -35,7 +35,7 @@ class DelaySolverOptions(eqx.Module):
       switch-on is sampled at h / 2 and interpolated by cubic Hermite polynomials with the
       model's exact derivatives).
     - ``max_steps`` (int in [1, 2^40] or None): budget of delay-solver steps plus open-loop
-      output times; None is `jaxshape.numerics.delay.MAX_DELAY_STEPS` (2^20). A longer
+      output times; None is the delay solver's `MAX_DELAY_STEPS` (2^20). A longer
       grid is refused up front with its size in the message.
     """
 
@@ -49,8 +49,8 @@ class DelaySolverOptions(eqx.Module):
 
     @property
     def step_budget(self) -> int:
-        """``max_steps``, or `jaxshape.numerics.delay.MAX_DELAY_STEPS` when it is None."""
-        from ...numerics.delay import MAX_DELAY_STEPS
+        """``max_steps``, or the delay solver's `MAX_DELAY_STEPS` when it is None."""
+        from ...numerics._delay import MAX_DELAY_STEPS
 
         return MAX_DELAY_STEPS if self.max_steps is None else int(self.max_steps)
 
@@ -181,7 +181,7 @@ class HermiteHistory(eqx.Module):
     dys: Array
 
     def __call__(self, t):
-        from ...numerics.delay import hermite
+        from ...numerics._delay import hermite
 
         m = self.ys.shape[0] - 1
         k = jnp.clip(jnp.floor((t - self.t0) / self.dt).astype(int), 0, m - 1)
@@ -216,7 +216,7 @@ def simulate_feedback(model, params, trolley, hoist, feedback: AbstractDelayFeed
     message)`` (`jaxshape._progress`), one unit per stage: the open-loop solve up to
     switch-on and the closed-loop delay solve (each one compiled call).
     """
-    from ...numerics.delay import solve_delay
+    from ...numerics._delay import solve_delay
     from ..profiles import as_profile
     from ..simulate import simulate
 

@@ -317,7 +317,7 @@ def _tuning_value_and_grad(x, model, params, trolley, hoist, fb0, hist, t_on, d0
                            n_per, n_int, pnorm):
     # Not jitted here: `numerics.optimize` compiles `_tuning_step` around it (one program,
     # no nested jit).
-    from ...numerics.delay import solve_delay
+    from ...numerics._delay import solve_delay
 
     n = model.state_size
 

@@ -10,7 +10,7 @@ import numpy as np
 
 from ..._progress import Progress, check_progress
 from ...numerics import require_x64
-from ...numerics.continuation import PseudoArclength, continuation, switch_branch
+from ...numerics._continuation import PseudoArclength, continuation, switch_branch
 from .._static_problem import _check_real
 from ..lumped import LumpedMirror
 from .checks import Case, _check_continuation, _check_q, _lumped, _prepared

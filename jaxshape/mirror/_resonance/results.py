@@ -6,7 +6,7 @@ import dataclasses
 
 import numpy as np
 
-from ...numerics.continuation import Branch
+from ...numerics._continuation import Branch
 from .multiple_scales import ModulationEquations
 
 

@@ -6,8 +6,8 @@ import equinox as eqx
 import jax.numpy as jnp
 import numpy as np
 
-from ...numerics.continuation import PseudoArclength, continuation
-from ...numerics.periodic import ShootingResidual, flow
+from ...numerics._continuation import PseudoArclength, continuation
+from ...numerics._periodic import ShootingResidual, flow
 from .multiple_scales import _rate_at
 from .results import FrequencyResponse, ResponseBranch
 from .time_domain import _vf_forced

@@ -8,7 +8,7 @@ import equinox as eqx
 import jax.numpy as jnp
 
 from ...numerics import require_x64
-from ...numerics.taylor import monomial_coefficients, monomial_coefficients_jet
+from ...numerics._taylor import monomial_coefficients, monomial_coefficients_jet
 from .._static_problem import _arrays
 from ..electrostatics import capacitance_function
 from ..lumped import LumpedMirror

@@ -45,7 +45,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ._x64 import require_x64
-from .roots import RESULTS, fold_point, newton_solve
+from ._roots import RESULTS, fold_point, newton_solve
 
 
 class PseudoArclength(eqx.Module):

@@ -51,7 +51,7 @@ import numpy as np
 from jaxtyping import Array, Float
 
 from ._x64 import concrete_values, require_x64
-from .roots import RESULTS
+from ._roots import RESULTS
 
 __all__ = ["DDESolution", "solve_delay", "hermite", "MAX_DELAY_STEPS"]
 

@@ -29,7 +29,7 @@ import numpy as np
 from jaxtyping import Array, Float
 
 from ._x64 import require_x64
-from .roots import RESULTS, newton_solve
+from ._roots import RESULTS, newton_solve
 
 
 _MAX_FLOW_STEPS = 1_000_000  # fixed steps of one flow (memory of the forward-mode pass)
