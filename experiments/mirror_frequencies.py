@@ -2,7 +2,7 @@
 
 Dissertation Chapter 7 and Section 9.1. ROM = the Galerkin model (5.29)-(5.30) linearised
 about its stable equilibrium with the autodiff Hessian of the potential
-(`jaxshape.mirror.rom`); lumped = (7.8) (`jaxshape.mirror.LumpedMirror`). Frequencies
+(`jaxshape/mirror/_rom.py`); lumped = (7.8) (`jaxshape.mirror.LumpedMirror`). Frequencies
 are nondimensional (units 1/T, T = `MirrorParams.time_scale`), as in the text.
 
 To share compilations between mode counts, the n odd torsion modes are padded with even

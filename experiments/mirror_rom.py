@@ -2,7 +2,7 @@
 (ROM row, held out), convergence of the pull-in with the number of modes.
 
 Dissertation Section 6.3. The ROM is (5.29)-(5.30) built from the Lagrangian (5.26) with
-n odd torsion modes and m symmetric bending modes (`jaxshape.mirror.rom`). Every ROM
+n odd torsion modes and m symmetric bending modes (`jaxshape/mirror/_rom.py`). Every ROM
 point solves the full (n + m) system. To share one XLA compilation between different n,
 the odd modes are padded with even ones, which vanish at mid-span and decouple exactly
 (`jaxshape.mirror.padded_torsion_indices`); the reported models are the n-odd-mode
@@ -172,7 +172,7 @@ def fig_6_4(ctx):
     rows = []
     for n, m in cases:
         # ROM branches from the fold of each model and its condensed branch parameter,
-        # expanded to the full (p, q): see jaxshape.mirror.rom (exact algebra)
+        # expanded to the full (p, q): see jaxshape/mirror/_rom.py (exact algebra)
         rom_br[(n, m)] = _rom_branch(p, n, m)
     plt = figure_style()
     for fig_id, idx, lab in (("fig-6.4", 1, "mirror rotation theta_m / theta_cr [-]"),

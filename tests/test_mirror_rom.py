@@ -1,4 +1,4 @@
-"""Galerkin reduced-order model of the micromirror (jaxshape.mirror.rom, frequencies)."""
+"""Galerkin reduced-order model of the micromirror (jaxshape/mirror/_rom.py, frequencies)."""
 
 import equinox as eqx
 import jax

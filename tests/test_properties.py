@@ -207,7 +207,7 @@ def test_crane_batch_does_not_depend_on_composition(case, lengths):
 
 # ------------------------------------------------- invalid inputs (issue 17): mirror
 from jaxshape.mirror import static_equilibrium  # noqa: E402
-from jaxshape.mirror.params import _LENGTHS, _POSITIVE  # noqa: E402
+from jaxshape.mirror._params import _LENGTHS, _POSITIVE  # noqa: E402
 from jaxshape.numerics import newton_solve  # noqa: E402
 
 _SCALAR_FIELDS = _LENGTHS + _POSITIVE + ("alpha", "beta", "gravity")

@@ -1,8 +1,8 @@
 """The electrostatic torsional micromirror (dissertation Chapters 5-10)."""
 
-from .params import MirrorParams as MirrorParams
+from ._params import MirrorParams as MirrorParams
 from . import electrostatics as electrostatics
-from .statics import (
+from ._statics import (
     PullIn as PullIn,
     Equilibrium as Equilibrium,
     Branches as Branches,
@@ -12,7 +12,7 @@ from .statics import (
     pull_in_map as pull_in_map,
 )
 from ._model import AbstractMirrorModel as AbstractMirrorModel
-from .lumped import LumpedMirror as LumpedMirror
+from ._lumped import LumpedMirror as LumpedMirror
 from ._modes import (
     TorsionBasis as TorsionBasis,
     BendingBasis as BendingBasis,
@@ -26,7 +26,7 @@ from ._modes import (
     antisymmetric_characteristic as antisymmetric_characteristic,
     printed_characteristic as printed_characteristic,
 )
-from .rom import (
+from ._rom import (
     GalerkinMirror as GalerkinMirror,
     galerkin_model as galerkin_model,
     eigenfunctions as eigenfunctions,

@@ -40,11 +40,11 @@ from .._progress import Progress, check_progress
 from ..numerics import newton_solve, optimize, require_x64
 from . import electrostatics as es
 from ._model import AbstractMirrorModel
-from .lumped import LumpedMirror
-from .rom import GalerkinMirror
+from ._lumped import LumpedMirror
+from ._rom import GalerkinMirror
 from ._static_problem import _arrays, _check_int, _check_real
-from .params import MirrorParams
-from .statics import exact_pull_in
+from ._params import MirrorParams
+from ._statics import exact_pull_in
 
 DESIGN_VARIABLES = {
     "l": ("beam_length", (30e-6, 90e-6), 1e6, "um"),
@@ -480,7 +480,7 @@ def _model_from_json(d: dict, params: MirrorParams):
         return LumpedMirror(params, q if len(q) == 2 else q[0],
                             electrostatics=d.get("electrostatics", "small-angle"))
     if kind == "GalerkinMirror":
-        from .rom import galerkin_model
+        from ._rom import galerkin_model
 
         q = d.get("quality_factor")
         q = None if q is None else [math.inf if x is None else float(x) for x in q]

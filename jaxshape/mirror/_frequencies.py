@@ -2,10 +2,10 @@
 (dissertation Sections 7.1-7.3, Fig. 9.1), for the lumped model (7.8) and the Galerkin ROM.
 
 Every point is on the stable static branch. The branch is parameterised, as in
-`jaxshape.mirror.statics`, by r = beta theta_m / (1 - u_m) in (0, 1): for fixed r the
+`jaxshape/mirror/_statics.py`, by r = beta theta_m / (1 - u_m) in (0, 1): for fixed r the
 equilibrium follows from a scalar solve, with no solve in V, and the fold (pull-in) is the
 maximum of the load nu(r). For the ROM the same holds for its statically condensed form
-(see `jaxshape.mirror.rom`), and the full (p, q) follow exactly from (theta_m, u_m).
+(see `jaxshape/mirror/_rom.py`), and the full (p, q) follow exactly from (theta_m, u_m).
 
 Every function takes a mirror model, `LumpedMirror` (7.8) or `GalerkinMirror` (the ROM:
 its basis and electrostatics variant are the model's), and dispatches on its type to the
@@ -34,9 +34,9 @@ from jaxtyping import Array, Float
 
 from ..numerics import RESULTS, require_x64, sweep
 from ._model import AbstractMirrorModel
-from .lumped import LumpedMirror
-from .params import MirrorParams
-from .rom import GalerkinMirror, _model
+from ._lumped import LumpedMirror
+from ._params import MirrorParams
+from ._rom import GalerkinMirror, _model
 from ._rom_branch import _condensed_fold, _locate
 from ._static_problem import (
     _arrays, _branch_point, _check_int, _check_real, _check_throw, _check_voltages,

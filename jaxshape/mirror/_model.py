@@ -18,7 +18,7 @@ from typing import Literal
 import equinox as eqx
 from jaxtyping import Array, Float
 
-from .params import MirrorParams
+from ._params import MirrorParams
 
 Electrostatics = Literal["small-angle", "exact"]
 ELECTROSTATICS = ("small-angle", "exact")

@@ -5,7 +5,7 @@ machinery of `rom_static_equilibrium`, `modal_analysis`, `natural_frequencies` a
 The ROM's statics are exactly the two-DOF statics (6.8) of its statically condensed form
 (`GalerkinMirror.condensed_problem`): a point is located on the condensed branch, in its
 coordinate r = beta theta_m / (1 - u_m), then expanded to the full (p, q) and confirmed
-by Newton on the full ROM (module docstring of `jaxshape.mirror.rom`).
+by Newton on the full ROM (module docstring of `jaxshape/mirror/_rom.py`).
 """
 
 import math

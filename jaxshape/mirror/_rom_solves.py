@@ -29,12 +29,12 @@ from ._static_problem import (
     PullIn, _arrays, _check_scalar_params, _check_throw, _check_voltages, _finish, _guard,
     _mask,
 )
-from .rom import GalerkinMirror, _model
+from ._rom import GalerkinMirror, _model
 
 
 def _check_rom(model, where: str) -> None:
     if not isinstance(model, GalerkinMirror):
-        from .params import MirrorParams
+        from ._params import MirrorParams
 
         hint = (" (pass galerkin_model(params, n_torsion, n_bending): the ROM's basis and "
                 "electrostatics are the model's)" if isinstance(model, MirrorParams) else

@@ -1,5 +1,5 @@
 """The nondimensional two-DOF static problem (6.8) shared by the exact statics
-(`jaxshape.mirror.statics`), the statically condensed Galerkin ROM (`jaxshape.mirror.rom`)
+(`jaxshape/mirror/_statics.py`), the statically condensed Galerkin ROM (`jaxshape/mirror/_rom.py`)
 and the frequency sweeps (`jaxshape.mirror.frequencies`).
 
 With nu = (V / V_ref)^2 (for the ROM: nu = gamma_6 S_t, see rom.py), (6.8) divided by
@@ -273,7 +273,7 @@ def _arrays(params):
     every call of a jitted solver (~3 us per leaf), and a Python float would be static
     under `equinox.filter_jit` (one compilation per value). Nothing is cached: the
     result depends only on the leaves, never on the object's identity."""
-    from .params import _FIELDS, MirrorParams
+    from ._params import _FIELDS, MirrorParams
 
     want = jnp.dtype(float)
     if type(params) is MirrorParams:  # fast path (~1 us; a pytree flatten costs ~5 us)
@@ -353,7 +353,7 @@ def _check_voltages(voltage, name: str = "voltage"):
 def _check_scalar_params(params, what: str) -> None:
     """The solvers take one mirror: every field a scalar (batch with `jax.vmap`, under
     which each lane's fields are scalars)."""
-    from .params import _FIELDS, MirrorParams
+    from ._params import _FIELDS, MirrorParams
 
     if not isinstance(params, MirrorParams):
         raise TypeError(f"{what}: params must be a MirrorParams, got {type(params).__name__}")
@@ -386,7 +386,7 @@ def _guard(params, throw, skip: tuple = ()):
     lanes with NaN and ``RESULTS.invalid_input``. ``throw`` (a bool, traced or not):
     raise through `equinox.branched_error_if` with the message naming the field and its
     range (``throw`` is a Python bool, static under jit). ``skip``: fields the caller checks itself (the map's alpha, beta)."""
-    from .params import _DEFAULTS, VIOLATIONS, MirrorParams
+    from ._params import _DEFAULTS, VIOLATIONS, MirrorParams
 
     if not isinstance(params, MirrorParams):
         return params, jnp.asarray(False)

@@ -7,7 +7,7 @@ by spectrum slicing and Laguerre's iteration on the characteristic polynomial.
 Why this is hand-written. The linearised Galerkin mirror in whitened modal coordinates is
 exactly of this form: the electrostatic stiffness enters only through the two mirror
 coordinates (theta_m, u_m), so across a voltage sweep d and c are fixed and only the 2x2
-S = gamma_6 Hess c(theta_m, u_m) changes (`jaxshape.mirror.rom`). LAPACK's
+S = gamma_6 Hess c(theta_m, u_m) changes (`jaxshape/mirror/_rom.py`). LAPACK's
 secular-equation solver (dlaed4, divide and conquer) is for rank-one updates and is not
 exposed by JAX, and `jnp.linalg.eigh` on a batch of small dense matrices runs one LAPACK
 call per matrix on the CPU (~10 us each for N = 12, and more inside a larger jit) — the
@@ -48,7 +48,7 @@ within 6e-7, and one step brings them to rounding.
 Check. The returned eigenvalues are tested against two invariants computed without
 them: sum lambda = tr A and sum lambda^2 = ||A||_F^2 (closed forms in d, c, S). A lane that
 did not converge, or fails the check, is reported in ``converged``; callers fall back to a
-dense solver for the batch (`jaxshape.mirror.rom` does).
+dense solver for the batch (`jaxshape/mirror/_rom.py` does).
 """
 
 import functools

@@ -9,7 +9,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from .._static_problem import _arrays, _check_bool, _check_int, _check_real
-from ..statics import static_equilibrium
+from .._statics import static_equilibrium
 
 Case = Literal["primary", "internal-first", "internal-second"]
 """The multiple-scales case: ``"primary"`` (Chapter 8, mode 1 alone, Omega ~ omega_1),
@@ -31,8 +31,8 @@ def _lumped(model, where: str, *, small_angle: bool = False):
     ``small_angle``, also a `ValueError` unless ``model.electrostatics`` is
     ``"small-angle"``: the Taylor expansion (8.2) is of the small-angle capacitance (5.11)."""
     from .._model import AbstractMirrorModel
-    from ..lumped import LumpedMirror
-    from ..params import MirrorParams
+    from .._lumped import LumpedMirror
+    from .._params import MirrorParams
 
     if not isinstance(model, LumpedMirror):
         if isinstance(model, AbstractMirrorModel):

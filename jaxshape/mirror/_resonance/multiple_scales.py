@@ -74,7 +74,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ...numerics import require_x64
-from ..lumped import LumpedMirror
+from .._lumped import LumpedMirror
 from .checks import _CASES, Case, _check_q, _check_voltages, _lumped, _prepared
 from .taylor import _alpha_dict, _gammas, _tensor
 

@@ -12,7 +12,7 @@ from ..._progress import Progress, check_progress
 from ...numerics import require_x64
 from ...numerics._continuation import PseudoArclength, continuation, switch_branch
 from .._static_problem import _check_real
-from ..lumped import LumpedMirror
+from .._lumped import LumpedMirror
 from .checks import Case, _check_continuation, _check_q, _lumped, _prepared
 from .multiple_scales import modulation_equations
 from .results import FrequencyResponse, ResponseBranch

@@ -11,9 +11,9 @@ from ...numerics import require_x64
 from ...numerics._taylor import monomial_coefficients, monomial_coefficients_jet
 from .._static_problem import _arrays
 from ..electrostatics import capacitance_function
-from ..lumped import LumpedMirror
-from ..params import MirrorParams
-from ..statics import static_equilibrium
+from .._lumped import LumpedMirror
+from .._params import MirrorParams
+from .._statics import static_equilibrium
 from .checks import _lumped
 
 ALPHA_MONOMIALS = ((0, 0), (1, 0), (0, 1), (1, 1), (2, 0), (0, 2), (1, 2), (2, 1), (3, 0),

@@ -13,7 +13,7 @@ from ..._progress import Progress, check_progress
 from ...numerics import require_x64
 from ...numerics._x64 import concrete_values
 from ...numerics._periodic import flow
-from ..lumped import LumpedMirror
+from .._lumped import LumpedMirror
 from .checks import _check_integration, _check_q, _check_voltages, _lumped, _prepared
 from .taylor import _gammas
 

@@ -63,7 +63,7 @@ from ...numerics import require_x64
 from ...numerics._x64 import concrete_values
 from .._static_problem import _arrays, _check_bool, _check_int, _check_real
 from ..electrostatics import capacitance
-from ..lumped import LumpedMirror
+from .._lumped import LumpedMirror
 from .results import ShapedCommand, Target
 from .simulate import (
     SimulationOptions,

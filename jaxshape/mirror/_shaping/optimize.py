@@ -26,9 +26,9 @@ from ..._progress import Progress, check_progress
 from ...numerics import optimize, require_x64
 from .._model import AbstractMirrorModel
 from .._static_problem import _arrays, _check_bool, _check_int, _check_real
-from ..lumped import LumpedMirror
-from ..params import MirrorParams
-from ..rom import GalerkinMirror
+from .._lumped import LumpedMirror
+from .._params import MirrorParams
+from .._rom import GalerkinMirror
 from .energy_balance import shape_voltage
 from .results import OptimizedCommand, Robustness, ShapedCommand
 from .simulate import (

@@ -21,7 +21,7 @@ from ...numerics import require_x64
 from ...numerics._x64 import concrete_values
 from .._model import AbstractMirrorModel
 from .._static_problem import _check_int, _check_real
-from ..lumped import LumpedMirror
+from .._lumped import LumpedMirror
 from .results import Metrics, Response
 
 #: Most levels an optimized command has (N = 2, 3, 4); commands are padded to this many

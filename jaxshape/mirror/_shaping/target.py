@@ -13,9 +13,9 @@ from ...numerics._x64 import concrete_values
 from .._model import AbstractMirrorModel
 from .._static_problem import _arrays, _fold, _guard, _mask, _Static
 from ..electrostatics import capacitance_gradient
-from ..lumped import LumpedMirror
-from ..rom import GalerkinMirror
-from ..statics import exact_pull_in
+from .._lumped import LumpedMirror
+from .._rom import GalerkinMirror
+from .._statics import exact_pull_in
 from .results import Target
 
 

@@ -29,7 +29,7 @@ from ..numerics._x64 import concrete_values
 from ..numerics import newton_solve
 from . import electrostatics as es
 from ._model import AbstractMirrorModel, Electrostatics, check_electrostatics
-from .params import MirrorParams
+from ._params import MirrorParams
 
 
 class LumpedMirror(AbstractMirrorModel):
@@ -92,7 +92,7 @@ class LumpedMirror(AbstractMirrorModel):
         else `static_equilibrium` (bracketed on the branch; NaN beyond pull-in)."""
         p = self.params
         if guess is None:
-            from .statics import static_equilibrium
+            from ._statics import static_equilibrium
 
             eq = static_equilibrium(p, voltage, electrostatics=self.electrostatics,
                                     throw=False)
@@ -160,7 +160,7 @@ class LumpedMirror(AbstractMirrorModel):
     def natural_frequencies(self, voltage) -> Float[Array, "2"]:
         """First two nondimensional natural frequencies (units 1/T) at the stable
         equilibrium for ``voltage`` [V] (divide by 2 pi T for Hz). Sorted ascending."""
-        from .statics import static_equilibrium
+        from ._statics import static_equilibrium
 
         require_x64("mirror.LumpedMirror.natural_frequencies")
         eq = static_equilibrium(self.params, voltage, electrostatics=self.electrostatics)

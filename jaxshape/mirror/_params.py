@@ -178,7 +178,7 @@ class MirrorParams(eqx.Module):
     def invalid_index(self, skip: tuple = ()):
         """0 where the parameters are valid, else 1 + the index of the first violated
         invariant (its message is ``VIOLATIONS[index - 1]`` in
-        `jaxshape.mirror.params`); an int32 array, traceable (the solvers' traced
+        `jaxshape/mirror/_params.py`); an int32 array, traceable (the solvers' traced
         checks). Invariants involving a field named in ``skip`` are not checked."""
         idx = jnp.asarray(0, jnp.int32)
         for k, (_, fields, ok, _) in reversed(list(enumerate(_rules(self, jnp)))):

@@ -52,7 +52,7 @@ from ..numerics._x64 import concrete_values
 from . import electrostatics as es
 from ._model import AbstractMirrorModel
 from ._modes import BendingBasis, TorsionBasis, bending_basis, torsion_basis
-from .params import MirrorParams
+from ._params import MirrorParams
 # The two-DOF static problem is shared with the exact statics: the condensed ROM is the
 # same equations with effective stiffnesses (its branches: `_rom_branch`; the public
 # solves that take a GalerkinMirror: `_rom_solves`).

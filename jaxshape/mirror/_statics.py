@@ -36,7 +36,7 @@ from jaxtyping import Array, Float
 
 from ..numerics import RESULTS, newton_solve, require_x64
 from ..numerics._x64 import concrete_values
-from .params import MirrorParams
+from ._params import MirrorParams
 # The static problem, its explicit branch and the fold system are shared with the ROM
 # and the frequency sweeps (rom.py, frequencies.py).
 from ._static_problem import (  # noqa: F401  (re-exported for those modules)
