@@ -114,7 +114,7 @@ class LinearDelaySystem(eqx.Module):
 
     def simulate(self, t1: float, history, *, t0: float = 0.0, steps_per_delay: int = 32,
                  **kwargs):
-        """The time response on [t0, t1] [s] from the history phi(t), t <= t0 (a callable
+        """The time response on t0 <= t <= t1 [s] from the history phi(t), t <= t0 (a callable
         or a constant state), by `solve_multi_delay` (O(h^4) method of steps)."""
         return solve_multi_delay(self.vector_field, t0, t1, history, self.delays,
                                  steps_per_delay=steps_per_delay, **kwargs)

@@ -177,7 +177,7 @@ def simulate_command(model: AbstractMirrorModel, levels, switch_times, *, t_end,
                      v0=None, n_save: int = 200,
                      options: SimulationOptions | None = None) -> Response:
     """Response of the mirror ``model`` (`LumpedMirror`, `GalerkinMirror`, ...) to the
-    piecewise-constant command V = levels[k] [V] on [switch_times[k-1], switch_times[k])
+    piecewise-constant command V = ``levels[k]`` [V] on ``[switch_times[k-1], switch_times[k])``
     (``switch_times`` in model time, units of T, excluding t = 0) until ``t_end``, from
     the state (x0, v0) (model coordinates; default: rest at the V = 0 equilibrium,
     `AbstractMirrorModel.rest_state`). Damping and electrostatics are the model's.
