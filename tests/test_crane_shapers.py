@@ -605,3 +605,16 @@ def test_ds_random_plans_wide(params):
     infeasible = _check_random_plans(params, _random_plans(params, 400, 3, wide=True),
                                      _verify_distance_too_short)
     assert len(infeasible) <= 4
+
+
+def test_double_step_too_long_transfer_is_explained(params):
+    """Issue 17 probe: S = 1e6 m ended in a bare "maximum number of steps" RuntimeError
+    blaming the hoist; now the message says the distance is beyond the DS solve's supported
+    range and why (the coast end time at which float64 cannot resolve the constraints)."""
+    lim = sh.TrolleyLimits.of(params)
+    plan = sh.HoistPlan.move(params, 17.5, 32.5, max_acceleration=0.75, max_velocity=1.5)
+    with pytest.raises(RuntimeError, match=r"transfer distance S = 1e\+06 m is beyond the DS "
+                       r"solve's supported range"):
+        sh.DoubleStep().command(params, 1e6, plan, lim)
+    r = sh.DoubleStep().command(params, 1e6, plan, lim, throw=False)
+    assert r.result != RESULTS.successful

@@ -273,3 +273,122 @@ def test_four_bar_initial_state_traced_cable_is_named():
     ys = np.asarray(g(jnp.array([17.5, -3.0, jnp.nan])))
     np.testing.assert_allclose(ys[0], ref, rtol=1e-14, atol=1e-14)
     assert np.all(np.isnan(ys[1:]))
+
+
+# ---------------------------------------------------------- shaper public entry (issue 17 probe)
+from jaxshape.crane import shapers as _sh
+
+_LIM = _sh.TrolleyLimits.of(P)
+_PLAN = _sh.HoistPlan.move(P, 17.5, 32.5, max_acceleration=0.75, max_velocity=1.5)
+_CONST = _sh.HoistPlan.constant(P, 17.5)
+_DS = _sh.DoubleStep()
+
+
+@pytest.mark.parametrize("call,exc,match", [
+    (lambda: _DS.command(P, "50", _PLAN, _LIM), TypeError, "transfer distance = '50'"),
+    (lambda: _DS.command(P, jnp.array([50.0, 60.0]), _PLAN, _LIM), ValueError,
+     r"transfer distance: expected a scalar .* shape \(2,\)"),
+    (lambda: _DS.command(P, 50.0, _PLAN, None), TypeError, "limits must be a TrolleyLimits"),
+    (lambda: _DS.command(P, 50.0, 17.5, _LIM), TypeError, "hoist must be a HoistPlan"),
+    (lambda: _DS.command(None, 50.0, _PLAN, _LIM), TypeError, "params must be a CraneParams"),
+    (lambda: _DS.command(P, 50.0, _PLAN, _LIM, throw="no"), TypeError, "throw = 'no'"),
+    (lambda: _sh.SingleStep().command(P, 50.0, _CONST, _LIM, start="0"), TypeError, "start"),
+    (lambda: _sh.TrolleyLimits("a", 3.0), TypeError, "TrolleyLimits.max_acceleration = 'a'"),
+    (lambda: _sh.TrolleyLimits(jnp.array([0.5, 0.6]), 3.0), ValueError,
+     r"TrolleyLimits.max_acceleration: expected a scalar, got shape \(2,\)"),
+    (lambda: crane.Constant("a"), TypeError, "Constant profile value = 'a'"),
+    (lambda: CraneParams.full_scale(payload_mass="a"), TypeError, "CraneParams.payload_mass"),
+    (lambda: crane.frequency_coefficients(P, "a"), TypeError, "cable_length = 'a'"),
+    (lambda: _sh.HoistPlan.move(P, 17.5, 30.0, start=math.nan), ValueError,
+     r"start = .* must be finite and >= 0"),
+    (lambda: _sh.HoistPlan.move(P, 17.5, 30.0, start=-5.0), ValueError,
+     r"start = .* must be finite and >= 0"),
+    (lambda: _sh.HoistPlan.move(P, 17.5, 30.0, cable_range=(math.nan, math.inf)), ValueError,
+     "cable_range"),
+    (lambda: _sh.HoistPlan.constant(P, 17.5, cable_range=(50.0, 10.0)), ValueError,
+     "cable_range"),
+    (lambda: _sh.SingleStep(xi_limit=-1.0), ValueError, "SingleStep.xi_limit = -1.0: must be"),
+    (lambda: _sh.SingleStep(xi_limit=math.nan), ValueError, "SingleStep.xi_limit = nan"),
+    (lambda: _sh.SingleStep(coast_cycles=1.5), TypeError, "SingleStep.coast_cycles = 1.5"),
+    (lambda: _sh.Convolved("ZV"), TypeError, "Convolved.shaper = 'ZV': must be an impulse"),
+    (lambda: _sh.rigid_body_command(-1.0, _LIM), ValueError, "transfer distance = -1.0"),
+    (lambda: _sh.rigid_body_command(50.0, None), TypeError, "limits must be a TrolleyLimits"),
+    (lambda: _sh.linear_frequency(P, -1.0), ValueError, r"linear_frequency: L .* too short"),
+    (lambda: _sh.linear_frequency(P, math.nan), ValueError, r"linear_frequency: L"),
+    (lambda: _sh.hoist_damping(P, -1.0, 0.5), ValueError, r"hoist_damping: L .* too short"),
+    (lambda: P.cable_length_for_cg_depth(-1.0), ValueError,
+     r"depth = .* must be finite and > cg_offset"),
+    (lambda: P.cable_length_for_cg_depth(math.nan), ValueError, "depth"),
+    (lambda: crane.FourBar().initial_state(P, 17.5, sway=math.nan), ValueError,
+     "sway = .* must be finite"),
+    (lambda: crane.FourBar().initial_state(P, 17.5, Ldot=math.inf), ValueError,
+     "Ldot = .* must be finite"),
+    (lambda: DoublePendulum().initial_state(P, -1.0), ValueError,
+     r"DoublePendulum.initial_state: L \(the cable length\) = -1 m is too short"),
+    (lambda: DoublePendulum().initial_state(P, 17.5, sway=math.nan), ValueError, "sway"),
+])
+def test_shaper_entry_bad_input_named(call, exc, match):
+    """Wrong types, shapes and ranges at the public entry of the crane shapers, limits,
+    profiles and models (issue 17 probe): a TypeError/ValueError naming the argument,
+    never an internal AttributeError or a silently accepted value."""
+    with pytest.raises(exc, match=match):
+        call()
+
+
+def test_double_pendulum_initial_state_traced_cable_named():
+    f = jax.jit(lambda L: DoublePendulum().initial_state(P, L, sway=0.1))
+    np.testing.assert_array_equal(np.asarray(f(17.5)), [0.1, 0.0])
+    with pytest.raises(Exception, match=r"DoublePendulum.initial_state: L \(the cable "
+                       "length\\) is too short"):
+        jax.block_until_ready(f(-1.0))
+
+
+def test_single_step_traced_bad_distance_nan_lane():
+    """A traced invalid transfer distance / start (throw=False): NaN and invalid_input for
+    that lane only, the good lane bit-identical to a batch of valid distances; with
+    throw=True the error names the distance."""
+    ss = _sh.SingleStep(coast_cycles=1)
+    g = jax.jit(jax.vmap(lambda S: ss.command(P, S, _CONST, _LIM, throw=False)))
+    ok, bad = g(jnp.array([50.0, 60.0])), g(jnp.array([50.0, -5.0]))
+    assert np.all(np.asarray(ok.result._value) == RESULTS.successful._value)
+    np.testing.assert_array_equal(np.asarray(bad.switching_times[0]),
+                                  np.asarray(ok.switching_times[0]))
+    assert np.asarray(bad.result._value)[1] == RESULTS.invalid_input._value
+    assert np.all(np.isnan(np.asarray(bad.switching_times[1])))
+    assert np.isnan(np.asarray(bad.end_time[1]))
+    h = jax.jit(lambda S: ss.command(P, S, _CONST, _LIM).switching_times)
+    with pytest.raises(Exception, match="transfer distance is invalid: must be finite and > 0"):
+        jax.block_until_ready(h(-5.0))
+    r = jax.jit(lambda t: ss.command(P, 50.0, _CONST, _LIM, start=t, throw=False))(jnp.nan)
+    assert r.result == RESULTS.invalid_input and np.all(np.isnan(np.asarray(r.end_time)))
+
+
+def test_convolved_traced_bad_limit_nan():
+    c = _sh.Convolved(_sh.ZV())
+    f = jax.jit(lambda a: c.command(P, 50.0, _CONST, _sh.TrolleyLimits(a, 3.0), throw=False))
+    good = f(0.5)
+    assert good.result == RESULTS.successful
+    np.testing.assert_allclose(np.asarray(good.end_time),
+                               np.asarray(c.command(P, 50.0, _CONST, _LIM).end_time),
+                               rtol=1e-14)
+    bad = f(-0.5)
+    assert bad.result == RESULTS.invalid_input and np.isnan(np.asarray(bad.end_time))
+
+
+@pytest.mark.slow
+def test_double_step_traced_bad_inputs_nan_lane():
+    """DoubleStep under jit/vmap with a negative distance or limit (throw=False): the bad
+    lane NaN with invalid_input (it used to carry finite times), the good lane
+    bit-identical to a batch of valid distances; throw=True names the distance."""
+    g = jax.jit(jax.vmap(lambda S: _DS.command(P, S, _PLAN, _LIM, throw=False)))
+    ok, bad = g(jnp.array([50.0, 60.0])), g(jnp.array([50.0, -1.0]))
+    np.testing.assert_array_equal(np.asarray(bad.switching_times[0]),
+                                  np.asarray(ok.switching_times[0]))
+    assert np.asarray(bad.result._value)[1] == RESULTS.invalid_input._value
+    assert np.all(np.isnan(np.asarray(bad.switching_times[1])))
+    f = jax.jit(lambda a: _DS.command(P, 50.0, _PLAN, _sh.TrolleyLimits(a, 3.0), throw=False))
+    r = f(-0.5)
+    assert r.result == RESULTS.invalid_input and np.all(np.isnan(np.asarray(r.switching_times)))
+    h = jax.jit(lambda S: _DS.command(P, S, _PLAN, _LIM).switching_times)
+    with pytest.raises(Exception, match="transfer distance is invalid: must be finite and > 0"):
+        jax.block_until_ready(h(-10.0))

@@ -12,7 +12,7 @@ import numpy as np
 from jaxtyping import Array, ArrayLike
 
 from ..numerics import RESULTS, newton_solve
-from .params import CraneParams
+from .params import CraneParams, check_cable_length
 from .profiles import PiecewiseConstantAcceleration
 from ._limits import HoistPlan, _arrays, _f
 
@@ -46,6 +46,7 @@ def linear_frequency(params: CraneParams, L: ArrayLike, Ldot: ArrayLike = 0.0,
         omega_o^2 = [g (l + alpha^2 R) - alpha (d R / w) l''] / [l^2 - 2 alpha R l
                      + alpha^2 (kbar^2 + R^2)],   alpha = (d - w) / w.
     """
+    check_cable_length(params, L, "linear_frequency: L (the cable length)")
     l, _, ldd = _hanging(params, _f(L), _f(Ldot), _f(Lddot))
     a, R, d, w = _alpha(params), params.cg_offset, params.trolley_spacing, params.spreader_spacing
     num = params.gravity * (l + a**2 * R) - a * d * R * ldd / w
@@ -57,6 +58,7 @@ def hoist_damping(params: CraneParams, L: ArrayLike, Ldot: ArrayLike) -> Array:
 
     Positive when lowering (Ldot > 0): the sway decays; negative when hoisting.
     """
+    check_cable_length(params, L, "hoist_damping: L (the cable length)")
     l, ld, _ = _hanging(params, _f(L), _f(Ldot), 0.0)
     return ld * (l - _alpha(params) * params.cg_offset) / _denominator(params, l)
 

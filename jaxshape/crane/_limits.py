@@ -30,6 +30,21 @@ def _concrete_float(x):
     return None if v is None else float(np.asarray(v).reshape(-1)[0]) if np.size(v) == 1 else v
 
 
+def _real_scalar(name, x):
+    """x as a float array; a concrete non-number or non-scalar is refused (traced values,
+    e.g. under vmap, are scalar tracers and pass)."""
+    if isinstance(x, (str, bytes, bool, np.bool_)) or x is None:
+        raise TypeError(f"{name} = {x!r}: expected a real number, got {type(x).__name__}")
+    if not isinstance(x, jax.core.Tracer):
+        a = np.asarray(x)
+        if a.dtype.kind not in "iuf":
+            raise TypeError(f"{name} = {x!r}: expected a real number, got dtype {a.dtype}")
+        if a.ndim:
+            raise ValueError(f"{name}: expected a scalar, got shape {a.shape} (use jax.vmap "
+                             "over TrolleyLimits for several limits)")
+    return _f(x)
+
+
 # ============================================================== limits and hoist plan
 class TrolleyLimits(eqx.Module):
     """Trolley drive limits used by a shaper.
@@ -46,9 +61,9 @@ class TrolleyLimits(eqx.Module):
 
     def __init__(self, max_acceleration: ArrayLike, max_velocity: ArrayLike,
                  inversion_delay: ArrayLike = 0.0):
-        self.max_acceleration = _f(max_acceleration)
-        self.max_velocity = _f(max_velocity)
-        self.inversion_delay = _f(inversion_delay)
+        self.max_acceleration = _real_scalar("TrolleyLimits.max_acceleration", max_acceleration)
+        self.max_velocity = _real_scalar("TrolleyLimits.max_velocity", max_velocity)
+        self.inversion_delay = _real_scalar("TrolleyLimits.inversion_delay", inversion_delay)
 
     def __check_init__(self):
         for name, ok, rng in (("max_acceleration", lambda v: v > 0, "> 0 m/s^2"),
@@ -86,6 +101,7 @@ class HoistPlan(eqx.Module):
         # Stored as a zero-length move (four switches at t = 0, zero levels) rather than a
         # `Constant`: the same pytree structure as a one-move plan, so jitted shapers and
         # simulations compile once for both.
+        _check_cable_range(cable_range)
         _check_range(params, length, cable_range, "HoistPlan.constant: length")
         z = jnp.zeros((4,))
         return cls(PiecewiseConstantAcceleration(z, z, initial_position=_f(length)),
@@ -128,6 +144,16 @@ class HoistPlan(eqx.Module):
         starts = [None] * len(targets) if starts is None else list(starts)
         if len(starts) != len(targets):
             raise ValueError(f"HoistPlan.moves: {len(starts)} starts for {len(targets)} targets")
+        for i, st in enumerate(starts):
+            if st is None:
+                continue
+            if isinstance(st, (str, bytes, bool, np.bool_)):
+                raise TypeError(f"HoistPlan: start = {st!r}: expected a time in s")
+            c = concrete_values(st)
+            if c is not None and not (np.all(np.isfinite(c)) and np.all(c >= 0)):
+                raise ValueError(f"HoistPlan: start = {c!r} s (move {i}) is invalid: must be "
+                                 "finite and >= 0 s (a move cannot start before t = 0)")
+        _check_cable_range(cable_range)
         _check_range(params, jnp.stack([_f(initial)] + [_f(x) for x in targets]), cable_range,
                      "HoistPlan: cable length")
         times, levels = [], []
@@ -172,6 +198,16 @@ class HoistPlan(eqx.Module):
                 return None
             return bool(np.all(lv == 0) and np.all(v0 == 0))
         return False
+
+
+def _check_cable_range(cable_range):
+    try:
+        lo, hi = (float(x) for x in cable_range)
+    except (TypeError, ValueError):
+        raise TypeError(f"HoistPlan: cable_range = {cable_range!r}: expected (min, max) in m")
+    if math.isnan(lo) or math.isnan(hi) or not (0 <= lo < hi):
+        raise ValueError(f"HoistPlan: cable_range = {cable_range!r} is invalid: must be "
+                         "(min, max) [m] with 0 <= min < max (max may be inf)")
 
 
 def _range(params, cable_range):

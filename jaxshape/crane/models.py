@@ -38,6 +38,7 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 import lineax as lx
+import numpy as np
 from jaxtyping import Array, ArrayLike
 
 from ..numerics import RESULTS, newton_solve, require_x64
@@ -195,6 +196,24 @@ class AbstractCraneModel(eqx.Module):
         _, _, acc = trolley.evaluate(t)
         L, Ld, Ldd = hoist.evaluate(t)
         return self.rhs(y, acc, L, Ld, Ldd, params)
+
+
+def _check_state_args(what, **kw):
+    """Eager: Ldot [m/s], sway [rad], sway_rate [rad/s] must be finite real numbers."""
+    for name, x in kw.items():
+        if isinstance(x, jax.core.Tracer):
+            continue
+        v = np.asarray(x)
+        if isinstance(x, (str, bytes, bool)) or x is None or v.dtype.kind not in "iuf":
+            raise TypeError(f"{what}: {name} = {x!r}: expected a real number")
+        if not np.all(np.isfinite(v)):
+            raise ValueError(f"{what}: {name} = {v!r} is invalid: must be finite")
+
+
+def _traced_state_checks(what, **kw):
+    return [(jnp.any(~jnp.isfinite(jnp.asarray(x, dtype=float))),
+             f"{what}: {name} is invalid: must be finite")
+            for name, x in kw.items() if isinstance(x, jax.core.Tracer)]
 
 
 # ---------------------------------------------------------------- 2x2 lineax solver
@@ -357,6 +376,7 @@ class FourBar(AbstractCraneModel):
         Phi_q qdot = 2 L Ldot and d(sway)/dq qdot = phidot by one linear solve."""
         require_x64("crane.FourBar.initial_state")
         params.check_cable_length(L)
+        _check_state_args("FourBar.initial_state", Ldot=Ldot, sway=sway, sway_rate=sway_rate)
         L, Ldot, sway, sway_rate = (jnp.asarray(v, dtype=float) for v in (L, Ldot, sway, sway_rate))
         p = jax.tree_util.tree_map(lambda x: jnp.asarray(x, dtype=float), params)
         return _four_bar_ic(p, L, Ldot, sway, sway_rate, throw)
@@ -382,6 +402,8 @@ def _four_bar_ic(params, L, Ldot, sway, sway_rate, throw):
     # a traced invalid input (cable length at or below |d - w| / 2, NaN, a bad field) is
     # named as such (issue 17: it used to surface as "Newton failed")
     checks = traced_checks(params, L, "FourBar.initial_state: L (the cable length)")
+    checks += _traced_state_checks("FourBar.initial_state", Ldot=Ldot, sway=sway,
+                                   sway_rate=sway_rate)
     bads = [b for b, _ in checks]
     valid = jax.lax.stop_gradient(~jnp.any(jnp.stack(bads))) if bads else jnp.asarray(True)
     if throw:
@@ -502,8 +524,17 @@ class DoublePendulum(AbstractCraneModel):
         return T_minus_V + 2.0 * V
 
     def initial_state(self, params, L, Ldot=0.0, sway=0.0, sway_rate=0.0):
-        params.check_cable_length(L)
-        return jnp.stack([jnp.asarray(sway, dtype=float), jnp.asarray(sway_rate, dtype=float)])
+        params.check_cable_length(L, "DoublePendulum.initial_state: L (the cable length)")
+        _check_state_args("DoublePendulum.initial_state", Ldot=Ldot, sway=sway,
+                          sway_rate=sway_rate)
+        y = jnp.stack([jnp.asarray(sway, dtype=float), jnp.asarray(sway_rate, dtype=float)])
+        checks = traced_checks(params, L, "DoublePendulum.initial_state: L (the cable length)"
+                               ) + _traced_state_checks("DoublePendulum.initial_state",
+                                                        sway=sway, sway_rate=sway_rate)
+        if checks:  # traced (jit/vmap/grad): the same invariants as an equinox error
+            bads = jnp.stack([jnp.asarray(b) for b, _ in checks])
+            y = eqx.branched_error_if(y, jnp.any(bads), jnp.argmax(bads), [m for _, m in checks])
+        return y
 
 
 # ---------------------------------------------------------------- simple pendulum

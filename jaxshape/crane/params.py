@@ -27,6 +27,9 @@ def _check(name: str, value, ok, valid: str) -> None:
     v = concrete_values(value)
     if v is None:  # traced (under jit/vmap/grad): validated where the value is concrete
         return
+    if v.dtype.kind not in "iuf" or isinstance(value, (bool, np.bool_)):
+        raise TypeError(f"CraneParams.{name} = {value!r}: expected a real number (SI), got "
+                        f"{type(value).__name__}")
     if not np.all(np.isfinite(v) | np.isposinf(v)) or not np.all(ok(v)):
         raise ValueError(f"CraneParams.{name} = {v!r} is invalid: {valid}")
 
@@ -147,7 +150,16 @@ class CraneParams(eqx.Module):
         return self.vertical_cable_projection(cable_length) + self.cg_offset
 
     def cable_length_for_cg_depth(self, depth):
-        """Inverse of `cg_depth`: the cable length L that hangs the CG at `depth` [m]."""
+        """Inverse of `cg_depth`: the cable length L that hangs the CG at `depth` [m]
+        (depth > R = ``cg_offset``: the CG hangs below the spreader's attachment points)."""
+        v, R = concrete_values(depth), concrete_values(self.cg_offset)
+        if v is not None and R is not None:
+            if v.dtype.kind not in "iuf":
+                raise TypeError(f"cable_length_for_cg_depth: depth = {depth!r}: expected a "
+                                "real number (m)")
+            if not (np.all(np.isfinite(v)) and np.all(v > R)):
+                raise ValueError(f"cable_length_for_cg_depth: depth = {v!r} m is invalid: must "
+                                 f"be finite and > cg_offset = {float(R):.6g} m")
         k3 = depth - self.cg_offset
         return jnp.sqrt(k3**2 + 0.25 * (self.trolley_spacing - self.spreader_spacing)**2)
 
@@ -170,6 +182,9 @@ def check_cable_length(params: CraneParams, cable_length, what: str = "cable_len
     v = concrete_values(cable_length)
     if v is None:
         return
+    if v.dtype.kind not in "iuf" or isinstance(cable_length, (bool, np.bool_)):
+        raise TypeError(f"{what} = {cable_length!r}: expected a real cable length (m), got "
+                        f"{type(cable_length).__name__}")
     d, w = concrete_values(d), concrete_values(w)
     if d is None or w is None:
         return

@@ -73,6 +73,11 @@ class Constant(AbstractProfile):
     value: Array
 
     def __init__(self, value: ArrayLike):
+        if isinstance(value, (str, bytes, bool, np.bool_)) or value is None or (
+                not isinstance(value, jax.core.Tracer)
+                and np.asarray(value).dtype.kind not in "iuf"):
+            raise TypeError(f"Constant profile value = {value!r}: expected a real number "
+                            "(SI units: m for a position or cable length)")
         self.value = jnp.asarray(value, dtype=float)
 
     def __check_init__(self):

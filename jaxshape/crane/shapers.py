@@ -43,7 +43,7 @@ from jaxtyping import Array, ArrayLike
 
 from ..numerics import RESULTS, newton_solve, require_x64
 from ..numerics._x64 import concrete_values
-from .params import CraneParams
+from .params import CraneParams, apply_guard, traced_checks
 from .profiles import PiecewiseConstantAcceleration
 
 __all__ = [
@@ -96,9 +96,61 @@ class AbstractShaper(eqx.Module):
 
 
 def _check_distance(distance, limits=None):
+    if isinstance(distance, (str, bytes, bool, np.bool_)) or distance is None:
+        raise TypeError(f"transfer distance = {distance!r}: expected a real number (m), got "
+                        f"{type(distance).__name__}")
+    if not isinstance(distance, jax.core.Tracer):
+        d = np.asarray(distance)
+        if d.dtype.kind not in "iuf":
+            raise TypeError(f"transfer distance = {distance!r}: expected a real number (m), "
+                            f"got dtype {d.dtype}")
+    if jnp.ndim(distance) != 0:
+        raise ValueError(f"transfer distance: expected a scalar (m), got shape "
+                         f"{jnp.shape(distance)}; use jax.vmap for several distances")
     v = concrete_values(distance)
     if v is not None and not (np.isfinite(v) and v > 0):
         raise ValueError(f"transfer distance = {float(v)!r} m is invalid: must be finite and > 0")
+
+
+def _entry(what, params, distance, hoist, limits, start, throw, *, use_limits=True):
+    """Type and range checks at a shaper's public entry (eager: raise), and the traced
+    invariants [(bad, message)] for `apply_guard` (under jit/vmap/grad)."""
+    if not isinstance(throw, (bool, np.bool_)):
+        raise TypeError(f"{what}: throw = {throw!r}: must be True or False")
+    if not isinstance(params, CraneParams):
+        raise TypeError(f"{what}: params must be a CraneParams, got {type(params).__name__}")
+    if not isinstance(hoist, HoistPlan):
+        raise TypeError(f"{what}: hoist must be a HoistPlan (HoistPlan.constant / move / "
+                        f"moves), got {type(hoist).__name__}")
+    if not isinstance(limits, TrolleyLimits):
+        raise TypeError(f"{what}: limits must be a TrolleyLimits (e.g. TrolleyLimits.of("
+                        f"params)), got {type(limits).__name__}")
+    _check_distance(distance)
+    if isinstance(start, (str, bytes, bool, np.bool_)) or start is None or jnp.ndim(start):
+        raise TypeError(f"{what}: start = {start!r}: expected a real scalar time (s)")
+    sv = concrete_values(start)
+    if sv is not None and not np.isfinite(sv):
+        raise ValueError(f"{what}: start = {float(sv)!r} s is invalid: must be finite")
+    checks = list(traced_checks(params))
+    named = [("transfer distance", distance, lambda x: jnp.isfinite(x) & (x > 0),
+              "must be finite and > 0 m"),
+             ("start", start, jnp.isfinite, "must be a finite time [s]")]
+    if use_limits:
+        named += [("limits.max_acceleration", limits.max_acceleration,
+                   lambda x: jnp.isfinite(x) & (x > 0), "must be finite and > 0 m/s^2"),
+                  ("limits.max_velocity", limits.max_velocity,
+                   lambda x: jnp.isfinite(x) & (x > 0), "must be finite and > 0 m/s")]
+    for name, x, ok, rng in named:
+        if isinstance(x, jax.core.Tracer):
+            checks.append((jnp.any(~ok(jnp.asarray(x, dtype=float))),
+                           f"{name} is invalid: {rng}"))
+    return checks
+
+
+def _guard(cmd, checks, what, throw):
+    """NaN outputs and RESULTS.invalid_input for a traced invalid input (throw=False, per
+    lane under vmap), or an error naming it (throw=True)."""
+    return apply_guard(cmd, checks, throw, RESULTS, what + ": ")
 
 
 def _finish(cmd: ShapedCommand, what: str, throw: bool, detail: str = "") -> ShapedCommand:
@@ -126,6 +178,13 @@ def rigid_body_command(distance: ArrayLike, limits: TrolleyLimits, start: ArrayL
     """The minimum-time rigid-body move (no sway consideration): accelerate at a_max to
     v_peak = min(v_max, sqrt(S a_max)), coast, decelerate at a_max. Returns
     (times (4,), jumps (4,)) of the acceleration: a(t) = sum_i jumps_i H(t - times_i)."""
+    if not isinstance(limits, TrolleyLimits):
+        raise TypeError("rigid_body_command: limits must be a TrolleyLimits, got "
+                        f"{type(limits).__name__}")
+    _check_distance(distance)
+    sv = concrete_values(start)
+    if sv is not None and not np.all(np.isfinite(sv)):
+        raise ValueError(f"rigid_body_command: start = {sv!r} s is invalid: must be finite")
     S, a, v = _f(distance), limits.max_acceleration, limits.max_velocity
     vp = jnp.minimum(v, jnp.sqrt(S * a))
     ta = vp / a
@@ -162,8 +221,18 @@ class SingleStep(AbstractShaper):
         if self.variant not in ("LDP", "NDP", "NSP"):
             raise ValueError(f"SingleStep.variant = {self.variant!r}: must be 'LDP', 'NDP' "
                              "or 'NSP'")
-        if self.coast_cycles is not None and self.coast_cycles < 0:
+        n = self.coast_cycles
+        if n is not None and (isinstance(n, (bool, np.bool_))
+                              or not isinstance(n, (int, np.integer))):
+            raise TypeError(f"SingleStep.coast_cycles = {n!r}: must be an integer >= 0 "
+                            "(or None to choose it)")
+        if n is not None and n < 0:
             raise ValueError(f"SingleStep.coast_cycles = {self.coast_cycles}: must be >= 0")
+        x = self.xi_limit
+        if isinstance(x, (str, bytes, bool, np.bool_)) or not np.isscalar(x) or not (
+                float(x) > 0):
+            raise ValueError(f"SingleStep.xi_limit = {x!r}: must be a number > 0 s^-2 "
+                             "(the (2.28) validity limit, default 0.1; inf: no limit)")
 
     def periods(self, params: CraneParams, L: ArrayLike, acc: ArrayLike, coeffs=None):
         """(T_a, T_c) [s] at cable length L and trolley acceleration f'' [m/s^2].
@@ -195,7 +264,9 @@ class SingleStep(AbstractShaper):
 
     def command(self, params, distance, hoist, limits, *, start=0.0, throw=True):
         require_x64("crane.SingleStep.command")
-        _check_distance(distance)
+        what = f"crane.SingleStep({self.variant}).command"
+        checks = _entry(what, params, distance, hoist, limits, start, throw,
+                        use_limits=self.coast_cycles is None)
         const = hoist.is_constant()
         if const is False:
             raise ValueError("SingleStep is a constant-cable-length shaper (Section 3.1): the "
@@ -215,7 +286,7 @@ class SingleStep(AbstractShaper):
                                              start_time=t0)
         cmd = ShapedCommand(prof, hoist, t0 + t3,
                             jnp.stack([t1, t2, t3, _f(n), acc]), result)
-        return _finish(cmd, f"crane.SingleStep({self.variant}).command", throw)
+        return _finish(_guard(cmd, checks, what, throw), what, throw)
 
     def _choose_n(self, params, S, L, limits):
         vals = [concrete_values(x) for x in (S, L, limits.max_acceleration,
@@ -257,6 +328,11 @@ def _ss_core(shaper, params, S, L, n):
     xi, result = newton_solve(res, xi0, (coeffs, delta, n))
     Ta, Tc = shaper.periods(params, L, xi * k, coeffs)
     return xi * k, Ta, Tc, result
+
+
+# Coast end (T - start) [s] up to which the DS constraint solve is tested: 1333 s (S = 4 km
+# at 3 m/s, Table 3.1's plan) converges, 2000 s (S = 6 km) reaches max_steps (issue 17).
+_DS_MAX_COAST = 1300.0
 
 
 class DoubleStep(AbstractShaper):
@@ -333,7 +409,8 @@ class DoubleStep(AbstractShaper):
 
     def command(self, params, distance, hoist, limits, *, start=0.0, throw=True):
         require_x64("crane.DoubleStep.command")
-        _check_distance(distance)
+        checks = _entry("crane.DoubleStep.command", params, distance, hoist, limits, start,
+                        throw)
         S = _f(distance)
         t0 = _f(start)
         a, v = limits.max_acceleration, limits.max_velocity
@@ -366,10 +443,21 @@ class DoubleStep(AbstractShaper):
                     f"max_velocity = {float(v):.6g} m/s at max_acceleration = {float(a):.6g} "
                     "m/s^2; lower max_velocity for this transfer")
             if rc is not None and rc != RESULTS.successful._value:
-                detail = (f"(constraint solve (3.36), (3.45)-(3.47) for S = {float(S):.6g} m, "
+                coast = float(T - t0)
+                long_note = (
+                    f"The coast ends T - start = {coast:.6g} s after the start: the transfer "
+                    f"distance S = {float(S):.6g} m is beyond the DS solve's supported range "
+                    f"(coast end up to about {_DS_MAX_COAST:.0f} s, i.e. S up to about "
+                    f"{_DS_MAX_COAST * float(v):.3g} m at max_velocity = {float(v):.6g} m/s): "
+                    "at such absolute times the deceleration stage's constraints cannot be "
+                    "resolved to the solver's 1e-12 tolerance in float64; split the transfer "
+                    "into shorter moves. "
+                    if coast > _DS_MAX_COAST else "")
+                detail = long_note + (
+                          f"(constraint solve (3.36), (3.45)-(3.47) for S = {float(S):.6g} m, "
                           f"a = {float(a):.6g} m/s^2, v = {float(v):.6g} m/s; switching times "
                           f"{np.round(np.asarray(z), 4).tolist()}) "
-                          + _ds_diagnosis(params, hoist, t0, z, a, v))
+                          + ("" if long_note else _ds_diagnosis(params, hoist, t0, z, a, v)))
         # a failed solve (throw=False) still gets a well-formed (monotone) profile
         Tp = jnp.maximum(T, t0 + z1[3])
         times = jnp.stack([t0, t0 + z1[0], t0 + jnp.maximum(z1[2], z1[0]), t0 + z1[3],
@@ -378,6 +466,7 @@ class DoubleStep(AbstractShaper):
         levels = jnp.stack([a, 0 * a, a, 0 * a, -a, 0 * a, -a, 0 * a])
         prof = PiecewiseConstantAcceleration(times, levels, start_time=t0)
         cmd = ShapedCommand(prof, hoist, times[-1], z, result)
+        cmd = _guard(cmd, checks, "crane.DoubleStep.command", throw)
         return _finish(cmd, "crane.DoubleStep.command", throw, detail)
 
 
@@ -396,9 +485,16 @@ class Convolved(AbstractShaper):
     omega: float | None = None
     zeta: float = 0.0
 
+    def __check_init__(self):
+        if not isinstance(self.shaper, AbstractImpulseShaper):
+            raise TypeError(f"Convolved.shaper = {self.shaper!r}: must be an impulse shaper "
+                            "instance (e.g. Convolved(ZV())), one of "
+                            + ", ".join(sorted(CATALOGUE)))
+
     def command(self, params, distance, hoist, limits, *, start=0.0, throw=True):
         require_x64("crane.Convolved.command")
-        _check_distance(distance)
+        checks = _entry("crane.Convolved.command", params, distance, hoist, limits, start,
+                        throw)
         t0 = _f(start)
         omega = self.omega
         if omega is None:
@@ -408,4 +504,5 @@ class Convolved(AbstractShaper):
         times = (bt[:, None] + ti[None, :]).ravel()
         jumps = (bj[:, None] * A[None, :]).ravel()
         prof = _steps_to_profile(times, jumps, t0)
-        return ShapedCommand(prof, hoist, jnp.max(times), ti, RESULTS.successful)
+        cmd = ShapedCommand(prof, hoist, jnp.max(times), ti, RESULTS.successful)
+        return _guard(cmd, checks, "crane.Convolved.command", throw)
