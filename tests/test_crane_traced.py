@@ -326,6 +326,8 @@ _DS = _sh.DoubleStep()
     (lambda: DoublePendulum().initial_state(P, -1.0), ValueError,
      r"DoublePendulum.initial_state: L \(the cable length\) = -1 m is too short"),
     (lambda: DoublePendulum().initial_state(P, 17.5, sway=math.nan), ValueError, "sway"),
+    (lambda: _sh.SingleStep().periods(P, -1.0, 0.1), ValueError, r"SingleStep.periods: L"),
+    (lambda: P.vertical_cable_projection(0.1), ValueError, "vertical_cable_projection"),
 ])
 def test_shaper_entry_bad_input_named(call, exc, match):
     """Wrong types, shapes and ranges at the public entry of the crane shapers, limits,

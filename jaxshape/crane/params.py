@@ -143,6 +143,7 @@ class CraneParams(eqx.Module):
 
     def vertical_cable_projection(self, cable_length):
         """k_3 = sqrt(L^2 - (d - w)^2 / 4): the height of the hanging cable [m] (2.15)."""
+        check_cable_length(self, cable_length, "vertical_cable_projection: cable_length")
         return jnp.sqrt(cable_length**2 - 0.25 * (self.trolley_spacing - self.spreader_spacing)**2)
 
     def cg_depth(self, cable_length):

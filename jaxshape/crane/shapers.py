@@ -43,7 +43,7 @@ from jaxtyping import Array, ArrayLike
 
 from ..numerics import RESULTS, newton_solve, require_x64
 from ..numerics._x64 import concrete_values
-from .params import CraneParams, apply_guard, traced_checks
+from .params import CraneParams, apply_guard, check_cable_length, traced_checks
 from .profiles import PiecewiseConstantAcceleration
 
 __all__ = [
@@ -238,6 +238,7 @@ class SingleStep(AbstractShaper):
         """(T_a, T_c) [s] at cable length L and trolley acceleration f'' [m/s^2].
 
         ``coeffs`` = (omega_o, c_1..c_4) of (2.15) at L (computed when None)."""
+        check_cable_length(params, L, "SingleStep.periods: L (the cable length)")
         L, acc = _f(L), _f(acc)
         if self.variant == "NSP":
             Om = jnp.sqrt(params.gravity / L)
