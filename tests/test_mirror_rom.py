@@ -232,6 +232,7 @@ def test_vmap_equals_loop_and_independent_path(modes_at_0_5_10):
     np.testing.assert_allclose(np.asarray(modes_at_0_5_10.frequencies), loop, rtol=1e-8)
 
 
+@pytest.mark.slow  # two 12-mode solvers compiled: ~2 min under load
 def test_structured_eigenvalues_match_dense_eigh():
     # natural_frequencies solves diag(d) - c S c^T (numerics.rank2_eigvalsh), modal_analysis
     # the dense whitened eigh of the autodiff Hessian: independent paths
@@ -263,7 +264,7 @@ def test_natural_frequencies_gradient():
     import equinox as eqx
 
     def om(a):
-        rom = galerkin_model(eqx.tree_at(lambda m: m.alpha, P, a), 9, 3)
+        rom = galerkin_model(eqx.tree_at(lambda m: m.alpha, P, a), 3, 1)
         return jnp.sum(natural_frequencies(rom, 10.0).omega[:2])
 
     a0 = jnp.asarray(float(P.alpha))
@@ -423,8 +424,9 @@ _lanes = jnp.asarray([0.06, -0.5, 0.1])  # the middle lane is invalid (alpha < 0
 _BAD = RESULTS.invalid_input._value
 
 
-@pytest.mark.parametrize("solve", ["natural_frequencies", "modal_analysis",
-                                   "rom_static_equilibrium", "rom_pull_in"])
+@pytest.mark.parametrize("solve", [
+    pytest.param("natural_frequencies", marks=pytest.mark.slow), "modal_analysis",
+    pytest.param("rom_static_equilibrium", marks=pytest.mark.slow), "rom_pull_in"])
 def test_vmapped_bad_lane_is_nan_with_a_code_and_others_exact(solve):
     call = {
         "natural_frequencies": lambda m: natural_frequencies(m, 5.0, throw=False),

@@ -32,31 +32,40 @@ def test_report_files(tmp_path):
     assert "| `a/b/d` |" in md and "held out" in md
 
 
-def test_reproduce_is_deterministic(tmp_path, jax_cache_env):
-    """Two runs of an experiment give byte-identical report.json numbers: one in this
-    process, one in two spawned worker processes (``jaxshape reproduce --jobs 2``)."""
+def _deterministic_runs(tmp_path, jobs, setup=None):
+    outs = []
+    for k, j in enumerate(jobs):
+        d = tmp_path / f"run{k}"
+        # "table-6.4" selects table-6.4 and table-6.4-rom
+        rows, status = run_experiments(d, ["table-6.4"], verbose=False, jobs=j,
+                                       worker_setup=setup)
+        assert sorted(s["name"] for s in status) == ["table-6.4", "table-6.4-rom"]
+        assert all(s["error"] is None for s in status) and len(rows) >= 3
+        write_report(d, rows, status, {})
+        outs.append((d / "report.json").read_bytes())
+    assert outs[0] == outs[1]
+    return json.loads(outs[0])
+
+
+def test_reproduce_is_deterministic(tmp_path):
+    """Two runs of an experiment give byte-identical report.json numbers."""
+    data = _deterministic_runs(tmp_path, [1, 1])
+    vp = next(r for r in data if r["id"] == "table-6.4/exact/V_p")
+    assert vp["reference"] == "held out" and vp["verdict"] == "computed (held out)"
+    assert 10.0 < vp["value"] < 100.0
+
+
+@pytest.mark.slow  # two spawned workers compile the ROM again: ~1.5 min
+def test_reproduce_in_worker_processes_is_identical(tmp_path, jax_cache_env):
+    """One process and two spawned worker processes (``jaxshape reproduce --jobs 2``)
+    give byte-identical report.json numbers."""
     import functools
 
     from jaxshape.cli import _worker_setup
 
     setup = functools.partial(_worker_setup, "JAXSHAPE_CACHE" in jax_cache_env,
                               jax_cache_env.get("JAXSHAPE_CACHE"))
-    outs = []
-    for k in range(2):
-        d = tmp_path / f"run{k}"
-        # "table-6.4" selects table-6.4 and table-6.4-rom: two experiments, two workers
-        rows, status = run_experiments(d, ["table-6.4"], verbose=False, jobs=1 + k,
-                                       worker_setup=setup)
-        assert sorted(s["name"] for s in status) == ["table-6.4", "table-6.4-rom"]
-        assert status[0]["error"] is None and len(rows) >= 3
-        write_report(d, rows, status, {})
-        outs.append((d / "report.json").read_bytes())
-        assert (d / "report.json").exists()
-    assert outs[0] == outs[1]
-    data = json.loads(outs[0])
-    vp = next(r for r in data if r["id"] == "table-6.4/exact/V_p")
-    assert vp["reference"] == "held out" and vp["verdict"] == "computed (held out)"
-    assert 10.0 < vp["value"] < 100.0
+    _deterministic_runs(tmp_path, [1, 2], setup)
 
 
 def test_run_experiments_rejects_bad_jobs(tmp_path):

@@ -38,7 +38,7 @@ gradients there; everything here is under `stop_gradient`).
 import jax
 import jax.numpy as jnp
 
-from ._ds_solve import _denominator, _hanging, _stage_distance, linear_frequency
+from ._ds_linear import _denominator, _hanging, _stage_distance, linear_frequency
 
 _N_TABLE = 2048  # time-grid points of the phase / damping tables
 _N_D1 = 40  # grid of the first step's length d_1 in (0, D)
