@@ -47,7 +47,7 @@ import numpy as np  # noqa: E402
 import scipy.integrate  # noqa: E402
 
 from jaxshape.crane import CraneParams, FourBar, PiecewiseConstantAcceleration, simulate  # noqa: E402,E501
-from jaxshape.crane.simulate import FORWARD_SENSITIVITY_MAX_INPUTS  # noqa: E402
+from jaxshape.crane import FORWARD_SENSITIVITY_MAX_INPUTS  # noqa: E402
 
 P = CraneParams.full_scale()
 MODEL = FourBar()

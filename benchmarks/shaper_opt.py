@@ -28,13 +28,13 @@ import equinox as eqx  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 
-from jaxshape.crane import shapers as sh  # noqa: E402
+import jaxshape.crane as sh  # noqa: E402
 import diffrax  # noqa: E402
 
 from jaxshape.crane import TwoStepDesign, residual_rms, robust_samples  # noqa: E402
-from jaxshape.crane.simulate import simulate  # noqa: E402
-from jaxshape.crane.models import FourBar  # noqa: E402
-from jaxshape.crane.params import CraneParams  # noqa: E402
+from jaxshape.crane import simulate  # noqa: E402
+from jaxshape.crane import FourBar  # noqa: E402
+from jaxshape.crane import CraneParams  # noqa: E402
 
 
 def _shifted(plan, dl):

@@ -12,14 +12,14 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxshape.crane import models as M
+import jaxshape.crane as M
 from jaxshape.crane import (DelayedFeedback, DelaySolverOptions, characteristic, check_gain,
                             linear_coefficients, max_damping, pocket_optima, rightmost_root,
                             simulate_feedback, stability_boundaries, stability_chart,
                             trace_pocket_boundary, tune_feedback)
-from jaxshape.crane.operator import random_operator, settling_report, settling_times
-from jaxshape.crane.params import CraneParams
-from jaxshape.crane.simulate import simulate
+from jaxshape.crane import random_operator, settling_report, settling_times
+from jaxshape.crane import CraneParams
+from jaxshape.crane import simulate
 from jaxshape.numerics import solve_delay
 from jaxshape.report import compare, experiment, figure_style
 
@@ -221,7 +221,7 @@ def _offset_x(model, params, sol):
 
 @experiment("fig-3.8", title="Hybrid input shaping + delayed feedback, L = 16.5 m")
 def fig_3_8(ctx):
-    from jaxshape.crane.shapers import HoistPlan, SingleStep, TrolleyLimits
+    from jaxshape.crane import HoistPlan, SingleStep, TrolleyLimits
 
     plt = figure_style()
     # Section 3.1 assumes n = 1 coast cycle; its acceleration (1.13 m/s^2) exceeds the

@@ -15,7 +15,7 @@ import numpy as np
 from jaxshape.crane import (
     CraneParams, FourBar, PiecewiseConstantAcceleration, frequency_coefficients, simulate,
 )
-from jaxshape.crane.frequency import (
+from jaxshape.crane import (
     from_rest_amplitude, measured_frequency, nonlinear_frequency, printed_coefficients,
     sway_approximation,
 )

@@ -26,12 +26,12 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxshape.crane import shapers as sh
+import jaxshape.crane as sh
 from jaxshape.crane import ShaperOptimizer, optimize_shaper, robust_samples
-from jaxshape.crane.models import DoublePendulum, FourBar
-from jaxshape.crane.params import CraneParams
-from jaxshape.crane.profiles import PiecewiseConstantAcceleration
-from jaxshape.crane.simulate import simulate
+from jaxshape.crane import DoublePendulum, FourBar
+from jaxshape.crane import CraneParams
+from jaxshape.crane import PiecewiseConstantAcceleration
+from jaxshape.crane import simulate
 from jaxshape.report import HELD_OUT, compare, experiment, figure_style
 
 # Dissertation values: references only.

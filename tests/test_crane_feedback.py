@@ -14,7 +14,7 @@ from jaxshape.crane import (DelayedFeedback, DelaySolverOptions, FeedbackSolutio
                             linear_coefficients, pocket_optima, rightmost_root,
                             simulate_feedback, stability_boundaries, stability_chart,
                             tune_feedback)
-from jaxshape.crane.operator import random_operator, settling_report, settling_times
+from jaxshape.crane import random_operator, settling_report, settling_times
 from jaxshape.numerics import solve_delay
 
 NU = 0.0033

@@ -256,8 +256,8 @@ def test_bad_options_traced():
 def _shaped_linear_residual(params, L, L_design, shaper, distance, t_after):
     """scipy: u'' + c u' + w(L)^2 u = -a(t), a the rigid-body move convolved with the
     impulses; the amplitude sqrt(u^2 + ((u' + zeta w u)/w_d)^2) at the stop + t_after."""
-    w = float(crane.shapers.linear_frequency(params, L))
-    w0 = float(crane.shapers.linear_frequency(params, L_design))
+    w = float(crane.linear_frequency(params, L))
+    w0 = float(crane.linear_frequency(params, L_design))
     c = float(params.damping)
     lim = crane.TrolleyLimits.of(params)
     bt, bj = (np.asarray(x) for x in crane.rigid_body_command(distance, lim))

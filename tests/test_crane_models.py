@@ -20,11 +20,11 @@ from jaxshape.crane import (
     CraneParams, Constant, DoublePendulum, FourBar, PiecewiseConstantAcceleration,
     SimplePendulum, SmoothProfile, frequency_coefficients, simulate,
 )
-from jaxshape.crane.frequency import (
+from jaxshape.crane import (
     from_rest_amplitude, k_constants, measured_frequency, nonlinear_frequency,
     printed_coefficients, simple_pendulum_frequency,
 )
-from jaxshape.crane.models import (
+from jaxshape.crane import (
     four_bar_constraint, four_bar_constraint_terms, pendulum_cg, spreader_angle,
 )
 

@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 
 from helpers import assert_rel, central_difference
-from jaxshape.crane.params import CraneParams
-from jaxshape.crane import shapers as sh
+from jaxshape.crane import CraneParams
+import jaxshape.crane as sh
 from jaxshape.numerics import RESULTS
 from jaxshape.crane import _ds_solve as plant  # the linear plant (3.22), private
 
@@ -271,7 +271,7 @@ def _oscillator(t, y, args):
 def test_convolved_command_matches_linear_oscillator():
     # A ZVD-shaped rigid-body move on a linear oscillator x'' + w^2 x = -u(t) (diffrax) leaves
     # the residual predicted by residual_vibration when w is off-design.
-    from jaxshape.crane.profiles import PiecewiseConstantAcceleration
+    from jaxshape.crane import PiecewiseConstantAcceleration
     params = CraneParams.full_scale()
     lim = sh.TrolleyLimits(0.5, 3.0)
     w_design, w_true = 0.8, 0.92

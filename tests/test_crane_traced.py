@@ -276,7 +276,7 @@ def test_four_bar_initial_state_traced_cable_is_named():
 
 
 # ---------------------------------------------------------- shaper public entry (issue 17 probe)
-from jaxshape.crane import shapers as _sh
+import jaxshape.crane as _sh
 
 _LIM = _sh.TrolleyLimits.of(P)
 _PLAN = _sh.HoistPlan.move(P, 17.5, 32.5, max_acceleration=0.75, max_velocity=1.5)

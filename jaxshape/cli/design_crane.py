@@ -21,8 +21,8 @@ from ..crane import (
     optimize_shaper, residual_after_stop, robust_samples, save_design, sway_metrics,
     uncertainty_samples,
 )
-from ..crane.params import CraneParams
-from ..crane.shapers import DoubleStep, HoistPlan, TrolleyLimits
+from ..crane._params import CraneParams
+from ..crane._shapers import DoubleStep, HoistPlan, TrolleyLimits
 
 # ------------------------------------------------------------------ CLI
 def _parse_robust(spec: str | None):

@@ -1,21 +1,21 @@
 """The quay-side container crane (dissertation Chapters 2-4)."""
 
-from .params import CraneParams as CraneParams
-from .profiles import (
+from ._params import CraneParams as CraneParams
+from ._profiles import (
     AbstractProfile as AbstractProfile,
     Constant as Constant,
     PiecewiseConstantAcceleration as PiecewiseConstantAcceleration,
     SmoothProfile as SmoothProfile,
 )
-from .models import (
+from ._models import (
     AbstractCraneModel as AbstractCraneModel,
     FourBar as FourBar,
     DoublePendulum as DoublePendulum,
     SimplePendulum as SimplePendulum,
 )
 from ._controller import AbstractController as AbstractController
-from .simulate import simulate as simulate, CraneSolution as CraneSolution, RESULTS as RESULTS
-from .frequency import (
+from ._simulate import simulate as simulate, CraneSolution as CraneSolution, RESULTS as RESULTS
+from ._frequency import (
     frequency_coefficients as frequency_coefficients,
     FrequencyCoefficients as FrequencyCoefficients,
 )
@@ -43,8 +43,8 @@ from ._feedback.tuning import (
     tune_feedback as tune_feedback,
     FeedbackTuning as FeedbackTuning,
 )
-from .operator import random_operator as random_operator, settling_times as settling_times
-from .shapers import (
+from ._operator import random_operator as random_operator, settling_times as settling_times
+from ._shapers import (
     AbstractShaper as AbstractShaper,
     ShapedCommand as ShapedCommand,
     TrolleyLimits as TrolleyLimits,
@@ -103,3 +103,29 @@ from ._design.persistence import (
     save_design as save_design,
     load_design as load_design,
 )
+from ._impulse import CATALOGUE as CATALOGUE
+from ._ds_linear import (
+    linear_frequency as linear_frequency,
+    hoist_damping as hoist_damping,
+    damping_integral as damping_integral,
+    phase_integral as phase_integral,
+    double_step_residual as double_step_residual,
+    double_step_constraints as double_step_constraints,
+)
+from ._simulate import FORWARD_SENSITIVITY_MAX_INPUTS as FORWARD_SENSITIVITY_MAX_INPUTS
+from ._models import (
+    four_bar_constraint as four_bar_constraint,
+    four_bar_constraint_terms as four_bar_constraint_terms,
+    pendulum_cg as pendulum_cg,
+    spreader_angle as spreader_angle,
+)
+from ._frequency import (
+    from_rest_amplitude as from_rest_amplitude,
+    k_constants as k_constants,
+    measured_frequency as measured_frequency,
+    nonlinear_frequency as nonlinear_frequency,
+    printed_coefficients as printed_coefficients,
+    simple_pendulum_frequency as simple_pendulum_frequency,
+    sway_approximation as sway_approximation,
+)
+from ._operator import settling_report as settling_report

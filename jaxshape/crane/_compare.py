@@ -29,8 +29,8 @@ from jaxtyping import Array, ArrayLike
 from ..numerics import require_x64
 from ..numerics._x64 import concrete_values
 from ._impulse import CATALOGUE, AbstractImpulseShaper, _residual
-from .params import CraneParams
-from .shapers import TrolleyLimits, linear_frequency, rigid_body_command
+from ._params import CraneParams
+from ._shapers import TrolleyLimits, linear_frequency, rigid_body_command
 
 
 class ShaperComparison(eqx.Module):

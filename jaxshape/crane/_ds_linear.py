@@ -10,7 +10,7 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, ArrayLike
 
-from .params import CraneParams, check_cable_length
+from ._params import CraneParams, check_cable_length
 from ._limits import HoistPlan, _arrays, _f
 
 _GL_X, _GL_W = np.polynomial.legendre.leggauss(8)
@@ -136,7 +136,7 @@ def _coefficients_autodiff(params, L):
     interpolant's coefficients are exact to about 1e-12): 36 evaluations of E, where nested
     third-order autodiff of E took about a minute to compile.
     """
-    from .models import DoublePendulum
+    from ._models import DoublePendulum
 
     L = _f(L)
     k3 = params.vertical_cable_projection(L)

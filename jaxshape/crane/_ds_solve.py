@@ -12,8 +12,8 @@ import numpy as np
 from jaxtyping import Array, ArrayLike
 
 from ..numerics import RESULTS, newton_solve
-from .params import CraneParams, check_cable_length
-from .profiles import PiecewiseConstantAcceleration
+from ._params import CraneParams, check_cable_length
+from ._profiles import PiecewiseConstantAcceleration
 from ._limits import HoistPlan, _arrays, _f
 
 from ._ds_linear import (  # noqa: F401 (re-exported to the shapers)

@@ -10,8 +10,8 @@ import numpy as np
 from jaxtyping import Array, ArrayLike
 
 from ..numerics._x64 import concrete_values
-from .params import CraneParams
-from .profiles import AbstractProfile, Constant, PiecewiseConstantAcceleration
+from ._params import CraneParams
+from ._profiles import AbstractProfile, Constant, PiecewiseConstantAcceleration
 
 
 def _f(x):

@@ -3,7 +3,7 @@ front, naming the function, the argument and its valid range)."""
 
 import numpy as np
 
-from ..models import AbstractCraneModel
+from .._models import AbstractCraneModel
 
 
 def check_pos(fn, name, value, *, zero_ok=False, upper=None):

@@ -9,11 +9,11 @@ import equinox as eqx
 import jax.numpy as jnp
 import numpy as np
 
-from ..models import AbstractCraneModel, FourBar
-from ..params import CraneParams
-from ..profiles import PiecewiseConstantAcceleration
-from ..shapers import HoistPlan, TrolleyLimits
-from ..simulate import simulate
+from .._models import AbstractCraneModel, FourBar
+from .._params import CraneParams
+from .._profiles import PiecewiseConstantAcceleration
+from .._shapers import HoistPlan, TrolleyLimits
+from .._simulate import simulate
 from .robust import MultiPulseDesign
 from .samples import residual_after_stop
 from .two_step import TwoStepDesign

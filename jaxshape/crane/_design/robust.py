@@ -14,10 +14,10 @@ import optax
 
 from ..._progress import Progress, check_progress
 from ...numerics import require_x64
-from ..models import AbstractCraneModel, FourBar
-from ..params import CraneParams
-from ..profiles import PiecewiseConstantAcceleration
-from ..shapers import (
+from .._models import AbstractCraneModel, FourBar
+from .._params import CraneParams
+from .._profiles import PiecewiseConstantAcceleration
+from .._shapers import (
     HoistPlan,
     TrolleyLimits,
     linear_frequency,

@@ -11,11 +11,11 @@ import jax.numpy as jnp
 import numpy as np
 
 from ...numerics import require_x64
-from ..models import AbstractCraneModel, FourBar
-from ..params import CraneParams
-from ..profiles import PiecewiseConstantAcceleration
-from ..shapers import HoistPlan, linear_frequency
-from ..simulate import simulate
+from .._models import AbstractCraneModel, FourBar
+from .._params import CraneParams
+from .._profiles import PiecewiseConstantAcceleration
+from .._shapers import HoistPlan, linear_frequency
+from .._simulate import simulate
 from .checks import check_model, check_pos
 
 

@@ -32,17 +32,17 @@ import optimistix as optx
 
 from ..._progress import Progress, check_progress
 from ...numerics import OptimizeResult, optimize, require_x64, sweep
-from ..models import AbstractCraneModel, FourBar
-from ..params import CraneParams
-from ..profiles import PiecewiseConstantAcceleration
-from ..shapers import (
+from .._models import AbstractCraneModel, FourBar
+from .._params import CraneParams
+from .._profiles import PiecewiseConstantAcceleration
+from .._shapers import (
     DoubleStep,
     HoistPlan,
     ShapedCommand,
     TrolleyLimits,
     linear_frequency,
 )
-from ..simulate import simulate
+from .._simulate import simulate
 from .checks import check_int, check_model, check_pos
 
 

@@ -217,8 +217,8 @@ def simulate_feedback(model, params, trolley, hoist, feedback: AbstractDelayFeed
     switch-on and the closed-loop delay solve (each one compiled call).
     """
     from ...numerics._delay import solve_delay
-    from ..profiles import as_profile
-    from ..simulate import simulate
+    from .._profiles import as_profile
+    from .._simulate import simulate
 
     require_x64("crane.simulate_feedback")
     where = "crane.simulate_feedback"
@@ -381,8 +381,8 @@ def simulate_controlled(controller, model, params, trolley, hoist, t_span, *, y0
     delay grid), so ``saveat`` must be None. ``check_limits`` checks the operator profiles
     against the drive limits (the feedback adds to them).
     """
-    from ..profiles import as_profile
-    from ..simulate import check_profiles
+    from .._profiles import as_profile
+    from .._simulate import check_profiles
 
     if not isinstance(controller, AbstractDelayFeedback):
         raise TypeError("crane.simulate: controller must be a jaxshape.crane.DelayedFeedback, "

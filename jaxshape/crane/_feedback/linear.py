@@ -377,7 +377,7 @@ def linear_coefficients(params, cable_length):
     From the `DoublePendulum` model itself (phi'' = -omega_o^2 phi - (c4 / k3) fddot + ...,
     linearised by `jax.jacfwd` at rest), so the closed loop and its analysis share one model.
     """
-    from ..params import check_cable_length, traced_checks
+    from .._params import check_cable_length, traced_checks
 
     check_cable_length(params, cable_length)
     w, b = _linear_coefficients(as_array_tree(params), jnp.asarray(cable_length, dtype=float))
@@ -391,7 +391,7 @@ def linear_coefficients(params, cable_length):
 
 @eqx.filter_jit
 def _linear_coefficients(params, L):
-    from ..models import DoublePendulum
+    from .._models import DoublePendulum
 
     y = jnp.zeros(2)
     dp = DoublePendulum()

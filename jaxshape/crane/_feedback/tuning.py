@@ -365,8 +365,8 @@ def tune_feedback(model, params, trolley, hoist, feedback: DelayedFeedback, t_me
     import optax
 
     from ...numerics import box_projection, optimize
-    from ..profiles import as_profile
-    from ..simulate import simulate
+    from .._profiles import as_profile
+    from .._simulate import simulate
 
     require_x64("crane.tune_feedback")
     where = "crane.tune_feedback"

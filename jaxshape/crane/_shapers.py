@@ -43,8 +43,8 @@ from jaxtyping import Array, ArrayLike
 
 from ..numerics import RESULTS, newton_solve, require_x64
 from ..numerics._x64 import concrete_values
-from .params import CraneParams, apply_guard, check_cable_length, traced_checks
-from .profiles import PiecewiseConstantAcceleration
+from ._params import CraneParams, apply_guard, check_cable_length, traced_checks
+from ._profiles import PiecewiseConstantAcceleration
 
 __all__ = [
     "TrolleyLimits", "HoistPlan", "ShapedCommand", "AbstractShaper", "SingleStep",

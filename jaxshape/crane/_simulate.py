@@ -25,9 +25,9 @@ from jaxtyping import Array
 from ._controller import AbstractController
 from ..numerics import require_x64
 from ..numerics._x64 import concrete_values, is_tracer
-from .models import AbstractCraneModel
-from .params import CraneParams, nan_where_invalid, traced_checks
-from .profiles import AbstractProfile, as_profile
+from ._models import AbstractCraneModel
+from ._params import CraneParams, nan_where_invalid, traced_checks
+from ._profiles import AbstractProfile, as_profile
 
 
 class RESULTS(diffrax.RESULTS):  # pyright: ignore[reportGeneralTypeIssues]
@@ -180,6 +180,9 @@ _DIFF_ARGS = ("params", "trolley", "hoist", "t0", "t1", "y0", "ts", "rtol", "ato
 # ~3x by forward sensitivities vs ~6-7x by checkpointed reverse mode, whose backward pass
 # re-runs each step's 14-stage loop twice (equinox's nested checkpointed while loops).
 FORWARD_SENSITIVITY_MAX_INPUTS = 16
+"""Reverse-mode gradients of `simulate` are assembled from forward sensitivities
+(`diffrax.ForwardMode`, all tangents at once) when at most this many scalar inputs are
+perturbed, else from diffrax's checkpointed reverse mode."""
 
 
 def _core(model, diff, adjoint, **kw):

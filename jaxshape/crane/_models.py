@@ -42,7 +42,7 @@ import numpy as np
 from jaxtyping import Array, ArrayLike
 
 from ..numerics import RESULTS, newton_solve, require_x64
-from .params import CraneParams, traced_checks
+from ._params import CraneParams, traced_checks
 
 
 # ---------------------------------------------------------------- shared geometry

@@ -24,8 +24,8 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array
 
-from .params import CraneParams
-from .profiles import AbstractProfile
+from ._params import CraneParams
+from ._profiles import AbstractProfile
 
 __all__ = ["JoystickProfile", "OperatorSession", "random_operator"]
 
