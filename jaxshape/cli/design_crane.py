@@ -213,8 +213,10 @@ def cli_main(argv=None) -> int:
         vals = []
     if len(vals) < 2 or not all(np.isfinite(vals)):
         raise ValueError(f"--hoist {hoist_spec!r}: expected START:END[:...] lengths in m")
+    # the CG depth of the shortest cable: just above |d - w| / 2 (at it (2.9) is singular
+    # and the geometry refuses the length)
     lo = float(params.min_cable_length) if length_is == "cable" else \
-        float(params.cg_depth(params.min_cable_length))
+        float(params.cg_depth(params.min_cable_length * (1.0 + 1e-9)))
     if any(v <= lo for v in vals):
         what = "cable length" if length_is == "cable" else "CG depth"
         raise ValueError(f"--hoist {hoist_spec!r}: every {what} must be > {lo:.4g} m (the "
