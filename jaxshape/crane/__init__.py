@@ -14,7 +14,8 @@ from ._models import (
     SimplePendulum as SimplePendulum,
 )
 from ._controller import AbstractController as AbstractController
-from ._simulate import simulate as simulate, CraneSolution as CraneSolution, RESULTS as RESULTS
+from ._simulate import simulate as simulate
+from ._solution import CraneSolution as CraneSolution, RESULTS as RESULTS
 from ._frequency import (
     frequency_coefficients as frequency_coefficients,
     FrequencyCoefficients as FrequencyCoefficients,
