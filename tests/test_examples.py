@@ -16,6 +16,27 @@ ROOT = Path(__file__).resolve().parents[1]
 EXAMPLES = ROOT / "examples"
 
 
+@pytest.fixture(autouse=True)
+def clean_figures(monkeypatch):
+    """Every figure an example saves has no overlapping or clipped labels, titles or
+    legends (`jaxshape.report.figure_layout_problems`, checked as it is saved)."""
+    import matplotlib.figure
+
+    from jaxshape.report import figure_layout_problems
+
+    found = {}
+    savefig = matplotlib.figure.Figure.savefig
+
+    def checked(fig, fname, *args, **kwargs):
+        found[str(fname)] = figure_layout_problems(fig)
+        return savefig(fig, fname, *args, **kwargs)
+
+    monkeypatch.setattr(matplotlib.figure.Figure, "savefig", checked)
+    yield found
+    bad = {k: v for k, v in found.items() if v}
+    assert not bad, bad
+
+
 def _load(name):
     spec = importlib.util.spec_from_file_location(f"jaxshape_example_{name}",
                                                   EXAMPLES / f"{name}.py")

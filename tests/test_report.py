@@ -2,6 +2,7 @@
 
 import json
 
+import numpy as np
 import pytest
 
 from jaxshape.report import HELD_OUT, compare, run_experiments, write_report
@@ -32,27 +33,43 @@ def test_report_files(tmp_path):
     assert "| `a/b/d` |" in md and "held out" in md
 
 
-def _deterministic_runs(tmp_path, jobs, setup=None):
-    outs = []
+def _deterministic_runs(tmp_path, jobs, setup=None, only=("table-6.4",), quick=False):
+    outs, statuses = [], []
     for k, j in enumerate(jobs):
         d = tmp_path / f"run{k}"
-        # "table-6.4" selects table-6.4 and table-6.4-rom
-        rows, status = run_experiments(d, ["table-6.4"], verbose=False, jobs=j,
-                                       worker_setup=setup)
-        assert sorted(s["name"] for s in status) == ["table-6.4", "table-6.4-rom"]
+        rows, status = run_experiments(d, list(only), verbose=False, jobs=j,
+                                       worker_setup=setup, quick=quick)
         assert all(s["error"] is None for s in status) and len(rows) >= 3
         write_report(d, rows, status, {})
         outs.append((d / "report.json").read_bytes())
+        statuses.append(status)
     assert outs[0] == outs[1]
-    return json.loads(outs[0])
+    return json.loads(outs[0]), statuses
+
+
+# Cheap experiments at --quick size (a delay-equation root solve with its gradient ascent,
+# and optimistix constraint solves of the damped EI family): two runs of them give the
+# determinism check, and their figures the layout check. Together their figures use what
+# the report's figures use: several panels under constrained layout, colour bars, shared
+# axes, legends inside and beside the axes, suptitles.
+_CHEAP = ("fig-3.7", "damped-ei")
 
 
 def test_reproduce_is_deterministic(tmp_path):
-    """Two runs of an experiment give byte-identical report.json numbers."""
-    data = _deterministic_runs(tmp_path, [1, 1])
-    vp = next(r for r in data if r["id"] == "table-6.4/exact/V_p")
-    assert vp["reference"] == "held out" and vp["verdict"] == "computed (held out)"
-    assert 10.0 < vp["value"] < 100.0
+    """Two runs of the same experiments (`run_experiments` frees the compiled executables
+    after each experiment, so the second run compiles again) give byte-identical
+    report.json numbers; and every figure they write has no overlapping or clipped tick
+    labels, axis labels, titles or legends (checked by `Context.savefig`; a full
+    `jaxshape reproduce` records the same check per figure in report.md). One test, so
+    that the experiments run once (pytest-xdist may place two tests on two workers)."""
+    data, statuses = _deterministic_runs(tmp_path, [1, 1], only=_CHEAP, quick=True)
+    assert [s["name"] for s in statuses[0]] == list(_CHEAP)
+    assert {r["id"].split("/")[0] for r in data} == set(_CHEAP)
+    for status in statuses:
+        assert sorted(f for s in status for f in s["figures"]) == ["damped-ei.png",
+                                                                    "fig-3.7.png"]
+        problems = {k: v for s in status for k, v in s["figure_problems"].items()}
+        assert problems == {}, problems
 
 
 @pytest.mark.slow  # two spawned workers compile the ROM again: ~1.5 min
@@ -65,7 +82,12 @@ def test_reproduce_in_worker_processes_is_identical(tmp_path, jax_cache_env):
 
     setup = functools.partial(_worker_setup, "JAXSHAPE_CACHE" in jax_cache_env,
                               jax_cache_env.get("JAXSHAPE_CACHE"))
-    _deterministic_runs(tmp_path, [1, 2], setup)
+    data, statuses = _deterministic_runs(tmp_path, [1, 2], setup)
+    # "table-6.4" selects table-6.4 and table-6.4-rom
+    assert sorted(s["name"] for s in statuses[0]) == ["table-6.4", "table-6.4-rom"]
+    vp = next(r for r in data if r["id"] == "table-6.4/exact/V_p")
+    assert vp["reference"] == "held out" and vp["verdict"] == "computed (held out)"
+    assert 10.0 < vp["value"] < 100.0
 
 
 def test_run_experiments_rejects_bad_jobs(tmp_path):
@@ -103,11 +125,15 @@ def test_report_grouped_by_chapter_with_inline_figures(tmp_path):
             compare("fig-2.4/a/x", "q", 1.0, 2.0, reason="typo"),   # exp fig-2.4
             compare("fig-2.4/b/y", "q", 3.0),
             compare("catalogue/zv/t", "q", 1.0, HELD_OUT)]          # exp catalogue
-    status = [dict(name="fig-10.3", title="peak time", seconds=1, rows=1, error=None),
+    status = [dict(name="fig-10.3", title="peak time", seconds=1, rows=1, error=None,
+                   figures=["fig-10.3.png", "fig-10.3-b.png"],
+                   figure_titles={"fig-10.3.png": "$\\omega_1$ of the ROM",
+                                  "fig-10.3-b.png": "the command"},
+                   figure_problems={"fig-10.3-b.png": ["axes 0 legend overlaps axes 0 x tick '1'"]}),
               dict(name="fig-2.4", title="sway", seconds=1, rows=2, error=None),
               dict(name="catalogue", title="shapers", seconds=1, rows=1, error=None,
                    figures=["catalogue-sensitivity.png"])]
-    for f in ("fig-10.3.png", "fig-2.4.png", "fig-2.4.svg", "catalogue-sensitivity.png",
+    for f in ("fig-10.3.png", "fig-10.3-b.png", "fig-2.4.png", "fig-2.4.svg", "catalogue-sensitivity.png",
               "stray.png", "fig-10.1.png", "fig-2.4-detail.png"):
         (tmp_path / f).write_bytes(b"x")
     write_report(tmp_path, rows, status, {})
@@ -125,7 +151,16 @@ def test_report_grouped_by_chapter_with_inline_figures(tmp_path):
     assert pos("| `fig-2.4/b/y` |") < pos("![sway](fig-2.4.png)") < pos("## Chapter 10:")
     assert "*Figure `fig-2.4`: sway.* ([SVG](fig-2.4.svg))" in ch2
     ch10 = md[pos("## Chapter 10:"):pos("## Other experiments")]
-    assert "![peak time](fig-10.3.png)" in ch10
+    # an experiment's several figures are told apart by their own titles (mathtext
+    # stripped); a layout problem found when the figure was saved is shown under it
+    assert "![peak time; omega_1 of the ROM](fig-10.3.png)" in ch10
+    assert "![peak time; the command](fig-10.3-b.png)" in ch10
+    assert ("Layout check of `fig-10.3-b.png`: 1 problem(s): axes 0 legend overlaps axes 0 "
+            "x tick '1'.") in ch10
+    assert "Layout check of `fig-10.3.png`" not in md
+    assert "**1 figure(s) with layout problems** (listed under each)." in md
+    # a single figure keeps the experiment's title
+    assert "![sway](fig-2.4.png)" in ch2
     other = md[pos("## Other experiments"):]
     assert "![shapers](catalogue-sensitivity.png)" in other
     assert pos("### Other figures") < pos("![stray](stray.png)")
@@ -163,3 +198,39 @@ def test_fig_6_7_and_10_2_experiments(tmp_path):
     assert by["fig-10.2/first-order/max_rel_error"].value \
         < by["fig-10.2/linear/max_rel_error"].value
     assert (tmp_path / "fig-6.7.png").exists() and (tmp_path / "fig-10.2.png").exists()
+
+
+# ------------------------------------------------------------------ figure layout (issue 19)
+def test_figure_layout_check_finds_overlaps_and_clipping():
+    """figure_layout_problems flags crowded tick labels, a label leaving the canvas and a
+    legend on the axis labels, and passes a clean figure."""
+    from jaxshape.report import figure_layout_problems, figure_style
+
+    plt = figure_style()
+    fig, ax = plt.subplots(figsize=(4, 3))
+    ax.plot([0.0, 1e-3], [0.0, 1.0], label="a")
+    ax.set(xlabel="sigma [1/T]", ylabel="a [1]", title="clean")
+    ax.legend()
+    assert figure_layout_problems(fig) == []
+    # crowded plain tick labels overlap each other
+    fig, ax = plt.subplots(figsize=(2.5, 2))
+    ax.plot([0.0, 1e-3], [0.0, 1.0])
+    ax.ticklabel_format(axis="x", style="plain")
+    ax.set_xticks(np.linspace(0.0, 1e-3, 9))
+    probs = figure_layout_problems(fig)
+    assert probs and all("x tick" in p and "overlaps" in p for p in probs)
+    # a detached "1e-3" multiplier instead of plain units
+    fig, ax = plt.subplots(figsize=(4, 3))
+    ax.plot([0.0, 1e-3], [0.0, 1.0])
+    ax.ticklabel_format(axis="x", style="sci", scilimits=(-2, 2))
+    assert any("x offset text" in p and "plain units" in p for p in figure_layout_problems(fig))
+    # without a layout engine a long label leaves the canvas
+    fig, ax = plt.subplots(figsize=(2, 2), layout="none")
+    ax.set_ylabel("a y label far too long for a figure two inches high")
+    assert any("y-label leaves the figure" in p for p in figure_layout_problems(fig))
+    # a legend placed over the x tick labels
+    fig, ax = plt.subplots(figsize=(4, 3))
+    ax.plot([0, 1], [0, 1], label="a long legend entry")
+    ax.legend(loc="center", bbox_to_anchor=(0.5, -0.02))
+    assert any("legend" in p and "tick" in p for p in figure_layout_problems(fig))
+    plt.close("all")

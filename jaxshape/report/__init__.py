@@ -8,4 +8,8 @@ from .registry import (
     load_experiments as load_experiments,
     run_experiments as run_experiments,
 )
-from .render import write_report as write_report, figure_style as figure_style
+from .render import (
+    write_report as write_report,
+    figure_style as figure_style,
+    figure_layout_problems as figure_layout_problems,
+)

@@ -65,19 +65,41 @@ def registered() -> dict[str, Experiment]:
 
 
 class Context:
-    """What an experiment gets: the output folder, figure saving and progress."""
+    """What an experiment gets: the output folder, figure saving and progress.
+
+    `savefig` writes a PNG and an SVG copy beside it, and checks the figure's layout with
+    `figure_layout_problems` (overlapping or clipped labels are recorded in
+    ``figure_problems`` and shown in report.md under the figure)."""
 
     def __init__(self, out_dir: Path, *, quick: bool = False, verbose: bool = True):
         self.out_dir = Path(out_dir)
         self.quick = quick
         self.verbose = verbose
         self.figures: list[str] = []
+        # {figure name: layout problems found by `figure_layout_problems`} (only those with some)
+        self.figure_problems: dict[str, list[str]] = {}
+        # {figure name: its own title (suptitle, or the title of its only axes)}: report.md
+        # captions each figure of an experiment that writes several with it
+        self.figure_titles: dict[str, str] = {}
         self._t0 = time.perf_counter()
         self.current = ""
 
     def savefig(self, fig, name: str) -> Path:
         import matplotlib.pyplot as plt
 
+        from .render import figure_layout_problems
+
+        # overlapping or clipped labels are recorded (status "figure_problems", report.md)
+        problems = figure_layout_problems(fig)
+        if problems:
+            self.figure_problems[name] = problems
+            self.progress(f"{name}: {len(problems)} layout problem(s): {problems[0]}"
+                          + (" ..." if len(problems) > 1 else ""))
+        title = fig._suptitle.get_text() if fig._suptitle is not None else ""
+        if not title and len(fig.axes) == 1:
+            title = fig.axes[0].get_title()
+        if title.strip():
+            self.figure_titles[name] = " ".join(title.split())
         path = self.out_dir / name
         path.parent.mkdir(parents=True, exist_ok=True)
         fig.savefig(path, dpi=130, bbox_inches="tight")
@@ -159,6 +181,7 @@ def _run_one(e: Experiment, ctx: Context, verbose: bool) -> tuple[list[Row], dic
     ctx.current = e.name
     t0 = time.perf_counter()
     n_fig = len(ctx.figures)
+    n_prob = set(ctx.figure_problems)
     try:
         new = e.fn(ctx)
         err = None
@@ -175,7 +198,11 @@ def _run_one(e: Experiment, ctx: Context, verbose: bool) -> tuple[list[Row], dic
     # 17 GB free). Compilation is deterministic, so no value changes.
     _release_compiled()
     return list(new), dict(name=e.name, title=e.title, seconds=round(dt, 2), rows=len(new),
-                           error=err, figures=ctx.figures[n_fig:])
+                           error=err, figures=ctx.figures[n_fig:],
+                           figure_problems={k: v for k, v in ctx.figure_problems.items()
+                                            if k not in n_prob},
+                           figure_titles={k: ctx.figure_titles[k]
+                                          for k in ctx.figures[n_fig:] if k in ctx.figure_titles})
 
 
 def _run_named(name: str, out_dir: Path, quick: bool, verbose: bool):

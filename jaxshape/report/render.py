@@ -162,6 +162,14 @@ def _assign_figures(figures: list[str], status: list[dict], per_exp: list[list[R
     return by_exp, sorted(rest, key=stem_key)
 
 
+def _plain(text: str) -> str:
+    """A figure title as caption text: without mathtext markup and markdown specials."""
+    text = re.sub(r"\\(mathrm|rm|mathit|bar|hat)\b", "", text)
+    for ch in "$\\{}[]|*`":
+        text = text.replace(ch, "")
+    return " ".join(text.split())
+
+
 def _figure_lines(out_dir: Path, name: str, caption: str) -> list[str]:
     stem = Path(name).with_suffix("")
     vec = [f"[{ext[1:].upper()}]({stem}{ext})" for ext in _VECTOR
@@ -215,8 +223,11 @@ def write_report(out_dir: Path, rows: list[Row], status: list[dict], meta: dict)
     for k, v in meta.items():
         lines.append(f"- {k}: {v}")
     n_fail = sum(s.get("error") is not None for s in status)
-    lines += ["", f"**{_summary(rows)}.**" + (f" **{n_fail} experiment(s) failed.**"
-                                            if n_fail else ""), ""]
+    n_layout = sum(len(s.get("figure_problems") or {}) for s in status)
+    lines += ["", f"**{_summary(rows)}.**"
+              + (f" **{n_fail} experiment(s) failed.**" if n_fail else "")
+              + (f" **{n_layout} figure(s) with layout problems** (listed under each)."
+                 if n_layout else ""), ""]
     lines += ["## Summary by chapter", "",
               "| chapter | experiments | rows | reproduced | differ | held out | computed "
               "| failed |",
@@ -252,11 +263,105 @@ def write_report(out_dir: Path, rows: list[Row], status: list[dict], meta: dict)
                 title = ""
             if per_exp[i]:
                 lines += _ROW_HEAD + [_row_line(r) for r in per_exp[i]] + [""]
+            probs = (status[i].get("figure_problems") or {}) if i < len(status) else {}
+            own = (status[i].get("figure_titles") or {}) if i < len(status) else {}
+            several = len(fig_of.get(i, [])) > 1
             for f in fig_of.get(i, []):
-                lines += _figure_lines(out_dir, f, title or Path(f).stem)
+                cap = title or Path(f).stem
+                if several and own.get(f):  # tell an experiment's figures apart
+                    cap = f"{cap}; {_plain(own[f])}"
+                lines += _figure_lines(out_dir, f, cap)
+                if probs.get(f):
+                    lines += [f"Layout check of `{f}`: {len(probs[f])} problem(s): "
+                              + "; ".join(probs[f][:5]).replace("|", "/")
+                              + (" ..." if len(probs[f]) > 5 else "") + ".", ""]
         if loose_by_ch.get(ch):
             lines += ["### Other figures of this chapter" if ch is not _OTHER
                       else "### Other figures", ""]
             for f in loose_by_ch[ch]:
                 lines += _figure_lines(out_dir, f, Path(f).stem)
     (out_dir / "report.md").write_text("\n".join(lines) + "\n")
+
+
+# ------------------------------------------------------------------ figure layout check
+def _texts_of(fig):
+    """(label, artist-or-bbox) for every piece of text a reader must be able to read: the
+    figure's titles and texts, and per axes its titles, axis labels, visible tick labels,
+    offset texts, annotations and legends (a legend counts as one box)."""
+    out = []
+    for t in fig.texts:
+        out.append(("figure text", t))
+    for leg in fig.legends:
+        out.append(("figure legend", leg))
+    for k, ax in enumerate(fig.axes):
+        if not ax.get_visible():
+            continue
+        name = f"axes {k}" + (f" ({ax.get_title()!r})" if ax.get_title() else "")
+        for loc in ("left", "center", "right"):
+            t = ax.get_title(loc)
+            if t:
+                out.append((f"{name} title", {"left": ax._left_title, "center": ax.title,
+                                              "right": ax._right_title}[loc]))
+        for axis_name, axis in (("x", ax.xaxis), ("y", ax.yaxis)):
+            if not axis.get_visible():
+                continue
+            out.append((f"{name} {axis_name}-label", axis.label))
+            out.append((f"{name} {axis_name} offset text", axis.get_offset_text()))
+            lo, hi = sorted(ax.get_xlim() if axis_name == "x" else ax.get_ylim())
+            for tick in axis.get_major_ticks() + axis.get_minor_ticks():
+                if not (lo - 1e-9 * (hi - lo) <= tick.get_loc() <= hi + 1e-9 * (hi - lo)):
+                    continue  # ticks outside the view are not drawn
+                for lab in (tick.label1, tick.label2):
+                    if lab.get_visible() and lab.get_text():
+                        out.append((f"{name} {axis_name} tick {lab.get_text()!r}", lab))
+        for t in ax.texts:
+            out.append((f"{name} text {t.get_text()[:30]!r}", t))
+        leg = ax.get_legend()
+        if leg is not None and leg.get_visible():
+            out.append((f"{name} legend", leg))
+    return [(lab, a) for lab, a in out
+            if a.get_visible() and (not hasattr(a, "get_text") or a.get_text().strip())]
+
+
+def figure_layout_problems(fig, *, pad: float = 0.5) -> list[str]:
+    """The layout problems of a matplotlib figure, as sentences (empty: none).
+
+    Draws the figure (without rendering pixels) and checks, in display coordinates, that
+    no two readable texts overlap -- tick labels, axis labels, offset texts, titles, the
+    figure's suptitle and texts, annotations, and legends (each legend as one box) --,
+    that none leaves the figure's canvas, and that no axis carries an offset or
+    scientific-notation label (a "1e-3" at the axis end, apart from the unit in the axis
+    label). ``pad`` [pixels] is the overlap two boxes may
+    have before it counts (antialiasing slack). `Context.savefig` runs it on every figure
+    an experiment saves and records what it finds; the test suite asserts it finds nothing.
+    """
+    fig.draw_without_rendering()
+    renderer = fig.canvas.get_renderer()
+    canvas = fig.bbox
+    boxes = []
+    for label, artist in _texts_of(fig):
+        try:
+            bb = artist.get_window_extent(renderer)
+        except (RuntimeError, ValueError):
+            continue
+        if bb.width <= 0 or bb.height <= 0:
+            continue
+        boxes.append((label, bb))
+    problems = []
+    for label, artist in _texts_of(fig):
+        if label.endswith("offset text"):  # "1e-3" detached from the axis label's unit
+            problems.append(f"{label} {artist.get_text()!r}: show the axis in plain units "
+                            "(scale the data and name the scale in the axis label)")
+    for label, bb in boxes:
+        if (bb.x0 < canvas.x0 - pad or bb.y0 < canvas.y0 - pad
+                or bb.x1 > canvas.x1 + pad or bb.y1 > canvas.y1 + pad):
+            problems.append(f"{label} leaves the figure")
+    for i in range(len(boxes)):
+        la, a = boxes[i]
+        for j in range(i + 1, len(boxes)):
+            lb, b = boxes[j]
+            w = min(a.x1, b.x1) - max(a.x0, b.x0)
+            h = min(a.y1, b.y1) - max(a.y0, b.y0)
+            if w > pad and h > pad:
+                problems.append(f"{la} overlaps {lb}")
+    return problems
