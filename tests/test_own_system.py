@@ -32,7 +32,10 @@ def _rel(got, ref):
 
 
 def test_parallel_plate_example():
-    out = pp.run()
+    # the example's gradient-optimized command (steps > 0) is checked, with the same
+    # optimizer run, by test_parallel_plate_damped_two_step_matches_optimized
+    out = pp.run(steps=0)
+    assert not any(k.startswith("optimized") for k in out)
     for key in ("pull_in_V", "pull_in_x", "omega", "dynamic_ratio", "two_step_V1"):
         assert _rel(*out[key]) < 1e-10, (key, out[key])
     for key in ("dVp_dk", "dVp_dgap", "dVp_darea"):   # implicit gradients vs closed form
@@ -42,8 +45,6 @@ def test_parallel_plate_example():
     assert 1 - 1e-6 < peak < 1 + 1e-6                 # reaches g/6, no overshoot
     assert out["step_peak/target"][1] > 2.0           # the plain step overshoots 2.2x:
     assert _rel(*out["step_peak/target"]) < 1e-4      # sampled peak vs closed form
-    assert out["optimized_residual/move_energy"][0] < 1e-10
-    assert out["optimized_peak/target"][0] < 1 + 1e-6
 
 
 class _Plate(mirror.AbstractElectrostaticActuator):
@@ -101,7 +102,8 @@ def test_actuator_bad_input():
 
 
 def test_duffing_example():
-    r = duf.run(periods=120)
+    # 60 periods per frequency settle the sweep as well as 120 (same jump brackets)
+    r = duf.run(periods=60)
     for key in ("hb_fold_W", "hb_fold_A"):     # vs the closed-form HB folds
         assert _rel(*r[key]) < 1e-10, (key, r[key])
     lo, hi = r["shooting_fold_W"]
@@ -137,7 +139,10 @@ def test_parallel_plate_dynamic_pull_in_by_simulation():
 def test_parallel_plate_damped_two_step_matches_optimized():
     """Two independent designs through the damped simulation: the two-step energy balance
     with the damping loss (Newton on the peak conditions) and the L-BFGS minimum of the
-    residual energy from a poor guess give the same command."""
+    residual energy from a poor guess give the same command; the optimized command's
+    residual energy vanishes and the damped plate reaches the target without overshoot
+    (the checks of the example's own optimized command, `parallel_plate.run(steps=12)`,
+    made here on this test's optimizer run)."""
     plate = pp.ParallelPlate()
     k, g, A = plate.k, plate.gap, plate.area
     xt = g / 6
@@ -148,6 +153,9 @@ def test_parallel_plate_damped_two_step_matches_optimized():
         [1.3 * vt, vt], [0.8 * t1]), steps=12)
     np.testing.assert_allclose(opt.command.levels, two.command.levels, rtol=1e-6)
     np.testing.assert_allclose(opt.command.switch_times, two.command.switch_times, rtol=1e-6)
+    assert float(opt.residual_energy) / (0.5 * k * xt**2) < 1e-10
+    damped = mirror.simulate_actuator(plate, opt.command, jnp.linspace(0.0, 10 * t1, 2001))
+    assert float(jnp.max(damped.x)) / xt < 1 + 1e-6
     assert abs(float(two.residual_energy)) < 1e-10 * 0.5 * k * xt**2
     und = mirror.two_step_command(plate, vt, damped=False)
     assert float(two.command.levels[0]) > float(und.command.levels[0])  # pays the loss

@@ -33,6 +33,8 @@ class ParallelPlate(mirror.AbstractElectrostaticActuator):  # SI units; Q ~ 32
 
 
 def run(plate=None, steps=12):
+    """Each result beside its closed form, ``{name: (computed, reference)}``. ``steps``:
+    L-BFGS steps of the gradient-optimized command (0 leaves that part out)."""
     plate = ParallelPlate() if plate is None else plate
     k, g, A, m = plate.k, plate.gap, plate.area, plate.m
     out = {}
@@ -69,13 +71,14 @@ def run(plate=None, steps=12):
     # a plain step overshoots to the turning point x(g - x) = eps A V^2 / (k g) of Pi = 0
     x_turn = 0.5 * g * (1 - np.sqrt(1 - 4 * EPS0 * A * vt**2 / (k * g**3)))
     out["step_peak/target"] = (float(jnp.max(step.x) / xt), x_turn / xt)
-    # Gradient-optimized (optax L-BFGS through the DAMPED simulation) from a poor guess
-    init = mirror.VoltageCommand([1.3 * vt, vt], [0.8 * t1])
-    opt = mirror.optimize_actuator_command(plate, vt, init, steps=steps)
-    e_move = 0.5 * k * xt**2
-    out["optimized_residual/move_energy"] = (float(opt.residual_energy) / e_move, 0.0)
-    damped = mirror.simulate_actuator(plate, opt.command, ts)
-    out["optimized_peak/target"] = (float(jnp.max(damped.x) / xt), 1.0)
+    if steps:
+        # Gradient-optimized (optax L-BFGS through the DAMPED simulation) from a poor guess
+        init = mirror.VoltageCommand([1.3 * vt, vt], [0.8 * t1])
+        opt = mirror.optimize_actuator_command(plate, vt, init, steps=steps)
+        e_move = 0.5 * k * xt**2
+        out["optimized_residual/move_energy"] = (float(opt.residual_energy) / e_move, 0.0)
+        damped = mirror.simulate_actuator(plate, opt.command, ts)
+        out["optimized_peak/target"] = (float(jnp.max(damped.x) / xt), 1.0)
     grads = jax.grad(lambda p: mirror.actuator_pull_in(p).voltage)(plate)
     out["dVp_dk"] = (float(grads.k), vp / (2 * k))
     out["dVp_dgap"] = (float(grads.gap), 3 * vp / (2 * g))
