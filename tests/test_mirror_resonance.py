@@ -273,6 +273,25 @@ def test_results_print_values_and_give_si_units(eqs):
     assert "3 samples" in repr(tr) and " s" in repr(tr)
 
 
+def _check_si_results(res, a0, p0, om, q0, vacs):
+    """Issue 19: the amplitudes of steady_state_amplitudes and quasi_static_sweep in SI
+    (rad, Hz) from the parameters' theta_cr and T; the theta_cr values unchanged."""
+    tcr, T = float(P.theta_cr), float(P.time_scale)
+    assert isinstance(res, mirror.SteadyAmplitudes)
+    a, pp = res  # unpacks as the (first harmonic, half peak-to-peak) pair
+    assert np.array_equal(a, a0) and np.array_equal(pp, p0)
+    assert np.allclose(res.first_harmonic_rad, tcr * a0, rtol=1e-15, atol=0)
+    assert np.allclose(res.half_peak_to_peak_rad, tcr * p0, rtol=1e-15, atol=0)
+    assert np.allclose(res.frequency_hz, om / (2 * np.pi * T), rtol=1e-15, atol=0)
+    assert "Hz" in repr(res) and "rad" in repr(res) and "f64" not in repr(res)
+    assert isinstance(q0, mirror.QuasiStaticSweep)
+    assert np.array_equal(q0.v_ac, vacs) and len(q0) == len(vacs)
+    assert np.allclose(q0.amplitude_rad, tcr * np.asarray(q0), rtol=1e-15, atol=0)
+    assert np.isclose(q0.frequency_hz, float(om[1]) / (2 * np.pi * T), rtol=1e-15)
+    assert q0[-1] == np.asarray(q0.amplitude)[-1]
+    assert "V_ac" in repr(q0) and "rad" in repr(q0)
+
+
 def test_progress_of_the_long_running_functions():
     """progress: True runs (a bar), a callable gets (done, total, message), anything
     else is a TypeError; the blocked runs give the one-batch numbers."""
@@ -293,6 +312,8 @@ def test_progress_of_the_long_running_functions():
     assert np.allclose(q1, q0, rtol=1e-12, atol=0)
     assert calls[-1][:2] == (5, 5) and "V_ac" in calls[-1][2]
     mirror.quasi_static_sweep(M50, 10.0, float(om[1]), vacs, **kw, progress=True)
+    _check_si_results(mirror.steady_state_amplitudes(M50, 10.0, 0.05, om, **kw), a0, p0,
+                      om, q0, vacs)
     calls.clear()
     mirror.frequency_response(M50, V_DC, 0.2, steps=4, branch_switch=False,
                               progress=lambda *c: calls.append(c))

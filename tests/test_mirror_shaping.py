@@ -17,7 +17,7 @@ from jaxshape.mirror import (
     galerkin_model,
     static_equilibrium,
 )
-from jaxshape.mirror._shaping.energy_balance import _eb_step_jit, _torus_kappa
+from jaxshape.mirror._shaping.energy_balance import _eb_step_jit, _modal_taylor, _torus_kappa
 
 
 @pytest.fixture(scope="module")
@@ -50,6 +50,35 @@ def test_torus_kappa_cross_coupling_two_modes():
     # c q0 q1^2 with q = 2 A cos: coefficient of e^{i phi0} is c * A0 * 2 |A1|^2
     assert_rel(float(k[0, 1]), 2 * c, 1e-12, "kappa_01")
     assert abs(float(k[0, 0])) < 1e-14 and abs(float(k[1, 1])) < 1e-14
+
+
+def test_modal_taylor_polarisation_matches_closed_form_derivatives():
+    # g(q) = L (F(x_s + Phi q) - F(x_s)) for F(x) = (x0^2 x1 + sin x1, exp(x0) x1^3): the
+    # Taylor-mode (jet) tensors equal the closed-form second and third derivatives.
+    xs = jnp.array([0.3, -0.7])
+    L = jnp.array([[1.0, 0.4], [-0.2, 2.0]])
+    phi = jnp.array([[0.9, -0.3], [0.5, 1.1]])
+    F = lambda x: jnp.stack([x[0] ** 2 * x[1] + jnp.sin(x[1]), jnp.exp(x[0]) * x[1] ** 3])
+    Q, C = jax.jit(lambda x: _modal_taylor(F, x, L, phi))(xs)
+    a, b = float(xs[0]), float(xs[1])
+    H = np.zeros((2, 2, 2))  # d^2 F_i / dx_j dx_k
+    H[0] = [[2 * b, 2 * a], [2 * a, -np.sin(b)]]
+    H[1] = [[np.exp(a) * b**3, 3 * np.exp(a) * b**2], [3 * np.exp(a) * b**2, 6 * np.exp(a) * b]]
+    T = np.zeros((2, 2, 2, 2))
+    T[0, 0, 0, 1] = T[0, 0, 1, 0] = T[0, 1, 0, 0] = 2.0
+    T[0, 1, 1, 1] = -np.cos(b)
+    e = np.exp(a)
+    for idx, v in {(0, 0, 0): e * b**3, (0, 0, 1): 3 * e * b**2, (0, 1, 1): 6 * e * b,
+                   (1, 1, 1): 6 * e}.items():
+        for perm in {(idx[0], idx[1], idx[2]), (idx[0], idx[2], idx[1]),
+                     (idx[1], idx[0], idx[2]), (idx[1], idx[2], idx[0]),
+                     (idx[2], idx[0], idx[1]), (idx[2], idx[1], idx[0])}:
+            T[(1,) + perm] = v
+    L_, P = np.asarray(L), np.asarray(phi)
+    Q_ref = 0.5 * np.einsum("ai,ijk,jb,kc->abc", L_, H, P, P)
+    C_ref = np.einsum("ai,ijkl,jb,kc,ld->abcd", L_, T, P, P, P) / 6.0
+    assert np.allclose(Q, Q_ref, rtol=0, atol=1e-14 * np.abs(Q_ref).max())
+    assert np.allclose(C, C_ref, rtol=0, atol=1e-14 * np.abs(C_ref).max())
 
 
 @pytest.mark.slow

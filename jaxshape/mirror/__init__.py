@@ -65,6 +65,8 @@ from ._resonance.multiple_scales import (
 from ._resonance.results import (
     FrequencyResponse as FrequencyResponse,
     ResponseBranch as ResponseBranch,
+    SteadyAmplitudes as SteadyAmplitudes,
+    QuasiStaticSweep as QuasiStaticSweep,
 )
 from ._resonance.response import (
     frequency_response as frequency_response,

@@ -140,6 +140,17 @@ def _tangent(residual, zhat, t_old, args, scale):
     return t / jnp.linalg.norm(t)
 
 
+# One compiled program (called eagerly, fold_point's SVD start and checks dispatch and
+# compile op by op: ~30 small compilations in a fresh process).
+_fold_point = eqx.filter_jit(fold_point)
+
+
+@eqx.filter_jit
+def _jacobian(residual, zhat, args, scale):
+    # compiled (eagerly, autodiff of the residual dispatches and compiles op by op)
+    return jax.jacfwd(lambda zz: _res_hat(residual, zz, args, scale))(zhat)
+
+
 @eqx.filter_jit
 def _null_tangent(residual, zhat, args, scale):
     jac = jax.jacfwd(lambda zz: _res_hat(residual, zz, args, scale))(zhat)
@@ -314,9 +325,13 @@ def continuation(
     if jnp.ndim(p0) != 0 or not np.isfinite(float(p0)):
         raise ValueError(f"p0 = {p0!r} is invalid: must be a finite scalar")
     n = x0.shape[0]
-    scale = jnp.ones(n + 1) if scale is None else jnp.asarray(scale, dtype=float)
-    if scale.shape != (n + 1,) or not bool(jnp.all(scale > 0)):
+    # The driver's own arithmetic (predictor, norms, tests) runs in NumPy on the host:
+    # each eager jnp op would be one more compilation in a fresh process (issue 18);
+    # elementwise, the values are the same.
+    scale_np = np.ones(n + 1) if scale is None else np.asarray(scale, dtype=float)
+    if scale_np.shape != (n + 1,) or not bool(np.all(scale_np > 0)):
         raise ValueError(f"scale must be n + 1 = {n + 1} positive numbers, got {scale}")
+    scale = jnp.asarray(scale_np)
     rtol = atol = tol
     def spec_of(zhat):
         if spectrum is None:
@@ -324,28 +339,29 @@ def continuation(
             # kind="periodic" without a spectrum: R is a shooting residual phi_P(x) - x,
             # so the monodromy matrix is I + R_x and the multipliers are lambda + 1.
             return lam + 1.0 if kind == "periodic" else lam
-        z = np.asarray(zhat * scale)
+        z = np.asarray(zhat) * scale_np
         return np.asarray(spectrum(jnp.asarray(z[:-1]), jnp.asarray(z[-1]), args))
 
     # First point: Newton in x at fixed p.
     p0 = jnp.asarray(p0, dtype=float)
     x_init, res0 = newton_solve(_at_fixed_p, x0, (residual, p0, args),
                                 rtol=rtol, atol=atol, max_steps=4 * max_newton)
-    if not (bool(res0 == RESULTS.successful) and bool(jnp.all(jnp.isfinite(x_init)))):
+    x_init = np.asarray(x_init)
+    if not (bool(res0 == RESULTS.successful) and bool(np.all(np.isfinite(x_init)))):
         msg = f"the initial point at p = {float(p0):.6g} did not converge"
         if throw:
             raise RuntimeError(f"numerics.continuation: {msg} (pass throw=False for a code)")
         return Branch(np.zeros((0, n)), np.zeros(0), np.zeros((0, n), complex),
                       np.zeros(0, bool), (), RESULTS.continuation_failed, msg)
-    zhat = jnp.concatenate([x_init, p0[None]]) / scale
-    t = _null_tangent(residual, zhat, args, scale)
+    zhat = np.concatenate([x_init, [float(p0)]]) / scale_np
+    t = np.asarray(_null_tangent(residual, zhat, args, scale))
     if tangent is not None:
-        if float(jnp.dot(t, jnp.asarray(tangent))) < 0:
+        if float(np.dot(t, np.asarray(tangent))) < 0:
             t = -t
     elif float(t[-1]) * direction < 0:
         t = -t
 
-    zs, ts, specs = [np.asarray(zhat)], [np.asarray(t)], [spec_of(zhat)]
+    zs, ts, specs = [zhat], [t], [spec_of(zhat)]
     result, message = RESULTS.successful, "reached the step limit"
     h = ds
     for _ in range(steps):
@@ -354,26 +370,27 @@ def continuation(
             z_pred = zhat + h * t
             z_new, ok, rn = _correct(residual, z_pred, t, args, scale, rtol, atol,
                                      max_newton)
-            ok = bool(ok) and float(jnp.linalg.norm(z_new - z_pred)) < 0.5 * h + 1e-12
+            z_new = np.asarray(z_new)
+            ok = bool(ok) and float(np.linalg.norm(z_new - z_pred)) < 0.5 * h + 1e-12
             if ok:
-                t_new = _tangent(residual, z_new, t, args, scale)
+                t_new = np.asarray(_tangent(residual, z_new, t, args, scale))
                 # A tangent turning by more than ~45 deg means the step jumped branches.
-                if float(jnp.dot(t_new, t)) > 0.7:
+                if float(np.dot(t_new, t)) > 0.7:
                     accepted = True
                     break
             h *= 0.5
         if not accepted:
             result = RESULTS.continuation_failed
-            p_here = float((zhat * scale)[-1])
+            p_here = float((zhat * scale_np)[-1])
             message = (f"the corrector failed at p = {p_here:.6g} with the step reduced "
                        f"below ds_min = {ds_min:g}")
             break
         zhat, t = z_new, t_new
-        zs.append(np.asarray(zhat))
-        ts.append(np.asarray(t))
+        zs.append(zhat)
+        ts.append(t)
         specs.append(spec_of(zhat))
         h = min(1.3 * h, ds_max)
-        z = np.asarray(zhat * scale)
+        z = zhat * scale_np
         if not (p_min <= z[-1] <= p_max):
             message = "left the parameter interval"
             break
@@ -381,11 +398,11 @@ def continuation(
             message = "stop condition"
             break
         # A closed curve (an isola, or a loop between two branch points) comes back.
-        if len(zs) > 8 and float(np.linalg.norm(np.asarray(zhat) - zs[0])) < 0.75 * h:
+        if len(zs) > 8 and float(np.linalg.norm(zhat - zs[0])) < 0.75 * h:
             message = "closed curve: returned to the first point"
             break
 
-    zs_a = np.array(zs) * np.asarray(scale)
+    zs_a = np.array(zs) * scale_np
     spec_a = np.array(specs)
     stab = np.array([_stable(kind, s, 1e-9 if kind == "equilibrium" else 1e-7)
                      for s in spec_a])
@@ -454,7 +471,7 @@ def _detect(residual, args, scale, kind, zs, ts, specs, spec_of, refine_folds, r
             zz = z * sc
             x, p = zz[:-1], zz[-1]
             if refine_folds and kind == "equilibrium" and ok:
-                fp = fold_point(residual, jnp.asarray(x), jnp.asarray(p), args)
+                fp = _fold_point(residual, jnp.asarray(x), jnp.asarray(p), args)
                 if bool(fp.result == RESULTS.successful) and \
                         abs(float(fp.parameter) - p) <= 1e-3 * max(abs(p), 1e-300) + 1e-9:
                     x, p = np.asarray(fp.x), float(fp.parameter)
@@ -512,10 +529,10 @@ def switch_branch(
     if point.kind != "branch-point":
         raise ValueError(f"point.kind = {point.kind!r}: switch_branch needs a branch point")
     n = point.x.shape[0]
-    scale = jnp.ones(n + 1) if scale is None else jnp.asarray(scale, dtype=float)
-    zhat = jnp.asarray(np.concatenate([point.x, [point.p]])) / scale
-    jac = jax.jacfwd(lambda zz: _res_hat(residual, zz, args, scale))(zhat)
-    _, _, vt = np.linalg.svd(np.asarray(jac))
+    scale_np = np.ones(n + 1) if scale is None else np.asarray(scale, dtype=float)
+    scale = jnp.asarray(scale_np)
+    zhat = np.concatenate([point.x, [point.p]]) / scale_np
+    _, _, vt = np.linalg.svd(np.asarray(_jacobian(residual, zhat, args, scale)))
     null = vt[-2:]
     t_old = np.asarray(point.tangent)
     # The direction in span(null) orthogonal to the old tangent.
@@ -523,11 +540,11 @@ def switch_branch(
     v = null[0] * c[1] - null[1] * c[0]
     v = v / np.linalg.norm(v)
     v = v * direction
-    z_pred = zhat + ds * jnp.asarray(v)
-    z, ok, _ = _correct(residual, z_pred, jnp.asarray(v), args, scale, 1e-10, 1e-10, 32)
+    z_pred = zhat + ds * v
+    z, ok, _ = _correct(residual, z_pred, v, args, scale, 1e-10, 1e-10, 32)
     if not bool(ok):
         raise RuntimeError(f"numerics.switch_branch: no branch found at p = {point.p:.6g}")
-    zz = np.asarray(z * scale)
+    zz = np.asarray(z) * scale_np
     # Continue from the corrected point, initially along v's parameter direction.
     return continuation(residual, zz[:-1], zz[-1], args, stepping=stepping, tangent=v,
                         scale=scale, **kwargs)

@@ -30,6 +30,21 @@ def _mod_res_vac(x, p, args):
     return eqs.rate(x, sigma, p)
 
 
+@eqx.filter_jit
+def _amplitudes_of(eqs, xs):
+    return jax.vmap(eqs.amplitudes)(xs)
+
+
+def _branch_amplitudes(eqs, xs):
+    """Mode amplitudes 2 |Z_j| at every point of a branch, (N, modes): one compiled call
+    (point by point, the eager ops were a dispatch each, and a compilation each in a
+    fresh process)."""
+    xs = np.asarray(xs, dtype=float)
+    if xs.shape[0] == 0:
+        return np.zeros((0, len(eqs.active)))
+    return np.asarray(_amplitudes_of(eqs, jnp.asarray(xs)))
+
+
 def _mms_branches(eqs, res_fn, p0, p1, args, x_scale, p_scale, ds, steps, a_max,
                   branch_switch=True, bar=None):
     kind = "sigma" if res_fn is _mod_res_sigma else "v_ac"
@@ -84,7 +99,7 @@ def _mms_branches(eqs, res_fn, p0, p1, args, x_scale, p_scale, ds, steps, a_max,
                 out.append(nb)
     res = []
     for k, b in enumerate(out):
-        amps = np.array([np.asarray(eqs.amplitudes(jnp.asarray(x))) for x in b.x])
+        amps = _branch_amplitudes(eqs, b.x)
         res.append(ResponseBranch(parameter=b.p, amplitudes=amps, stable=b.stable,
                                   points=b.points, branch=b,
                                   label="main" if k == 0 else ("from far end" if k < n_plain
@@ -198,12 +213,26 @@ def find_isolated_branches(fr: FrequencyResponse, v_ac, sigmas, *,
         for br in parts:
             if len(br.p) < 2:
                 continue
-            amps = np.array([np.asarray(eqs.amplitudes(jnp.asarray(x))) for x in br.x])
+            amps = _branch_amplitudes(eqs, br.x)
             found.append(ResponseBranch(parameter=br.p, amplitudes=amps, stable=br.stable,
                                         points=br.points, branch=br,
                                         label=f"isola-{len(found)}", kind="sigma",
                                         modulation=eqs))
     return found, int(ok.sum()), n_off
+
+
+def _checked_inputs(model, where, method, ds, steps, a_max, num_steps, branch_switch,
+                    progress):
+    """The checks `frequency_response` and `force_response` share; returns the model
+    prepared for the responses (a small-angle `LumpedMirror` with finite Q)."""
+    check_progress(progress, where)
+    model = _prepared(_lumped(model, where, small_angle=True))
+    if method not in ("multiple-scales", "shooting"):
+        raise ValueError(f"method = {method!r}: valid values are 'multiple-scales' and "
+                         "'shooting'")
+    _check_q(model, where)
+    _check_continuation(ds, steps, a_max, num_steps, branch_switch)
+    return model
 
 
 def frequency_response(model: LumpedMirror, v_dc, v_ac, *, sigma_range=(-1.5e-3, 5e-4),
@@ -238,13 +267,8 @@ def frequency_response(model: LumpedMirror, v_dc, v_ac, *, sigma_range=(-1.5e-3,
     """
     require_x64("mirror.frequency_response")
     where = "mirror.frequency_response"
-    check_progress(progress, where)
-    model = _prepared(_lumped(model, where, small_angle=True))
-    if method not in ("multiple-scales", "shooting"):
-        raise ValueError(f"method = {method!r}: valid values are 'multiple-scales' and "
-                         "'shooting'")
-    _check_q(model, where)
-    _check_continuation(ds, steps, a_max, num_steps, branch_switch)
+    model = _checked_inputs(model, where, method, ds, steps, a_max, num_steps,
+                            branch_switch, progress)
     s0, s1 = map(float, sigma_range)
     if not (np.isfinite(s0) and np.isfinite(s1) and s0 < s1):
         raise ValueError(f"sigma_range = {sigma_range!r}: must be finite and increasing")
@@ -273,13 +297,8 @@ def force_response(model: LumpedMirror, v_dc, sigma, *, v_ac_range=(1e-3, 0.6),
     voltages. ``progress`` as in `frequency_response`. See `frequency_response`."""
     require_x64("mirror.force_response")
     where = "mirror.force_response"
-    check_progress(progress, where)
-    model = _prepared(_lumped(model, where, small_angle=True))
-    if method not in ("multiple-scales", "shooting"):
-        raise ValueError(f"method = {method!r}: valid values are 'multiple-scales' and "
-                         "'shooting'")
-    _check_q(model, where)
-    _check_continuation(ds, steps, a_max, num_steps, branch_switch)
+    model = _checked_inputs(model, where, method, ds, steps, a_max, num_steps,
+                            branch_switch, progress)
     _check_real("sigma", sigma)
     v0, v1 = map(float, v_ac_range)
     if not (0 <= v0 < v1 < np.inf):

@@ -139,3 +139,127 @@ class FrequencyResponse:
                 f"V_dc={float(self.modulation.v_dc):.6g} V, {len(self.branches)} branches "
                 f"({n} points), omega={_fmt(self.omega)} /T = {_fmt(self.omega_hz)} Hz, "
                 f"folds at {kind} = {_fmt(folds)} {unit})")
+
+
+class SteadyAmplitudes(tuple):
+    """Result of `steady_state_amplitudes`: the pair ``(first_harmonic,
+    half_peak_to_peak)`` (it unpacks as before), arrays like ``omega``, in units of
+    theta_cr, with SI accessors from the model: `first_harmonic_rad`,
+    `half_peak_to_peak_rad` [rad], `frequency_hz` / `frequency_rad_s` of the excitation
+    (``omega`` [1/T]), `time_scale` T [s], `theta_cr` [rad]."""
+
+    def __new__(cls, first_harmonic, half_peak_to_peak, omega, time_scale, theta_cr):
+        self = super().__new__(cls, (np.asarray(first_harmonic), np.asarray(half_peak_to_peak)))
+        self._omega = np.asarray(omega, dtype=float)
+        self._units = (float(time_scale), float(theta_cr))
+        return self
+
+    @property
+    def first_harmonic(self) -> np.ndarray:
+        """First-harmonic amplitude of theta over the last period [theta_cr]."""
+        return self[0]
+
+    @property
+    def half_peak_to_peak(self) -> np.ndarray:
+        """(max theta - min theta) / 2 over the last period [theta_cr]."""
+        return self[1]
+
+    @property
+    def first_harmonic_rad(self) -> np.ndarray:
+        """First-harmonic tilt amplitude theta_cr a [rad]."""
+        return self._units[1] * self[0]
+
+    @property
+    def half_peak_to_peak_rad(self) -> np.ndarray:
+        """Half peak-to-peak tilt [rad]."""
+        return self._units[1] * self[1]
+
+    @property
+    def omega(self) -> np.ndarray:
+        """Excitation frequencies [1/T]."""
+        return self._omega
+
+    @property
+    def frequency_rad_s(self) -> np.ndarray:
+        """Excitation frequencies omega / T [rad/s]."""
+        return self._omega / self._units[0]
+
+    @property
+    def frequency_hz(self) -> np.ndarray:
+        """Excitation frequencies omega / (2 pi T) [Hz]."""
+        return self.frequency_rad_s / (2.0 * np.pi)
+
+    @property
+    def time_scale(self) -> float:
+        """T [s]."""
+        return self._units[0]
+
+    @property
+    def theta_cr(self) -> float:
+        """theta_cr [rad]: the unit of the amplitudes."""
+        return self._units[1]
+
+    def __repr__(self):
+        a = np.asarray(self[0]).ravel()
+        f = np.asarray(self.frequency_hz).ravel()
+        if a.size == 0:
+            return "SteadyAmplitudes(0 frequencies)"
+        k = int(np.nanargmax(a)) if np.any(np.isfinite(a)) else 0
+        return (f"SteadyAmplitudes({a.size} frequencies, {f.min():.6g} .. {f.max():.6g} Hz; "
+                f"largest first-harmonic amplitude {self._units[1] * a[k]:.4g} rad "
+                f"({a[k]:.4g} theta_cr) at {f[k]:.6g} Hz)")
+
+
+@dataclasses.dataclass(frozen=True, repr=False)
+class QuasiStaticSweep:
+    """Result of `quasi_static_sweep`: ``v_ac`` [V], the step amplitudes; ``amplitude``
+    the first-harmonic theta amplitude at the end of each step [theta_cr];
+    `amplitude_rad` [rad]; ``omega`` [1/T] the fixed excitation frequency
+    (`frequency_hz`); ``time_scale`` T [s]; ``theta_cr`` [rad]. Behaves as the array
+    ``amplitude`` (``np.asarray``, indexing, ``len``), as the function returned
+    before."""
+
+    v_ac: np.ndarray
+    amplitude: np.ndarray
+    omega: float
+    time_scale: float
+    theta_cr: float
+
+    @property
+    def amplitude_rad(self) -> np.ndarray:
+        """First-harmonic tilt amplitude theta_cr a [rad], one per V_ac step."""
+        return self.theta_cr * np.asarray(self.amplitude)
+
+    @property
+    def frequency_rad_s(self) -> float:
+        """Excitation frequency omega / T [rad/s]."""
+        return self.omega / self.time_scale
+
+    @property
+    def frequency_hz(self) -> float:
+        """Excitation frequency omega / (2 pi T) [Hz]."""
+        return self.frequency_rad_s / (2.0 * np.pi)
+
+    def __array__(self, dtype=None, copy=None):
+        a = np.asarray(self.amplitude)
+        return a if dtype is None else a.astype(dtype)
+
+    def __len__(self):
+        return len(self.amplitude)
+
+    def __getitem__(self, index):
+        return np.asarray(self.amplitude)[index]
+
+    def __iter__(self):
+        return iter(np.asarray(self.amplitude))
+
+    def __repr__(self):
+        a, v = np.asarray(self.amplitude), np.asarray(self.v_ac)
+        if a.size == 0:
+            return "QuasiStaticSweep(0 steps)"
+        jump = int(np.argmax(np.abs(np.diff(a)))) if a.size > 1 else 0
+        tail = (f"; largest step change {a[jump]:.4g} -> {a[jump + 1]:.4g} theta_cr between "
+                f"V_ac = {v[jump]:.4g} and {v[jump + 1]:.4g} V" if a.size > 1 else "")
+        return (f"QuasiStaticSweep({a.size} steps, V_ac {v[0]:.4g} -> {v[-1]:.4g} V at "
+                f"{self.frequency_hz:.6g} Hz; amplitude {self.amplitude_rad.min():.4g} .. "
+                f"{self.amplitude_rad.max():.4g} rad{tail})")

@@ -14,6 +14,7 @@ from ...numerics import require_x64
 from ...numerics._x64 import concrete_values
 from ...numerics._periodic import flow
 from .._lumped import LumpedMirror
+from .results import QuasiStaticSweep, SteadyAmplitudes
 from .checks import _check_integration, _check_q, _check_voltages, _lumped, _prepared
 from .taylor import _gammas
 
@@ -213,11 +214,13 @@ def steady_state_amplitudes(model: LumpedMirror, v_dc, v_ac, omegas, *,
     each from the static equilibrium at rest, with ``steps_per_period`` equal steps of
     ``solver`` (diffrax Tsit5, 5th order, or Dopri8, 8th order: for the same accuracy
     Dopri8 needs about a third of the steps). Returns (first-harmonic amplitude,
-    half peak-to-peak) of theta over the last period, arrays like ``omegas``.
+    half peak-to-peak) of theta over the last period, arrays like ``omegas``, in units
+    of theta_cr, as a `SteadyAmplitudes` (it unpacks as that pair) with the same in SI:
+    `SteadyAmplitudes.first_harmonic_rad`, `half_peak_to_peak_rad` [rad] and the
+    excitation `frequency_hz`.
     ``chunk`` bounds memory; ``mesh`` (a `jax.sharding.Mesh`, e.g.
     `jaxshape.numerics.batch_mesh()`) shards the batch over devices and hosts
-    (`numerics.sweep`); the numbers do not depend on it. Amplitudes are in units of
-    theta_cr (multiply by ``params.theta_cr`` for rad); Hz = omegas / (2 pi T).
+    (`numerics.sweep`); the numbers do not depend on it.
 
     ``progress``: ``True`` (a tqdm bar) or a callable ``progress(done, total, message)``
     counting frequencies: the batch is then run in blocks of ``chunk`` frequencies (a
@@ -245,7 +248,8 @@ def steady_state_amplitudes(model: LumpedMirror, v_dc, v_ac, omegas, *,
             a1, pp = _steady_sweep(mirror, vdc, vac, om, y0, n_periods, steps_per_period,
                                    n_sample, chunk, mesh, solver)
             bar.update(int(om.size))
-            return np.asarray(a1), np.asarray(pp)
+            return SteadyAmplitudes(a1, pp, om, mirror.params.time_scale,
+                                    mirror.params.theta_cr)
         block = chunk or max(1, -(-int(om.size) // 10))
         parts = []
         for i in range(0, int(om.size), block):
@@ -257,7 +261,9 @@ def steady_state_amplitudes(model: LumpedMirror, v_dc, v_ac, omegas, *,
                                  n_sample, None, None, solver)
             parts.append((np.asarray(a)[:k], np.asarray(p)[:k]))
             bar.update(k, f"omega = {float(om[i + k - 1]):.5g} /T")
-    return (np.concatenate([a for a, _ in parts]), np.concatenate([p for _, p in parts]))
+    return SteadyAmplitudes(np.concatenate([a for a, _ in parts]),
+                            np.concatenate([p for _, p in parts]), om,
+                            mirror.params.time_scale, mirror.params.theta_cr)
 
 
 @eqx.filter_jit
@@ -288,8 +294,10 @@ def quasi_static_sweep(model: LumpedMirror, v_dc, omega, v_acs, *, n_periods: in
     factors), as an experiment would: at each V_ac integrate (7.8) ``n_periods`` forcing periods
     starting from the final state of the previous V_ac (`jax.lax.scan` of diffrax solves).
     Returns the first-harmonic theta amplitude at the end of each step; a jump between
-    consecutive steps is a saddle-node of the response (Fig 8.4). Amplitudes in units of
-    theta_cr (multiply by ``params.theta_cr`` for rad).
+    consecutive steps is a saddle-node of the response (Fig 8.4). A `QuasiStaticSweep`:
+    ``amplitude`` in units of theta_cr, `QuasiStaticSweep.amplitude_rad` [rad], the
+    ``v_ac`` steps [V] and the excitation `frequency_hz`; it behaves as the array
+    ``amplitude`` (``np.asarray``, indexing, ``len``).
 
     ``progress``: ``True`` (a tqdm bar) or a callable ``progress(done, total, message)``
     counting V_ac steps: the scan then runs in blocks of a tenth of the steps, each
@@ -311,8 +319,9 @@ def quasi_static_sweep(model: LumpedMirror, v_dc, omega, v_acs, *, n_periods: in
     n = v_acs.size
     with Progress(progress, n, desc=where) as bar:
         if not bar.active:
-            return np.asarray(_quasi_static_core(mirror, vdc, om, jnp.asarray(v_acs), y0,
-                                                 n_periods, steps_per_period, n_sample))
+            return _sweep_result(v_acs, _quasi_static_core(
+                mirror, vdc, om, jnp.asarray(v_acs), y0, n_periods, steps_per_period,
+                n_sample), omega, mirror)
         block = max(1, -(-n // 10))
         out, y = [], y0
         for i in range(0, n, block):
@@ -324,5 +333,11 @@ def quasi_static_sweep(model: LumpedMirror, v_dc, omega, v_acs, *, n_periods: in
                                          steps_per_period, n_sample, carry_out=True)
             out.append(np.asarray(amps)[:k])
             bar.update(k, f"V_ac = {v_acs[i + k - 1]:.4g} V")
-    return np.concatenate(out)
+    return _sweep_result(v_acs, np.concatenate(out), omega, mirror)
+
+
+def _sweep_result(v_acs, amps, omega, mirror):
+    p = mirror.params
+    return QuasiStaticSweep(np.asarray(v_acs), np.asarray(amps), float(omega),
+                            float(p.time_scale), float(p.theta_cr))
 

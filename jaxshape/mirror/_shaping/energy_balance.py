@@ -118,15 +118,63 @@ def _torus_kappa(omega, Qt, Ct, n_grid: int = 8):
         vals = jax.vmap(nl)(grids)
         return jnp.real(jnp.mean(vals, axis=0))
 
-    eye = jnp.eye(n)
-    self_coef = jax.vmap(lambda i: coef(eye[i])[i])(jnp.arange(n))
+    # Every amplitude vector in one vmapped evaluation (one copy of the program, not
+    # one per vmap): e_i for the self terms, e_i + e_m for the pairs.
+    eye = np.eye(n)
+    amps = np.concatenate([eye, (eye[:, None, :] + eye[None, :, :]).reshape(n * n, n)])
+    coefs = jax.vmap(coef)(jnp.asarray(amps))
+    idx = np.arange(n)
+    self_coef = coefs[idx, idx]
+    pair = coefs[n:].reshape(n, n, n)[idx[:, None], idx[None, :], idx[:, None]]
+    return jnp.where(idx[:, None] == idx[None, :], self_coef[:, None],
+                     pair - self_coef[:, None])
 
-    def pair(i, m):
-        c = coef(eye[i] + eye[m])[i]
-        return jnp.where(i == m, self_coef[i], c - self_coef[i])
 
-    idx = jnp.arange(n)
-    return jax.vmap(lambda i: jax.vmap(lambda m: pair(i, m))(idx))(idx)
+# Directions d of the directional derivatives D^k g(0)[d, ..., d] from which the
+# symmetric second and third derivative tensors of a function of two variables follow
+# (polarisation): e0, e1, e0 + e1, e0 - e1.
+_DIRECTIONS = np.array([[1.0, 0.0], [0.0, 1.0], [1.0, 1.0], [1.0, -1.0]])
+
+
+def _modal_taylor(forcing, x_s, left, phi, taylor_mode: bool = True):
+    """Quadratic and cubic Taylor tensors of g(q) = left @ (forcing(x_s + phi q) - f0):
+    Qt = D^2 g(0) / 2, (n, n, n), and Ct = D^3 g(0) / 6, (n, n, n, n), for n = 2.
+
+    Taylor-mode AD (`jax.experimental.jet`, order 3) along the four directions of
+    `_DIRECTIONS`, then polarisation: with D_k(d) = D^k g(0)[d, ..., d],
+    T_001 = ((D_3(e0 + e1) - D_3(e0 - e1)) / 2 - T_111) / 3 and
+    T_011 = ((D_3(e0 + e1) + D_3(e0 - e1)) / 2 - T_000) / 3 (likewise H_01). Equal to
+    nested `jax.jacfwd` to rounding (~1e-15 relative, tested) and about 10x cheaper to
+    compile (issue 18: the triple jacfwd of the electrostatic forcing, whose series
+    branches are Horner polynomials, was 11 s of XLA compilation, two thirds of
+    `shape_voltage`'s first call). ``taylor_mode=False``: nested jacfwd (jet has no
+    rule for the tan of the exact electrostatics)."""
+    from jax.experimental import jet
+
+    if not taylor_mode:  # jet has no rule for tan (the exact electrostatics (5.7))
+        f0 = forcing(x_s)
+        g = lambda q: left @ (forcing(x_s + phi @ q) - f0)
+        z = jnp.zeros(2, x_s.dtype)
+        return 0.5 * jax.hessian(g)(z), jax.jacfwd(jax.jacfwd(jax.jacfwd(g)))(z) / 6.0
+
+    def along(d):
+        dx = phi @ d
+        z = jnp.zeros((), x_s.dtype)
+        _, (_, d2, d3) = jet.jet(lambda t: forcing(x_s + t * dx), (z,),
+                                 ((jnp.ones_like(z), z, z),))
+        return left @ d2, left @ d3
+
+    d2, d3 = jax.vmap(along)(jnp.asarray(_DIRECTIONS, x_s.dtype))
+    h01 = 0.5 * (d2[2] - d2[0] - d2[1])
+    t001 = (0.5 * (d3[2] - d3[3]) - d3[1]) / 3.0
+    t011 = (0.5 * (d3[2] + d3[3]) - d3[0]) / 3.0
+    hv = jnp.stack([d2[0], h01, d2[1]])  # H_jk by j + k
+    tv = jnp.stack([d3[0], t001, t011, d3[1]])  # T_jkl by j + k + l
+    j2 = np.add.outer(np.arange(2), np.arange(2))
+    j3 = np.add.outer(j2, np.arange(2))
+    Qt = 0.5 * jnp.moveaxis(hv[j2], -1, 0)
+    Ct = jnp.moveaxis(tv[j3], -1, 0) / 6.0
+    return Qt, Ct
 
 
 def modal_expansion(model: LumpedMirror, voltage, x_s) -> ModalExpansion:
@@ -143,14 +191,8 @@ def modal_expansion(model: LumpedMirror, voltage, x_s) -> ModalExpansion:
     omega = jnp.sqrt(jnp.maximum(lam, 0.0))
     cmodal = phi.T @ jnp.diag(w * model.damping) @ phi
     zeta = jnp.diag(cmodal) / (2.0 * omega)
-    f0 = model.forcing(x_s, voltage)
-
-    def g(q):  # modal nonlinear forcing, less its linear part
-        return phi.T @ (w * (model.forcing(x_s + phi @ q, voltage) - f0))
-
-    z = jnp.zeros(2)
-    Qt = 0.5 * jax.hessian(g)(z)
-    Ct = jax.jacfwd(jax.jacfwd(jax.jacfwd(g)))(z) / 6.0
+    Qt, Ct = _modal_taylor(lambda x: model.forcing(x, voltage), x_s, phi.T * w[None, :],
+                           phi, taylor_mode=not model.exact)
     kappa = _torus_kappa(omega, Qt, Ct)
     return ModalExpansion(x_s=x_s, omega=omega, phi=phi, zeta=zeta, kappa=kappa)
 
@@ -350,7 +392,7 @@ def shape_voltage(model: LumpedMirror, theta_d, *, method: Method = "energy-bala
     model = LumpedMirror(params, model.quality_factor)
     target = target_voltage(model, theta_d)
     if x0 is None:
-        x0 = model.rest_state()
+        x0 = _rest_state(model)
     x0 = jnp.asarray(x0, float)
     v0 = jnp.zeros(2) if v0 is None else jnp.asarray(v0, float)
     for name, x in (("x0", x0), ("v0", v0)):
@@ -358,12 +400,16 @@ def shape_voltage(model: LumpedMirror, theta_d, *, method: Method = "energy-bala
         if x.shape != (2,) or (xc is not None and not np.all(np.isfinite(xc))):
             raise ValueError(f"{name} = {x!r} is invalid: a finite (theta, u) pair "
                              "(nondimensional), shape (2,)")
-    if abs(float(x0[0]) - float(theta_d)) < 1e-9:
+    # On the host from here: each eager op on a device array is one more compilation
+    # in a fresh process (issue 18).
+    x0n, v0n = np.asarray(x0), np.asarray(v0)
+    if abs(float(x0n[0]) - float(theta_d)) < 1e-9:
         raise ValueError(f"theta_d = {theta_d} equals the initial tilt theta_0 = "
-                         f"{float(x0[0])}: nothing to switch")
+                         f"{float(x0n[0])}: nothing to switch")
     # Every carry entry strongly typed float64: a weakly typed 0.0 for EL made the second
     # pass a second compilation of the whole step (issue 18).
-    state = (x0[1], v0[1], jnp.asarray(0.0, dtype=float))
+    state = (jnp.asarray(x0n[1], dtype=float), jnp.asarray(v0n[1], dtype=float),
+             jnp.asarray(0.0, dtype=float))
     weights = (jnp.asarray(0.0 if method == "no-bending" else 1.0, dtype=float),
                jnp.asarray(0.0 if method == "linear" else 1.0, dtype=float),
                jnp.asarray(float(damping_loss_factor), dtype=float))
@@ -389,38 +435,55 @@ def shape_voltage(model: LumpedMirror, theta_d, *, method: Method = "energy-bala
             if it > 0 and abs(hist_v[-1] - hist_v[-2]) <= tol * abs(hist_v[-1]):
                 converged = True
                 break
-    T = float(params.time_scale)
+    T, w1 = (float(x) for x in _time_scale_and_w1(params, target))
     voltages = np.array([hist_v[-1], float(target.voltage)])
     times = np.array([0.0, hist_t[-1]])
     metrics = unshaped = None
     if simulate:
-        w1 = float(LumpedMirror(params).frequencies_at(
-            jnp.stack([target.theta, target.u]), target.voltage)[0])
         t_end = times[1] + periods * 2 * math.pi / w1
         metrics, unshaped = _evaluate(model, voltages, times[1:], t_end, x0, v0,
                                       target, band)
     return ShapedCommand(voltages, times, times * T, np.array(hist_v), np.array(hist_t),
-                         np.array(hist_el), float(theta_d), float(target.u), float(x0[0]),
-                         float(x0[1]), method, np.asarray(model.quality_factor), converged,
+                         np.array(hist_el), float(theta_d), float(target.u), float(x0n[0]),
+                         float(x0n[1]), method, np.asarray(model.quality_factor), converged,
                          len(hist_v), metrics, unshaped, float(params.theta_cr))
+
+
+_rest_state = eqx.filter_jit(lambda model: model.rest_state())
+
+
+@eqx.filter_jit
+def _time_scale_and_w1(params, target):
+    """T [s] and the linear first frequency [1/T] at the target (undamped)."""
+    w1 = LumpedMirror(params).frequencies_at(jnp.stack([target.theta, target.u]),
+                                             target.voltage)[0]
+    return params.time_scale, w1
+
+
+@eqx.filter_jit
+def _evaluate_core(model, levels, switch, t_end, x0, v0, target, n_save, opts):
+    # One program per command: the simulation, its residual energy and the response
+    # (eagerly, these were ~20 small compilations in a fresh process).
+    y0 = jnp.concatenate([x0, v0])
+    xd = jnp.stack([target.theta, target.u])
+    t, ys, v, dead, ends = simulate_core(model, levels, switch, t_end, y0, n_save, opts)
+    er = residual_energy(model, ends[-2], levels[-1], xd)
+    return to_response(model, t, ys, v, dead), er
 
 
 def _evaluate(model, voltages, switch, t_end, x0, v0, target, band, n_save=400):
     """Metrics of a command and of the unshaped step to the final level."""
-    y0 = jnp.concatenate([x0, v0])
-    xd = jnp.stack([target.theta, target.u])
     opts = SimulationOptions.default(model)
+    theta_0 = float(np.asarray(x0)[0])
     out = []
     for lv, sw in ((voltages, switch), (voltages[-1:], np.zeros(0))):
         # Padded with zero-length leading segments: the shaped and the unshaped command
         # share one compilation (ends[-2] is then y0 for the unshaped step).
         lvp, swp = pad(lv, sw)
-        t, ys, v, dead, ends = simulate_core(model, jnp.asarray(lvp), jnp.asarray(swp),
-                                             jnp.asarray(t_end, float), y0, n_save, opts)
-        y_last = ends[-2]
-        er = float(residual_energy(model, y_last, lv[-1], xd)) if not bool(dead) else math.inf
-        resp = to_response(model, t, ys, v, dead)
-        out.append(response_metrics(resp, float(x0[0]), float(target.theta),
+        resp, er = _evaluate_core(model, jnp.asarray(lvp), jnp.asarray(swp),
+                                  jnp.asarray(t_end, float), x0, v0, target, n_save, opts)
+        er = math.inf if bool(resp.collapsed) else float(er)
+        out.append(response_metrics(resp, theta_0, float(target.theta),
                                     float(sw[-1]) if len(sw) else 0.0, band=band,
                                     residual_energy=er))
     return out[0], out[1]

@@ -19,6 +19,10 @@ from .._statics import exact_pull_in
 from .results import Target
 
 
+def _is_concrete_tree(tree) -> bool:
+    return not any(isinstance(x, jax.core.Tracer) for x in jax.tree_util.tree_leaves(tree))
+
+
 def check_theta(params, theta_d, electrostatics="small-angle", what="theta_d"):
     th = concrete_values(theta_d)
     if th is None:
@@ -48,6 +52,13 @@ def _lumped_core(params, theta_d, exact: bool):
     e_scale = 0.5 * params.torsional_stiffness * params.theta_cr**2 * theta_d**2
     return Target(params.voltage_scale * jnp.sqrt(nu), theta_d, u, jnp.stack([theta_d, u]),
                   e_scale, params.theta_cr), res
+
+
+# Concrete inputs (checked on the host by `check_theta`): the plain Newton, no traced
+# pull-in and no error_if, so its executable has no host callback and JAX's persistent
+# cache stores it (issue 18: the traced check compiled the pull-in fold a second time,
+# 8 s of `shape_voltage`'s first call).
+_lumped_plain = eqx.filter_jit(_lumped_core)
 
 
 @eqx.filter_jit
@@ -101,8 +112,13 @@ def target_voltage(model: AbstractMirrorModel, theta_d) -> Target:
     require_x64("mirror.target_voltage")
     if isinstance(model, LumpedMirror):
         check_theta(model.params, theta_d, model.electrostatics)
-        return _lumped_checked(_arrays(model.params), jnp.asarray(theta_d, float),
-                               model.exact)
+        params, th = _arrays(model.params), jnp.asarray(theta_d, float)
+        if concrete_values(th) is None or not _is_concrete_tree(params):
+            return _lumped_checked(params, th, model.exact)
+        out, res = _lumped_plain(params, th, model.exact)
+        if res != RESULTS.successful:  # the message error_if gives under jit
+            raise RuntimeError(f"target_voltage: {RESULTS[res]} (theta_d = {theta_d})")
+        return out
     if isinstance(model, GalerkinMirror):
         if concrete_values(theta_d) is None:
             raise TypeError("target_voltage: on a GalerkinMirror theta_d must be concrete "
