@@ -327,7 +327,7 @@ def fig_3_8(ctx):
                         unit="m", note=f"at K = {Ks[ib]:.3f} (loop gain {c4 * Ks[ib]:.3f}); "
                                        "8 gains: " + ", ".join(f"{v:.3f}" for v in vals))]
 
-    fig, (a1, a2) = plt.subplots(2, 1, figsize=(8, 7), sharex=True)
+    fig, (a1, a2) = plt.subplots(2, 1, figsize=(8, 8), sharex=True)
     acc_ol = np.asarray(cmd.trolley.acceleration(jnp.asarray(ts_ol)))
     a1.plot(ts_ol, acc_ol, label="IS (NDP shaper, L = 17.5 m)")
     a1.plot(ts_fb, np.asarray(sol_fb.trolley_acceleration), "--",
@@ -346,7 +346,8 @@ def fig_3_8(ctx):
     a2.plot([t3], [FIG_3_8["residual"]], "k^", label="text: IS residual ~ 1.25 m")
     a2.set(xlabel="time [s]", ylabel="payload sway (CG offset) [m]",
            title="Fig. 3.8 (b) sway, four-bar model, payload cable 16.5 m")
-    a2.legend(fontsize=7)
+    # below the axes: inside, it covered the controlled sway curves
+    a2.legend(fontsize=7, loc="upper center", bbox_to_anchor=(0.5, -0.14), ncol=2)
     ctx.savefig(fig, "fig-3.8.png")
 
     why = (f"the first pocket's best damping is {offer:.3f} 1/s (sigma = {float(opt.sigma):.3f} "
@@ -480,7 +481,7 @@ def _operator_figure(ctx, name, ts, x, f, acc, L, title):
     c.axhline(0.005, color="k", lw=0.4, ls=":")
     c.axhline(-0.005, color="k", lw=0.4, ls=":", label="+-5 mm")
     c.set(xlabel="time [s]", ylabel="[m/s^2], [m]")
-    c.legend(fontsize=7)
+    c.legend(fontsize=7, loc="upper center", bbox_to_anchor=(0.5, -0.25), ncol=3)  # off the data
     ctx.savefig(fig, name)
 
 

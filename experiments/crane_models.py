@@ -63,7 +63,8 @@ def fig_2_4(ctx):
     ax.set_ylabel(r"sway angle $\phi$ [deg]")
     ax.set_title(r"Fig. 2.4: L = 17.5 m, R = 2.5 m, $\xi$ = 0.1 s$^{-2}$, from rest "
                  r"($\bar k$ = 1 m)")
-    ax.legend(loc="lower left")
+    # below the axes: inside, it covered the sway curves
+    ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.16), ncol=3, fontsize=8)
     ctx.savefig(fig, "fig-2.4.png")
 
     rows = [

@@ -419,7 +419,9 @@ def _transfer_experiment(key):
         ax["acc"].set_ylabel("acceleration [m/s$^2$]")
         ax["acc"].set_xlabel("time [s]")
         ax["acc"].set_title("(a) trolley and hoist acceleration", fontsize=9)
-        ax["acc"].legend(loc="lower left", fontsize=7)
+        # upper right is empty (all accelerations 0 after the stop); lower left covered
+        # the hoist pulse
+        ax["acc"].legend(loc="upper right", fontsize=7)
         ax["path"].plot(np.asarray(sol.payload_position[:, 0]),
                         -np.asarray(sol.payload_position[:, 1]))
         ax["path"].set_xlabel("payload x [m]")
@@ -438,7 +440,7 @@ def _transfer_experiment(key):
         ax["phase"].set_xlabel("sway angle phi [mrad]")
         ax["phase"].set_ylabel("sway rate [mrad/s]")
         ax["phase"].set_title("(d) phase portrait", fontsize=9)
-        ax["phase"].legend(loc="upper right", fontsize=7)
+        ax["phase"].legend(loc="upper center", fontsize=7)  # between the two loops
         for tt_, xx_, t_end, mm_, ls, lab in (
                 (ts, x, te, m, "-", "approx. DS"), (tse, xe, tee, me, "--", "exact DS (3.22)"),
                 (tsf, xf, tef, mf, "-.", "exact DS, four-bar omega_o")):
@@ -595,7 +597,7 @@ _PUBLISHED_HALF_BAND = {"ZV": 0.05, "ZVD": 0.15, "EI": 0.20, "2-hump EI": 0.35}
 def catalogue(ctx):
     rows = []
     plt = figure_style()
-    fig, ax = plt.subplots(figsize=(7, 4))
+    fig, ax = plt.subplots(figsize=(8, 4))
     r = np.linspace(0.4, 1.6, 1201)
     for name, s in sh.CATALOGUE.items():
         V = np.asarray(sh.residual_vibration(s, 1.0, jnp.asarray(r)))
@@ -616,7 +618,8 @@ def catalogue(ctx):
     ax.set_xlabel("actual / design frequency [1]")
     ax.set_ylabel("residual vibration [% of unshaped]")
     ax.set_ylim(0, 60)
-    ax.legend(fontsize=8, ncol=2)
+    # beside the axes: inside, it covered the curves (they fill the whole panel)
+    ax.legend(fontsize=8, loc="upper left", bbox_to_anchor=(1.02, 1.0), borderaxespad=0.0)
     ctx.savefig(fig, "catalogue-sensitivity.png")
 
     # on the crane: fixed 20 m CG depth, and the 35 -> 20 hoisting transfer
@@ -782,16 +785,18 @@ def robust(ctx):
         ctx.progress(f"{name}: {te:.2f} s, residual vs dL {np.round(1e3 * np.array(out), 1)}"
                      f" mm; 5 s after stop {np.round(1e3 * np.array(out5), 1)} mm")
     plt = figure_style()
-    fig, ax = plt.subplots(1, 2, figsize=(11, 4))
+    fig, ax = plt.subplots(1, 2, figsize=(11, 4.4))
     for name in curves:
         ax[0].semilogy(dls, 1e3 * np.array(curves[name]), "o-", label=name)
         ax[1].semilogy(dls, 1e3 * np.array(c5[name]), "o-", label=name)
     for a_ in ax:
         a_.axhline(50, ls=":", c="k", label="industrial +-50 mm")
         a_.set_xlabel("cable length error [m]")
-        a_.legend(fontsize=8)
     ax[0].set_ylabel("max residual sway after the stop [mm]")
     ax[1].set_ylabel("max sway from 5 s after the stop [mm]")
+    # one legend for both panels, below them (inside, it covered the ZVD points)
+    fig.legend(*ax[0].get_legend_handles_labels(), loc="outside lower center", ncol=5,
+               fontsize=8)
     fig.suptitle("CG depth 20 m, S = 50 m (robust: L +-1 m, kbar 0.8/1.2 m)", fontsize=9)
     ctx.savefig(fig, "robust-sensitivity.png")
     return rows

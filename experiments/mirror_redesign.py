@@ -26,7 +26,7 @@ LABEL = {"l65": "l = 65 um, alpha = 0.06, beta = 0.84",
 
 def _figs(ctx, a, b, curves, fig_f, fig_e):
     plt = figure_style()
-    fig, ax = plt.subplots(figsize=(6, 4))
+    fig, ax = plt.subplots(figsize=(7, 5))
     for key, ls in ((a, "-"), (b, "--")):
         c = curves[key]
         v = np.asarray(c.voltage)
@@ -36,7 +36,8 @@ def _figs(ctx, a, b, curves, fig_f, fig_e):
         ax.plot(v, 2 * hz[:, 0], "C2" + ls, lw=0.8, label=f"2 omega_1, {LABEL[key]}")
     ax.set_xlabel("DC voltage V [V]")
     ax.set_ylabel("natural frequency [kHz]")
-    ax.legend(fontsize=7)
+    # below the axes: inside, it covered the omega_1 curves near pull-in
+    ax.legend(fontsize=7, loc="upper center", bbox_to_anchor=(0.5, -0.15), ncol=2)
     ctx.savefig(fig, f"{fig_f}.png")
     fig, ax = plt.subplots(figsize=(6, 4))
     for key, ls in ((a, "-"), (b, "--")):
@@ -165,8 +166,7 @@ def gradient_redesign(ctx):
     res, at_hand = res[:-1], res[-1]
     plt = figure_style()
     r04 = next(r for r in res if abs(r.margin - 0.4) < 1e-12)
-    fig, ax = plt.subplots(1, 2, figsize=(13, 4.2))
-    fig.subplots_adjust(wspace=0.45)
+    fig, ax = plt.subplots(1, 2, figsize=(13, 4.6))
     ax[0].plot(r04.history["V_p"], label="V_p [V]")
     ax[0].set_xlabel("Adam step")
     ax[0].set_ylabel("pull-in voltage V_p [V]")
@@ -174,8 +174,11 @@ def gradient_redesign(ctx):
     a2.plot(r04.history["min_ratio"], "C1", label="min omega_2/(2 omega_1)")
     a2.axhline(1.4, color="C1", ls=":", label="required 1.4")
     a2.set_ylabel("min omega_2/(2 omega_1) [1]")
-    ax[0].legend(loc="upper left", fontsize=8)
-    a2.legend(loc="center right", fontsize=8)
+    # one legend for both y axes, below the panel (inside, it covered the ratio curve)
+    h1, l1 = ax[0].get_legend_handles_labels()
+    h2, l2 = a2.get_legend_handles_labels()
+    ax[0].legend(h1 + h2, l1 + l2, loc="upper center", bbox_to_anchor=(0.5, -0.16), ncol=3,
+                 fontsize=8)
     ax[0].set_title("history, margin 0.4")
     ms = np.array([r.margin for r in res])
     vs = np.array([r.pull_in_voltage for r in res])
@@ -187,7 +190,7 @@ def gradient_redesign(ctx):
                [float(exact_pull_in(base).voltage)], "^", label="original (l 65, 0.06, 0.84)")
     ax[1].set_xlabel("margin: min omega_2/(2 omega_1) - 1 [%]")
     ax[1].set_ylabel("pull-in voltage V_p [V]")
-    ax[1].legend(fontsize=8)
+    ax[1].legend(loc="upper center", bbox_to_anchor=(0.5, -0.16), ncol=2, fontsize=8)
     ax[1].set_title("Pareto front (one vmapped optimization)")
     ctx.savefig(fig, "sec-9.3-opt.png")
     rows = []

@@ -31,7 +31,12 @@ def _plot_branch(ax, x, y, stable, color, label=None, lw=1.5):
             yu[i] = y[i]
     ax.plot(x, ys, "-", color=color, lw=lw, label=label)
     ax.plot(x, yu, "--", color=color, lw=lw)
-    ax.ticklabel_format(axis="x", style="sci", scilimits=(-2, 2))
+    # plain tick values (sigma ~ 1e-4 .. 1e-3 1/T), no detached "1e-3" offset label; five
+    # ticks keep the longer labels apart
+    from matplotlib.ticker import MaxNLocator
+
+    ax.xaxis.set_major_locator(MaxNLocator(5, steps=[1, 2, 2.5, 5, 10]))
+    ax.ticklabel_format(axis="x", style="plain", useOffset=False)
 
 
 def _segments(p, a):
@@ -374,13 +379,17 @@ def fig_9_4(ctx):
             for j in range(2):
                 _plot_branch(axs[i, j], b.parameter, b.amplitudes[:, j], b.stable,
                              "tab:blue")
+            n_hopf = 0
             for q in b.points:
                 a = 2 * np.hypot(q.x[0::2], q.x[1::2])
                 mk = {"hopf": "rs", "fold": "kx", "branch-point": "g^"}[q.kind]
                 for j in range(2):
                     axs[i, j].plot(q.p, a[j], mk, ms=5)
-                    if q.kind == "hopf":
-                        axs[i, j].annotate("H", (q.p, a[j]))
+                    if q.kind == "hopf":  # close Hopf pairs: labels right and left
+                        axs[i, j].annotate("H", (q.p, a[j]), textcoords="offset points",
+                                           xytext=(4, 0) if n_hopf % 2 == 0 else (-11, 0),
+                                           va="center", fontsize=8)
+                n_hopf += q.kind == "hopf"
         for kind in ("hopf", "fold"):
             pts = sorted(q.p for b in fr.branches for q in b.points if q.kind == kind)
             rows.append(compare(f"fig-9.4/V_dc={vdc:g}/n_{kind}", f"number of {kind} points",
@@ -398,7 +407,6 @@ def fig_9_4(ctx):
     fig.suptitle("Fig 9.4: V_ac = 0.1 V, Q = 250. Blue: modulation equations (9.13) (H: Hopf, "
                  "x: fold); red: shooting of (7.8)\n(magenta dotted: Neimark-Sacker); dashed: "
                  "unstable; gray dotted: text's second branch at -0.00018", fontsize=9)
-    fig.tight_layout()
     ctx.savefig(fig, "fig-9.4.png")
     return rows
 
@@ -420,6 +428,9 @@ def fig_9_6(ctx):
         for x in bps:
             for j in range(2):
                 axs[i, j].axvline(x, color="green", ls=":", lw=0.8)
+        for x in refs.get(vdc, ()):  # the text's pitchforks, for comparison
+            for j in range(2):
+                axs[i, j].axvline(x, color="gray", ls="--", lw=0.6)
         if vdc in refs and len(bps) >= 2:
             lo, hi = refs[vdc]
             why = ("model difference: 2:1 detuning sigma_2 = omega_2 - 2 omega_1 of the lumped "
@@ -437,10 +448,11 @@ def fig_9_6(ctx):
         for j in range(2):
             axs[i, j].set_xlabel(r"$\sigma_1$ [1/T]  ($\Omega = \omega_2 + \sigma_1$)")
             axs[i, j].set_ylabel(f"$a_{j + 1}$ [1]")
-            axs[i, j].set_title(f"V_dc = {vdc} V (dotted: pitchforks)", fontsize=9)
+            axs[i, j].set_title(f"V_dc = {vdc} V (green dotted: pitchforks; gray dashed: "
+                                "the text's)" if vdc in refs else
+                                f"V_dc = {vdc} V (dotted: pitchforks)", fontsize=9)
         ctx.progress(f"V_dc = {vdc}: pitchforks {bps}")
     fig.suptitle("Fig 9.6: V_ac = 0.1 V, Q = 250, modulation equations (9.15)")
-    fig.tight_layout()
     ctx.savefig(fig, "fig-9.6.png")
     return rows
 
@@ -479,7 +491,9 @@ def fig_9_10(ctx):
                            label="text's values" if j == 0 and v == 0.011 else None)
         axs[j].set_xlabel("$V_{ac}$ [V]")
         axs[j].set_ylabel(f"$a_{j + 1}$ [1]")
-    axs[0].legend(fontsize=7, loc="center right")  # the empty region of the panel
+    # below the panels, off the branches
+    fig.legend(*axs[0].get_legend_handles_labels(), loc="outside lower center", ncol=3,
+               fontsize=7)
     fig.suptitle("Fig 9.10 (dotted: text's 0.011 V pitchfork, 0.315 V saddle-node)")
     ctx.savefig(fig, "fig-9.10.png")
     return rows
