@@ -9,7 +9,7 @@ import pytest
 
 from jaxshape.crane import CraneParams, DoublePendulum, PiecewiseConstantAcceleration, simulate
 from jaxshape import crane as crane_api
-from jaxshape.crane import (DelayedFeedback, DelaySolverOptions, FeedbackSolution,
+from jaxshape.crane import (RESULTS, CraneSolution, DelayedFeedback, DelaySolverOptions,
                             characteristic, check_gain,
                             linear_coefficients, pocket_optima, rightmost_root,
                             simulate_feedback, stability_boundaries, stability_chart,
@@ -185,7 +185,7 @@ def test_closed_loop_decays_at_root_rate(crane):
     sol = simulate_feedback(model, p, 0.0, L, fb, (0.0, 40.0), y0=y0, solver_options=opts)
     # the issue's contract: the controller passed to crane.simulate gives the same solve
     sol2 = simulate(model, p, 0.0, L, (0.0, 40.0), y0=y0, controller=fb, solver_options=opts)
-    assert isinstance(sol2, FeedbackSolution)
+    assert isinstance(sol2, CraneSolution) and sol2.closed_loop
     assert np.array_equal(np.asarray(sol2.ts), np.asarray(sol.ts))
     assert np.array_equal(np.asarray(sol2.sway), np.asarray(sol.sway))
     with pytest.raises(ValueError, match="saveat must be None"):
@@ -421,5 +421,69 @@ def test_simulate_feedback_progress_and_repr(crane):
     with pytest.raises(TypeError, match="simulate_feedback: progress = 'x' is invalid"):
         simulate_feedback(model, p, 0.0, L, fb, (0.0, 6.0), progress="x")
     r = repr(sol)
-    assert r.startswith("FeedbackSolution(t=") and "gain=" in r and "(K = khat / k3)" in r
+    assert r.startswith("CraneSolution(closed loop, t=") and " s, max|sway|=" in r
+    assert "gain=" in r and "(K = khat / k3)" in r and " rad" in r and " m/s^2" in r
     assert "loop_gain=0.25 (c4 K, the chart's K)" in r and "peak_trolley_acceleration=" in r
+    assert "result=successful" in r
+    r_open = repr(simulate(model, p, 0.0, L, (0.0, 6.0), y0=y0, saveat=5))
+    assert r_open.startswith("CraneSolution(open loop, t=5 times in [0, 6] s") and \
+        "loop_gain" not in r_open and "cable_length=1.6 -> 1.6 m" in r_open
+
+
+def test_one_solution_type_for_open_and_closed_loop(crane):
+    """The closed loop returns the open loop's CraneSolution: with zero gain its common
+    fields equal an independent open-loop diffrax solve at the same times (RK4 on the delay
+    grid vs Dopri8 at 1e-10); with a gain, sway_rate is the time derivative of sway
+    (finite differences) and the payload position is trolley + offset. The closed-loop
+    fields are None in the open loop."""
+    p, L, w, c4 = crane
+    model = DoublePendulum()
+    y0 = model.initial_state(p, L, 0.0, sway=0.02)
+    opts = DelaySolverOptions(steps_per_delay=16)
+    trolley = PiecewiseConstantAcceleration([0.0, 1.0, 2.0, 3.0], [0.2, 0.0, -0.2, 0.0])
+    off = DelayedFeedback(gain=0.0, delay=0.25 * 2 * np.pi / w, switch_on=4.0)
+    cl = simulate(model, p, trolley, L, (0.0, 8.0), y0=y0, controller=off,
+                  solver_options=opts)
+    # (the delay grid runs to the end of the last delay interval, past t_span[1])
+    ts = np.asarray(cl.ts)
+    keep = ts <= 8.0
+    ol = simulate(model, p, trolley, L, (0.0, 8.0), y0=y0, saveat=ts[keep])
+    assert not ol.closed_loop and ol.trolley_velocity is None and ol.gain is None
+    assert cl.closed_loop and cl.result == RESULTS.successful
+    assert int(cl.num_steps) > int(ol.num_steps) > 0
+    for name in ("sway", "sway_rate", "trolley_position", "cable_length", "payload_position",
+                 "payload_offset", "constraint_residual", "ys"):
+        a, b = np.asarray(getattr(cl, name))[keep], np.asarray(getattr(ol, name))
+        assert a.shape == b.shape, name
+        # (RK4 at h = delay / 16 on the delay grid: ~1e-6 rad/s at most)
+        np.testing.assert_allclose(a, b, atol=2e-6, err_msg=name)
+    on = DelayedFeedback(gain=0.25 / c4, delay=0.25 * 2 * np.pi / w, switch_on=4.0)
+    sol = simulate(model, p, trolley, L, (0.0, 8.0), y0=y0, controller=on,
+                   solver_options=opts)
+    ts, phi = np.asarray(sol.ts), np.asarray(sol.sway)
+    k = ts > 4.5  # the delay grid (uniform)
+    fd = np.gradient(phi[k], ts[k])
+    np.testing.assert_allclose(np.asarray(sol.sway_rate)[k][2:-2], fd[2:-2], atol=2e-4)
+    np.testing.assert_array_equal(np.asarray(sol.payload_position[:, 0]),
+                                  np.asarray(sol.trolley_position + sol.payload_offset[:, 0]))
+    assert np.max(np.abs(np.asarray(sol.feedback_position))) > 1e-3  # the loop acts
+
+
+def test_closed_loop_failure_is_a_crane_result_code(crane):
+    """One RESULTS for both loops: a closed loop that overflows is
+    RESULTS.delay_nonfinite for its lane only (vmap over the gain, throw=False)."""
+    p, L, w, c4 = crane
+    model = DoublePendulum()
+    y0 = model.initial_state(p, L, 0.0, sway=0.01)
+    opts = DelaySolverOptions(steps_per_delay=8)
+
+    def run(gain):
+        fb = DelayedFeedback(gain=gain, delay=0.25 * 2 * np.pi / w, ramp=0.0)
+        sol = simulate_feedback(model, p, 0.0, L, fb, (0.0, 3.0), y0=y0, throw=False,
+                                solver_options=opts, limits="ignore")
+        return sol.result._value, sol.sway[-1]
+
+    codes, last = jax.vmap(run)(jnp.array([0.25 / c4, 1e300]))
+    assert int(codes[0]) == int(RESULTS.successful._value) and np.isfinite(last[0])
+    assert int(codes[1]) == int(RESULTS.delay_nonfinite._value)
+    assert "delay solve" in RESULTS[RESULTS.delay_nonfinite]

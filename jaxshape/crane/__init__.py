@@ -32,7 +32,6 @@ from ._feedback.linear import (
 from ._feedback.controller import DelayedFeedback as DelayedFeedback
 from ._feedback.closed_loop import (
     simulate_feedback as simulate_feedback,
-    FeedbackSolution as FeedbackSolution,
     DelaySolverOptions as DelaySolverOptions,
 )
 from ._feedback.tuning import (

@@ -15,11 +15,11 @@ from ..._progress import Progress, check_progress
 from ...numerics import require_x64
 from ...numerics._x64 import concrete_values
 from .._controller import AbstractController
-from .checks import as_array_tree, finite_number, module_repr, static_int
+from .._solution import CraneSolution, closed_loop_result
+from .checks import as_array_tree, finite_number, static_int
 from .linear import TWO_PI, check_gain, linear_coefficients
 
-__all__ = ["simulate_feedback", "FeedbackSolution", "AbstractDelayFeedback",
-           "DelaySolverOptions"]
+__all__ = ["simulate_feedback", "AbstractDelayFeedback", "DelaySolverOptions"]
 
 
 class DelaySolverOptions(eqx.Module):
@@ -83,49 +83,6 @@ class AbstractDelayFeedback(AbstractController):
     @abc.abstractmethod
     def measured(self, phi):
         """The measured sway angle [rad] of the true angle ``phi``."""
-
-
-class FeedbackSolution(eqx.Module):
-    """Output of `simulate_feedback` on its grid.
-
-    ``ts`` [s]; ``ys`` model states; ``sway`` [rad]; ``trolley_position`` [m] (operator +
-    feedback), ``trolley_velocity`` [m/s], ``trolley_acceleration`` [m/s^2];
-    ``feedback_position`` [m] (the feedback part); ``cable_length`` [m]; ``result``.
-    ``gain``: K = khat / k_3 as passed in `DelayedFeedback.gain`; ``loop_gain``: c_4 K, the
-    gain of (3.11) the model sees at the switch-on cable length (the stability chart's K;
-    see the gain convention of `DelayedFeedback`). ``peak_trolley_velocity`` [m/s] and
-    ``peak_trolley_acceleration`` [m/s^2]: the largest closed-loop |velocity| and
-    |acceleration| on the grid (compare with the drive limits of `CraneParams`).
-    """
-
-    ts: Array
-    ys: Array
-    sway: Array
-    trolley_position: Array
-    trolley_velocity: Array
-    trolley_acceleration: Array
-    feedback_position: Array
-    cable_length: Array
-    result: Any
-    gain: Array | None = None
-    loop_gain: Array | None = None
-    peak_trolley_velocity: Array | None = None
-    peak_trolley_acceleration: Array | None = None
-
-    def __repr__(self):
-        try:
-            ts = np.asarray(self.ts)
-            extra = [("t", f"{ts.size} times in [{ts.min():.6g}, {ts.max():.6g}] s")]
-            for name, unit in (("gain", " (K = khat / k3)"),
-                               ("loop_gain", " (c4 K, the chart's K)"),
-                               ("peak_trolley_velocity", " m/s"),
-                               ("peak_trolley_acceleration", " m/s^2")):
-                v = getattr(self, name)
-                if v is not None and np.ndim(v) == 0:
-                    extra.append((name, f"{float(v):.6g}{unit}"))
-            return module_repr(self, (), extra + [("result", str(self.result))])
-        except Exception:  # traced
-            return eqx.Module.__repr__(self)
 
 
 def closed_loop_field(t, Y, Yd, dYd, args):
@@ -193,7 +150,7 @@ def simulate_feedback(model, params, trolley, hoist, feedback: AbstractDelayFeed
                       y0=None, solver_options: DelaySolverOptions | None = None,
                       rtol: float = 1e-10, atol: float = 1e-10, check_limits: bool = True,
                       limits: str = "warn", throw: bool = True,
-                      progress=False) -> FeedbackSolution:
+                      progress=False) -> CraneSolution:
     """Simulate a crane model with the operator profile ``trolley`` plus delayed feedback.
 
     Before ``feedback.switch_on`` the loop is open: `jaxshape.crane.simulate` (diffrax) runs the
@@ -201,8 +158,15 @@ def simulate_feedback(model, params, trolley, hoist, feedback: AbstractDelayFeed
     delay interval become the history. From switch-on the neutral delay equation
     (`closed_loop_field`) is integrated by `jaxshape.numerics.solve_delay` with
     ``solver_options`` (a `DelaySolverOptions`; default 24 steps per delay). If switch_on
-    <= t0 the history is rest (``y0`` or the model's rest state, constant). Returns the two parts concatenated on the open-loop output grid and the
-    delay grid. `jax.vmap` over feedback gains works (the delay fixes the grid: keep it fixed
+    <= t0 the history is rest (``y0`` or the model's rest state, constant).
+
+    Returns a `CraneSolution` (the type of the open loop: the same fields, filled the same
+    way) on the two grids concatenated: the open-loop output grid up to switch-on, then
+    the delay grid. Its closed-loop fields are set: ``trolley_velocity``,
+    ``trolley_acceleration``, ``feedback_position``, ``gain``, ``loop_gain`` and the peak
+    drive demand; ``result`` is the open-loop part's code if that failed, else
+    ``RESULTS.delay_nonfinite`` if the delay solve did; ``num_steps`` counts both solvers'
+    steps. `jax.vmap` over feedback gains works (the delay fixes the grid: keep it fixed
     in a batch).
 
     ``feedback.gain`` is K = khat / k_3 (the loop gain is c_4 K: see `DelayedFeedback`);
@@ -319,16 +283,25 @@ def simulate_feedback(model, params, trolley, hoist, feedback: AbstractDelayFeed
     def outs(t, y):
         f, v, a = trolley.evaluate(t)
         L, Lv, _ = hoist.evaluate(t)
-        return model.sway(y, L, params), f, v, a, L
+        return (model.sway(y, L, params), f, v, a, L, model.sway_rate(y, L, Lv, params),
+                model.payload_position(y, L, params), model.constraint_residual(y, L, params))
 
-    sway, f, v, a, L = jax.vmap(outs)(ts, ys)
+    sway, f, v, a, L, rate, off, cres = jax.vmap(outs)(ts, ys)
     vel, acc = v + pd, a + pdd
-    out = FeedbackSolution(ts=ts, ys=ys, sway=sway, trolley_position=f + p,
-                           trolley_velocity=vel, trolley_acceleration=acc,
-                           feedback_position=p, cable_length=L, result=sol.result,
-                           gain=jnp.asarray(feedback.gain, dtype=float), loop_gain=loop_gain,
-                           peak_trolley_velocity=jnp.max(jnp.abs(vel)),
-                           peak_trolley_acceleration=jnp.max(jnp.abs(acc)))
+    f_total = f + p
+    num_steps = jnp.asarray(sol.ts.shape[0] - 1)
+    if ol_part is not None:
+        num_steps = num_steps + ol.num_steps
+    out = CraneSolution(ts=ts, ys=ys, sway=sway, sway_rate=rate, trolley_position=f_total,
+                        cable_length=L, payload_position=off + jnp.stack(
+                            [f_total, jnp.zeros_like(f_total)], axis=-1),
+                        payload_offset=off, constraint_residual=cres,
+                        result=closed_loop_result(
+                            sol.result, ol.result if ol_part is not None else None),
+                        num_steps=num_steps, trolley_velocity=vel, trolley_acceleration=acc,
+                        feedback_position=p, gain=jnp.asarray(feedback.gain, dtype=float),
+                        loop_gain=loop_gain, peak_trolley_velocity=jnp.max(jnp.abs(vel)),
+                        peak_trolley_acceleration=jnp.max(jnp.abs(acc)))
     if limits != "ignore":
         _check_drive_limits(out, params, limits)
     return out
@@ -370,16 +343,17 @@ def _check_drive_limits(out, params, limits):
 def simulate_controlled(controller, model, params, trolley, hoist, t_span, *, y0=None,
                         saveat=None, solver_options: DelaySolverOptions | None = None,
                         rtol: float = 1e-10, atol: float = 1e-10, check_limits: bool = True,
-                        throw: bool = True) -> FeedbackSolution:
+                        throw: bool = True) -> CraneSolution:
     """The ``controller=`` branch of `jaxshape.crane.simulate` (issue 8 contract).
 
     ``crane.simulate(model, params, trolley, hoist, t_span, controller=DelayedFeedback(...))``
     routes here: ``trolley`` / ``hoist`` are the OPERATOR's profiles, the controller's delayed
     term is added to the trolley motion, and the closed loop is integrated by
     `simulate_feedback` with the same ``solver_options`` (identical numbers). Returns a
-    `FeedbackSolution` on the solver's grid (open-loop output grid up to switch-on, then the
-    delay grid), so ``saveat`` must be None. ``check_limits`` checks the operator profiles
-    against the drive limits (the feedback adds to them).
+    `CraneSolution` (with its closed-loop fields set) on the solver's grid (open-loop output
+    grid up to switch-on, then the delay grid), so ``saveat`` must be None.
+    ``check_limits`` checks the operator profiles against the drive limits (the feedback
+    adds to them).
     """
     from .._profiles import as_profile
     from .._simulate import check_profiles
@@ -389,7 +363,7 @@ def simulate_controlled(controller, model, params, trolley, hoist, t_span, *, y0
                         f"got {type(controller).__name__}")
     if saveat is not None:
         raise ValueError("crane.simulate with a controller returns the delay solver's grid "
-                         "(FeedbackSolution.ts): saveat must be None")
+                         "(CraneSolution.ts): saveat must be None")
     opts = _solver_options(solver_options, "crane.simulate")
     trolley = as_profile(0.0 if trolley is None else trolley)
     hoist = as_profile(hoist)

@@ -26,8 +26,8 @@ class DelayedFeedback(AbstractDelayFeedback):
       chart. (2.15) gives the feedback term c_4 (khat / k_3) phi''(t - tau), so the loop gain
       of the crane model is c_4 K (erratum, beyond the seed's list; c_4 = 1 only for the
       simple pendulum): to put the loop at a chart point K_chart pass
-      ``gain = K_chart / c_4``. `effective_gain` returns c_4 K; `FeedbackSolution` reports
-      both (``gain`` and ``loop_gain``).
+      ``gain = K_chart / c_4``. `effective_gain` returns c_4 K; the closed loop's
+      `CraneSolution` reports both (``gain`` and ``loop_gain``).
     - ``delay`` tau_d [s], finite and > 0 (it is the whole loop delay: measurement, sampling
       and drive lags are folded into it, see `sensor_delay`).
     - ``switch_on`` [s], finite: the controller acts from this time (end of a shaped
@@ -145,7 +145,7 @@ class DelayedFeedback(AbstractDelayFeedback):
         """The closed loop of ``crane.simulate(..., controller=self)``: the neutral delay
         equation integrated by `simulate_feedback` on the delay grid, with
         ``solver_options`` (a `DelaySolverOptions`, default 24 steps per delay). Returns a
-        ``FeedbackSolution``; ``saveat`` must be None."""
+        `CraneSolution` with its closed-loop fields set; ``saveat`` must be None."""
         return simulate_controlled(self, model, params, trolley, hoist, t_span, y0=y0,
                                    saveat=saveat, solver_options=solver_options, rtol=rtol,
                                    atol=atol, check_limits=check_limits, throw=throw)
