@@ -315,7 +315,7 @@ class FeedbackTuning(eqx.Module):
 
 def _tuning_value_and_grad(x, model, params, trolley, hoist, fb0, hist, t_on, d0, t_samples,
                            n_per, n_int, pnorm):
-    # Not jitted here: `numerics.optimize` compiles `_tuning_step` around it (one program,
+    # Not jitted here: `_tuning_step_jit` compiles `_tuning_step` around it (one program,
     # no nested jit).
     from ...numerics._delay import solve_delay
 
@@ -431,16 +431,18 @@ def tune_feedback(model, params, trolley, hoist, feedback: DelayedFeedback, t_me
     opt = optax.adam(optax.exponential_decay(lr, transition_steps=max(int(steps), 1),
                                              decay_rate=0.1))
     # (the schedule decays the step: the finite-time objective is a soft max of oscillating
-    # samples, rough on the scale of a few per cent of the delay). The Adam step is
-    # `numerics.optimize`'s compiled one (update + projection fused: an iterate can differ
-    # by one ulp from the former op-by-op update, which this rough objective amplifies:
-    # fig-3.8's tuned K moved by 8e-10 relative)
+    # samples, rough on the scale of a few per cent of the delay). jit=False: the driver
+    # calls the compiled `_tuning_step_jit` and applies the Adam update and the projection
+    # op by op, the arithmetic of the former hand-written loop (its compiled, fused update
+    # differs by an ulp per iterate, which this rough objective amplifies: fig-3.8's tuned K
+    # moved by 8e-10 relative)
     x0 = jnp.array([float(concrete_values(jnp.asarray(feedback.gain))), 1.0])
     opt_args = (*args[:4], fb0, hist, jnp.asarray(ton), jnp.asarray(d0), t_samples,
                 int(steps_per_delay), n_int, float(pnorm))
     with Progress(progress, total=int(steps), desc="tune_feedback", where=where) as bar:
         res = optimize(None, x0, opt_args, optimizer=opt, max_steps=int(steps),
-                       value_and_grad=_tuning_step, has_aux=True, loop="python",
+                       value_and_grad=_tuning_step_jit, has_aux=True, loop="python",
+                       jit=False,
                        projection=box_projection(jnp.array([-jnp.inf, lo / d0]),
                                                  jnp.array([jnp.inf, hi / d0])),
                        callback=((lambda k, v: bar.update(1, objective=f"{v:.4g} m"))
@@ -456,3 +458,6 @@ def _tuning_step(x, args):
     (module level, so the compiled step is shared between calls)."""
     val, g = _tuning_value_and_grad(x, *args)
     return (val, x), g
+
+
+_tuning_step_jit = eqx.filter_jit(_tuning_step)
