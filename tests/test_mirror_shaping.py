@@ -186,6 +186,16 @@ def test_optimized_command_beats_energy_balance(params, lumped):
     assert calls and calls[-1][:2] == (1, 1)
     assert_rel(float(r.energies[4]), o.residual_energy, 1e-6, "nominal lane")
     sh.robustness(lumped, o.voltages, o.times_s, progress=True)
+    # robust: the objective at the start is the mean over the 3 x 3 perturbed sets of
+    # the nominal objective, here from the vmapped robustness (an independent program)
+    w = 1e-4
+    rb = sh.optimize_command(lumped, 0.15, CommandOptimizer(steps=2, robust=True,
+                                                            duration_weight=w), start=c)
+    tg = sh.target_voltage(lumped, 0.15)
+    v1 = min(float(c.voltages[0]), 0.999 * float(np.max(c.voltages)))  # the start level
+    e_sets = sh.robustness(lumped, [v1, float(tg.voltage)], c.times_s).energies
+    ref = float(np.mean(e_sets)) / float(tg.energy_scale) + w
+    assert_rel(float(rb.history[0]), ref, 1e-8, "robust objective at the start")
 
 
 def test_model_bad_inputs(params):

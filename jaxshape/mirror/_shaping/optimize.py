@@ -181,24 +181,37 @@ _value_grad = eqx.filter_jit(jax.value_and_grad(_loss))
 _objective_jit = eqx.filter_jit(_loss)
 
 
-def _robust_value_grad(z, args):
-    # The mean over the perturbed parameter sets (stacked in ``batch``) as a scan of the
-    # nominal value-and-gradient: one compiled body (a vmap inside the gradient compiles
-    # a much larger program, measured 264 s vs ~90 s under load, for no speed-up on CPU:
-    # the adaptive solves of the sets take different step counts). Summed in set order.
-    pr, batch = args
+def _robust_vg(z, args):
+    """Mean value and gradient over the perturbed parameter sets (``sets``), summed in set
+    order: the nominal compiled value-and-gradient called once per set, from Python.
 
-    def body(acc, p):
-        v, g = jax.value_and_grad(_loss)(z, eqx.tree_at(lambda r: r.params, pr, p))
-        return (acc[0] + v, jax.tree_util.tree_map(jnp.add, acc[1], g)), None
+    One compiled program serves the nominal and the robust runs (issue 18): the robust
+    mean as one program (a scan of the nominal step, or a vmap inside the gradient:
+    measured 264 s vs ~90 s to compile under load) was a second compilation of the
+    largest program of sec-10-opt. The sums are the same float64 additions in the same
+    order (NumPy on the host), so the values equal the scan's."""
+    pr, sets = args
+    vg = eqx.filter_jit(_value_grad)  # the wrapper the optimize driver compiles
+    v_sum, g_sum = None, None
+    for p in sets:
+        v, g = vg(z, eqx.tree_at(lambda r: r.params, pr, p))
+        v, g = np.asarray(v), tuple(np.asarray(a) for a in g)
+        if v_sum is None:
+            v_sum, g_sum = 0.0 + v, tuple(0.0 + a for a in g)
+        else:
+            v_sum, g_sum = v_sum + v, tuple(x + a for x, a in zip(g_sum, g))
+    m = len(sets)
+    return jnp.asarray(v_sum / m), tuple(jnp.asarray(a / m) for a in g_sum)
 
-    zero = (jnp.zeros(()), jax.tree_util.tree_map(jnp.zeros_like, z))
-    (v, g), _ = jax.lax.scan(body, zero, batch)
-    m = batch.gap.shape[0]
-    return v / m, jax.tree_util.tree_map(lambda a: a / m, g)
 
-
-_robust_vg = eqx.filter_jit(_robust_value_grad)
+def _parameter_sets(batch) -> list:
+    """The stacked parameter sets of `_perturbed` as a list of `MirrorParams` (host
+    slicing and one transfer each: no compilation)."""
+    leaves, treedef = jax.tree_util.tree_flatten(batch)
+    host = [np.asarray(x) for x in leaves]
+    m = host[0].shape[0]
+    return [jax.tree_util.tree_unflatten(treedef, [jnp.asarray(x[i]) for x in host])
+            for i in range(m)]
 
 _OPTIMIZERS: dict = {}
 
@@ -304,7 +317,7 @@ def optimize_command(model: AbstractMirrorModel, theta_d,
                   jnp.asarray(tp_s), jnp.asarray(e_scale, float), jnp.asarray(xg, float),
                   jnp.asarray(mask), jnp.asarray(o.duration_weight), opts)
     if o.robust:
-        args, vg = (pr, _perturbed(params, o.perturbation)), _robust_vg
+        args, vg = (pr, _parameter_sets(_perturbed(params, o.perturbation))), _robust_vg
     else:
         args, vg = pr, _value_grad
     gcheck = None
@@ -314,8 +327,10 @@ def optimize_command(model: AbstractMirrorModel, theta_d,
         gcheck = _fd_check(z, g0, pr, nlev)
     desc = f"optimize_command N={n_steps}" + (" robust" if o.robust else "")
     with Progress(progress, total=o.steps, desc=desc) as bar:
+        # robust: vg calls the compiled nominal step per set (jit=False: not retraced)
         res = optimize(None, z, args, optimizer=_adam(float(o.learning_rate), int(o.steps)),
                        max_steps=int(o.steps), value_and_grad=vg, loop="python",
+                       jit=not o.robust,
                        callback=(lambda k, v: bar.update(1, J=f"{v:.3e}"))
                        if bar.active else None)
     levels, sw = _unpack(res.params, pr)
