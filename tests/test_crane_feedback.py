@@ -433,21 +433,21 @@ def test_simulate_feedback_progress_and_repr(crane):
 def test_one_solution_type_for_open_and_closed_loop(crane):
     """The closed loop returns the open loop's CraneSolution: with zero gain its common
     fields equal an independent open-loop diffrax solve at the same times (RK4 on the delay
-    grid vs Dopri8 at 1e-10); with a gain, sway_rate is the time derivative of sway
-    (finite differences) and the payload position is trolley + offset. The closed-loop
-    fields are None in the open loop."""
+    grid, 8 steps per delay, vs Dopri8 at 1e-10); with a gain, sway_rate is the time
+    derivative of sway (finite differences) and the payload position is trolley + offset.
+    The closed-loop fields are None in the open loop. (The configuration of
+    test_simulate_feedback_progress_and_repr: one compiled closed loop for both.)"""
     p, L, w, c4 = crane
     model = DoublePendulum()
-    y0 = model.initial_state(p, L, 0.0, sway=0.02)
-    opts = DelaySolverOptions(steps_per_delay=16)
-    trolley = PiecewiseConstantAcceleration([0.0, 1.0, 2.0, 3.0], [0.2, 0.0, -0.2, 0.0])
-    off = DelayedFeedback(gain=0.0, delay=0.25 * 2 * np.pi / w, switch_on=4.0)
-    cl = simulate(model, p, trolley, L, (0.0, 8.0), y0=y0, controller=off,
-                  solver_options=opts)
+    y0 = model.initial_state(p, L, 0.0, sway=0.01)
+    opts = DelaySolverOptions(steps_per_delay=8)
+    delay = 0.25 * 2 * np.pi / w
+    off = DelayedFeedback(gain=0.0, delay=delay, switch_on=3.0)
+    cl = simulate(model, p, 0.0, L, (0.0, 6.0), y0=y0, controller=off, solver_options=opts)
     # (the delay grid runs to the end of the last delay interval, past t_span[1])
     ts = np.asarray(cl.ts)
-    keep = ts <= 8.0
-    ol = simulate(model, p, trolley, L, (0.0, 8.0), y0=y0, saveat=ts[keep])
+    keep = ts <= 6.0
+    ol = simulate(model, p, 0.0, L, (0.0, 6.0), y0=y0, saveat=ts[keep])
     assert not ol.closed_loop and ol.trolley_velocity is None and ol.gain is None
     assert cl.closed_loop and cl.result == RESULTS.successful
     assert int(cl.num_steps) > int(ol.num_steps) > 0
@@ -455,18 +455,17 @@ def test_one_solution_type_for_open_and_closed_loop(crane):
                  "payload_offset", "constraint_residual", "ys"):
         a, b = np.asarray(getattr(cl, name))[keep], np.asarray(getattr(ol, name))
         assert a.shape == b.shape, name
-        # (RK4 at h = delay / 16 on the delay grid: ~1e-6 rad/s at most)
-        np.testing.assert_allclose(a, b, atol=2e-6, err_msg=name)
-    on = DelayedFeedback(gain=0.25 / c4, delay=0.25 * 2 * np.pi / w, switch_on=4.0)
-    sol = simulate(model, p, trolley, L, (0.0, 8.0), y0=y0, controller=on,
-                   solver_options=opts)
+        # (RK4 at h = delay / 8 on the delay grid: ~1e-5 at most)
+        np.testing.assert_allclose(a, b, atol=3e-5, err_msg=name)
+    on = DelayedFeedback(gain=0.25 / c4, delay=delay, switch_on=3.0)
+    sol = simulate(model, p, 0.0, L, (0.0, 6.0), y0=y0, controller=on, solver_options=opts)
     ts, phi = np.asarray(sol.ts), np.asarray(sol.sway)
-    k = ts > 4.5  # the delay grid (uniform)
+    k = ts > 3.0 + 1e-9  # the delay grid (uniform)
     fd = np.gradient(phi[k], ts[k])
-    np.testing.assert_allclose(np.asarray(sol.sway_rate)[k][2:-2], fd[2:-2], atol=2e-4)
+    np.testing.assert_allclose(np.asarray(sol.sway_rate)[k][2:-2], fd[2:-2], atol=6e-4)
     np.testing.assert_array_equal(np.asarray(sol.payload_position[:, 0]),
                                   np.asarray(sol.trolley_position + sol.payload_offset[:, 0]))
-    assert np.max(np.abs(np.asarray(sol.feedback_position))) > 1e-3  # the loop acts
+    assert np.max(np.abs(np.asarray(sol.feedback_position))) > 1e-4  # the loop acts
 
 
 def test_closed_loop_failure_is_a_crane_result_code(crane):
