@@ -144,13 +144,18 @@ def fig_7_4(ctx):
     rows = []
     for k in range(4):
         fig, (a1, a2) = plt.subplots(1, 2, figsize=(10, 4))
-        for j, v in enumerate(volts):
-            th, u = eigenfunctions(model, mm.vectors[j][:, k:k + 1], xi)
-            a1.plot(xi, np.asarray(th)[:, 0], label=f"V = {v:.2f} V")
-            a2.plot(xi, np.asarray(u)[:, 0], label=f"V = {v:.2f} V")
-        for a, lab in ((a1, "torsion part of Psi [-]"), (a2, "bending part of Psi [-]")):
+        parts = [eigenfunctions(model, mm.vectors[j][:, k:k + 1], xi)
+                 for j in range(len(volts))]
+        for a, i, name in ((a1, 0, "torsion"), (a2, 1, "bending")):
+            ys = [np.asarray(pt[i])[:, 0] for pt in parts]
+            # a bending mode's torsion part is ~1e-6: plot it scaled, the scale in the
+            # label (plain tick values, no detached "1e-6" above the axis)
+            top = max(float(np.max(np.abs(y))) for y in ys)
+            e = int(np.floor(np.log10(top))) if 0 < top < 1e-2 else 0
+            for y, v in zip(ys, volts):
+                a.plot(xi, y / 10.0**e, label=f"V = {v:.2f} V")
             a.set_xlabel("xi = z / (2 l) (left beam) [-]")
-            a.set_ylabel(lab)
+            a.set_ylabel(f"{name} part of Psi " + (rf"[$\times 10^{{{e}}}$]" if e else "[-]"))
             a.legend(fontsize=7)
         a1.set_title(f"Fig. 7.{4 + k}(a): Psi_{k + 1}, torsion")
         a2.set_title(f"Fig. 7.{4 + k}(b): Psi_{k + 1}, bending")
