@@ -265,7 +265,8 @@ def test_natural_frequencies_gradient():
 
     def om(a):
         rom = galerkin_model(eqx.tree_at(lambda m: m.alpha, P, a), 3, 1)
-        return jnp.sum(natural_frequencies(rom, 10.0).omega[:2])
+        # two voltages: the concrete calls share test_rom_results_give_si's compiled solve
+        return jnp.sum(natural_frequencies(rom, jnp.asarray([0.0, 10.0])).omega[1, :2])
 
     a0 = jnp.asarray(float(P.alpha))
     h = 1e-6
@@ -379,8 +380,9 @@ def test_frequency_sweep_takes_a_model_and_gives_si():
     volts = [0.0, 10.0]
     lm = LumpedMirror(P)
     sw = frequency_sweep(lm, volts)
-    # independent: the model's own per-voltage linearisation (static solve + eigen)
-    ref = np.stack([np.asarray(lm.natural_frequencies(v)) for v in volts])
+    # independent: the model's own per-voltage linearisation (static solve + eigen), as
+    # one compiled call (eagerly, its eigen step runs op by op: dozens of compilations)
+    ref = np.asarray(jax.jit(jax.vmap(lm.natural_frequencies))(jnp.asarray(volts)))
     np.testing.assert_allclose(np.asarray(sw.omega), ref, rtol=1e-10)
     T = float(P.time_scale)
     np.testing.assert_allclose(np.asarray(sw.frequency_hz), ref / (2 * np.pi * T), rtol=1e-14)

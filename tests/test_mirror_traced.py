@@ -267,3 +267,159 @@ def test_static_equilibrium_vmap_bad_lane():
     assert np.isnan(th[1]) and np.isnan(th[2])
     for i in (0, 3):
         assert abs(th[i] - float(static_equilibrium(P, float(vs[i])).theta)) <= 1e-14 * abs(th[i])
+
+
+# ---------------------------------------------------------------- issue 18: callbacks
+# With concrete inputs the solvers compile their cores without the check ops (each
+# equinox.error_if is a host callback, and JAX never writes an executable with a host
+# callback to the persistent compilation cache) and raise on the host from the result
+# code instead. The spy lowers the core the public call would run (no compilation) and
+# stops there.
+class _Stop(Exception):
+    pass
+
+
+def _lowered_text(monkeypatch, module, name, call):
+    orig = getattr(module, name)
+    seen = []
+
+    def spy(*args, **kwargs):
+        seen.append(orig.lower(*args, **kwargs).as_text())
+        raise _Stop
+
+    monkeypatch.setattr(module, name, spy)
+    with pytest.raises(_Stop):
+        call()
+    return seen[0]
+
+
+def _cases():
+    from jaxshape import mirror
+    from jaxshape.mirror import _frequencies, _rom, _rom_solves, _statics
+
+    m = lambda: galerkin_model(P, 1, 1)  # noqa: E731
+    lm = LumpedMirror(P)
+    return {
+        "exact_pull_in": (_statics, "_pull_in_core", lambda: exact_pull_in(P)),
+        "static_equilibrium": (_statics, "_equilibrium_core",
+                               lambda: static_equilibrium(P, 5.0)),
+        "equilibrium_branches": (_statics, "_branches_core",
+                                 lambda: mirror.equilibrium_branches(P, 8)),
+        "pull_in_map": (_statics, "_map_core", lambda: pull_in_map(P, [0.1], [0.8])),
+        "galerkin_model": (_rom, "_model_jit",
+                           lambda: galerkin_model(P, 1, 1, quality_factor=50.0)),
+        "rom_pull_in": (_rom_solves, "_rom_pull_in_core", lambda: rom_pull_in(m())),
+        "rom_static_equilibrium": (_rom_solves, "_equilibria_core",
+                                   lambda: rom_static_equilibrium(m(), 5.0)),
+        "modal_analysis": (_rom_solves, "_modes_from_params",
+                           lambda: mirror.modal_analysis(m(), 5.0)),
+        "natural_frequencies": (_rom_solves, "_frequencies_from_params",
+                                lambda: natural_frequencies(m(), 5.0)),
+        "frequency_sweep": (_frequencies, "_frequencies_jit",
+                            lambda: mirror.frequency_sweep(lm, [1.0, 5.0])),
+        "frequency_grid": (_frequencies, "_grid_jit",
+                           lambda: mirror.frequency_grid(lm, [0.1], [0.8], [0.5])),
+        "internal_resonance_voltage": (_frequencies, "_resonance_core",
+                                       lambda: mirror.internal_resonance_voltage(lm)),
+    }
+
+
+@pytest.mark.parametrize("name", sorted(_cases()))
+def test_concrete_call_compiles_without_host_callbacks(monkeypatch, name):
+    module, core, call = _cases()[name]
+    assert "callback" not in _lowered_text(monkeypatch, module, core, call)
+
+
+def test_traced_call_keeps_its_check(monkeypatch):
+    """The contrast (so that the test above can fail): under jit with throw=True the core
+    keeps its error_if (test_traced_negative_gap_raises_naming_the_field: it raises)."""
+    from jaxshape.mirror import _statics
+
+    text = _lowered_text(monkeypatch, _statics, "_pull_in_core",
+                         lambda: jax.jit(lambda a: exact_pull_in(MirrorParams(alpha=a))
+                                         .voltage)(0.1))
+    assert "callback" in text
+
+
+def test_concrete_invalid_input_raises_on_the_host_with_the_traced_message():
+    """Fields set around the constructor (tree_at) are caught from the result code of the
+    callback-free core, with the message the traced check gives."""
+    bad = eqx.tree_at(lambda p: p.gap, P, -1.0)
+    with pytest.raises(ValueError, match=r"exact_pull_in: MirrorParams\.gap is invalid: "
+                                         r"must be a finite length > 0 m"):
+        exact_pull_in(bad)
+    with pytest.raises(ValueError, match=r"MirrorParams\.alpha is invalid"):
+        static_equilibrium(eqx.tree_at(lambda p: p.alpha, P, 0.95), 5.0)
+
+
+@pytest.mark.slow  # the resonance solve compiled (~40 s under load)
+def test_concrete_invalid_model_params_raise_in_internal_resonance_voltage():
+    from jaxshape.mirror import internal_resonance_voltage
+
+    bad = eqx.tree_at(lambda p: p.gap, P, -1.0)
+    with pytest.raises(ValueError, match=r"internal_resonance_voltage: MirrorParams\.gap"):
+        internal_resonance_voltage(LumpedMirror(bad))
+
+
+# ------------------------------------------------------------ issue 17: reliability
+def test_grad_of_static_equilibrium_throw_false_matches_finite_differences():
+    f = lambda v: static_equilibrium(P, v, throw=False).theta  # noqa: E731
+    g = float(jax.grad(f)(10.0))
+    h = 1e-4
+    fd = (float(f(10.0 + h)) - float(f(10.0 - h))) / (2 * h)
+    assert np.isfinite(g) and abs(g - fd) <= 1e-6 * abs(fd)
+
+
+def test_grad_at_an_invalid_traced_input_is_nan_not_zero():
+    """throw=False: the invalid lane is solved on stand-in values and masked; its
+    derivative is NaN (a plain where would give a silently wrong 0)."""
+    f = lambda a: exact_pull_in(eqx.tree_at(lambda p: p.alpha, P, a),  # noqa: E731
+                                throw=False).voltage
+    g = jax.jit(jax.grad(f))
+    assert np.isnan(float(g(-0.5)))
+    # the valid lanes keep theirs (central differences)
+    h = 1e-6
+    fd = (float(f(0.06 + h)) - float(f(0.06 - h))) / (2 * h)
+    assert float(g(0.06)) == pytest.approx(fd, rel=1e-6)
+
+
+@pytest.mark.slow  # two more gradient programs compiled (~1 min under load)
+def test_grad_at_an_invalid_traced_voltage_and_lane_is_nan():
+    g = jax.grad(lambda v: static_equilibrium(P, v, throw=False).theta)
+    assert np.isnan(float(g(-1.0))) and np.isfinite(float(g(5.0)))
+    # per lane under vmap: the valid lane's derivative is unchanged
+    f = lambda a: exact_pull_in(eqx.tree_at(lambda p: p.alpha, P, a),  # noqa: E731
+                                throw=False).voltage
+    gv = jax.vmap(jax.grad(f))(jnp.array([0.06, -0.5]))
+    assert np.isnan(float(gv[1])) and float(gv[0]) == pytest.approx(float(jax.grad(f)(0.06)),
+                                                                     rel=1e-13)
+
+
+def test_pull_in_map_nonfinite_kappa_and_non_electrodes_are_nan_with_a_code():
+    """Never an infinite voltage marked successful (issue 17)."""
+    fmap = jax.jit(lambda k, a: pull_in_map(P, a, jnp.array([0.8]), kappa=k))
+    al = jnp.array([0.1, 0.9, jnp.nan])
+    for k in (jnp.inf, jnp.nan, -1.0):
+        th, u, v, res = fmap(k, al)
+        assert np.all(np.asarray(res) == BAD) and np.isnan(np.asarray(v)).all()
+    th, u, v, res = fmap(jnp.asarray(float(P.kappa)), al)
+    res, v = np.asarray(res), np.asarray(v)
+    assert res[0, 0] == OK and np.isfinite(v[0, 0])
+    assert list(res[1:, 0]) == [BAD, BAD] and np.isnan(v[1:, 0]).all()  # alpha > beta, NaN
+    for k in (np.inf, np.nan):
+        with pytest.raises(ValueError, match="kappa = .* is invalid"):
+            pull_in_map(P, [0.1], [0.8], kappa=k)
+
+
+def test_batched_params_are_for_vmap():
+    """Decision (issue 17): MirrorParams accepts array fields, because that is how a batch
+    of mirrors is passed to jax.vmap (one pytree with batched leaves); every solver
+    refuses them unbatched with an error naming the field and pointing to jax.vmap."""
+    batch = MirrorParams(gap=[2.5e-6, 3e-6])
+    with pytest.raises(ValueError, match=r"exact_pull_in: MirrorParams\.gap has shape \(2,\)"):
+        exact_pull_in(batch)
+    full = jax.tree_util.tree_map(lambda x: jnp.broadcast_to(x, (2,)), batch)
+    v = jax.vmap(lambda q: exact_pull_in(q).voltage)(full)
+    for i, g in enumerate((2.5e-6, 3e-6)):
+        assert float(v[i]) == pytest.approx(float(exact_pull_in(MirrorParams(gap=g)).voltage),
+                                            rel=1e-13)

@@ -37,10 +37,10 @@ from ._model import AbstractMirrorModel
 from ._lumped import LumpedMirror
 from ._params import MirrorParams
 from ._rom import GalerkinMirror, _model
-from ._rom_branch import _condensed_fold, _locate
+from ._rom_branch import _OmegaInSI, _condensed_fold, _locate
 from ._static_problem import (
-    _arrays, _branch_point, _check_int, _check_real, _check_throw, _check_voltages,
-    _guard, _mask, _Static,
+    _arrays, _branch_point, _check_int, _check_ops, _check_real, _check_throw,
+    _check_voltages, _guard, _mask, _raise_invalid, _replace, _Static, _violation,
 )
 
 
@@ -84,7 +84,7 @@ def _fmt(x, digits=6) -> str:
     return f"array{tuple(a.shape)}"
 
 
-class FrequencySweep(eqx.Module):
+class FrequencySweep(_OmegaInSI):
     """Natural frequencies of a mirror model on a voltage grid (`frequency_sweep`).
 
     - `voltage` [V], shape (n,); `omega`: nondimensional frequencies (units 1/T,
@@ -98,16 +98,6 @@ class FrequencySweep(eqx.Module):
     pull_in_voltage: Float[Array, ""]
     time_scale: Float[Array, ""]
 
-    @property
-    def frequency_rad_s(self) -> Array:
-        """omega / T [rad/s]."""
-        return self.omega / self.time_scale
-
-    @property
-    def frequency_hz(self) -> Array:
-        """omega / (2 pi T) [Hz]."""
-        return self.omega / (2.0 * math.pi * self.time_scale)
-
     def __repr__(self) -> str:
         try:
             f = np.asarray(self.frequency_hz)
@@ -119,7 +109,7 @@ class FrequencySweep(eqx.Module):
             return eqx.Module.__repr__(self)
 
 
-class FrequencyGrid(eqx.Module):
+class FrequencyGrid(_OmegaInSI):
     """Natural frequencies over an (alpha, beta) grid (`frequency_grid`).
 
     - `alpha` (A,), `beta` (B,): the electrode edges [1]; `voltage` [V] (A, B, F): the
@@ -134,16 +124,6 @@ class FrequencyGrid(eqx.Module):
     omega: Float[Array, "A B F k"]
     pull_in_voltage: Float[Array, "A B"]
     time_scale: Float[Array, ""]
-
-    @property
-    def frequency_rad_s(self) -> Array:
-        """omega / T [rad/s]."""
-        return self.omega / self.time_scale
-
-    @property
-    def frequency_hz(self) -> Array:
-        """omega / (2 pi T) [Hz]."""
-        return self.omega / (2.0 * math.pi * self.time_scale)
 
     def __repr__(self) -> str:
         try:
@@ -230,19 +210,29 @@ def _rebuild(model, params):
     return model.with_params(params)
 
 
-def _frequencies_core(model, voltages, chunk, mesh=None):
-    # traced parameters / voltages: raised through equinox.error_if (no result code here)
-    params, bad = _guard(model.params, True)
+def _frequencies_core(model, voltages, chunk, mesh=None, check=True):
+    # traced parameters / voltages (``check``): raised through equinox.error_if (no
+    # result code here); concrete ones: ``bad`` goes back and the host raises
+    params, bad = _guard(model.params, check)
     ok = (voltages >= 0) & (voltages < jnp.inf)
-    voltages = eqx.error_if(voltages, ~ok, "frequency_sweep: voltages are invalid: each "
-                            "must be finite and >= 0 V")
+    if check:
+        voltages = eqx.error_if(voltages, ~ok, "frequency_sweep: voltages are invalid: "
+                                "each must be finite and >= 0 V")
     br = _Branch.build(_rebuild(model, params))
-    om = sweep(br.frequencies, jnp.where(ok, voltages, 0.0), chunk=chunk, mesh=mesh)
+    om = sweep(br.frequencies, _replace(~ok, 0.0, voltages), chunk=chunk, mesh=mesh)
     om = jnp.where(ok[:, None], om, jnp.nan)
-    return _mask((om, br.pull_in_voltage), bad)
+    # T [s] computed here: eagerly, its Saint-Venant series is ~20 op-by-op compilations
+    return _mask((om, br.pull_in_voltage), bad), bad, model.params.time_scale
 
 
 _frequencies_jit = eqx.filter_jit(_frequencies_core)
+
+
+def _codes(bad):
+    """Result codes from a core's invalid-input mask (traced under a caller's jit)."""
+    if isinstance(bad, jax.core.Tracer):
+        return bad
+    return np.where(np.asarray(bad), RESULTS.invalid_input._value, 0)
 
 
 def _model_arrays(model):
@@ -277,13 +267,18 @@ def frequency_sweep(
                          f"shape {v.shape}")
     v = jnp.asarray(v)
     model = _model_arrays(model)
-    om, vp = _frequencies_jit(model, v, chunk, mesh)
+    check = _check_ops(True, model, v)
+    (om, vp), bad, time_scale = _frequencies_jit(model, v, chunk, mesh, check)
+    if not check:
+        _raise_invalid(model.params, _codes(bad), "mirror.frequency_sweep")
     return FrequencySweep(voltage=v, omega=om if num_modes is None else om[:, :num_modes],
-                          pull_in_voltage=vp, time_scale=model.params.time_scale)
+                          pull_in_voltage=vp, time_scale=time_scale)
 
 
-def _grid_core(model, pairs, fractions, chunk, mesh=None):
-    params, bad = _guard(model.params, True, skip=("alpha", "beta"))
+def _grid_core(model, pairs, fractions, chunk, mesh=None, check=True):
+    # ``check``: traced parameters raise through equinox.error_if; concrete ones give
+    # ``bad`` back to the host, which raises
+    params, bad = _guard(model.params, check, skip=("alpha", "beta"))
     base = _rebuild(model, params)
 
     def one(ab):
@@ -293,7 +288,8 @@ def _grid_core(model, pairs, fractions, chunk, mesh=None):
         volts = fractions * vp
         return volts, jax.vmap(br.frequencies)(volts), vp
 
-    return _mask(sweep(one, pairs, chunk=chunk, mesh=mesh), bad)
+    return (_mask(sweep(one, pairs, chunk=chunk, mesh=mesh), bad), bad,
+            model.params.time_scale)
 
 
 _grid_jit = eqx.filter_jit(_grid_core)
@@ -337,12 +333,17 @@ def frequency_grid(
                          "than the budget of 10^7 points")
     pairs = jnp.stack([jnp.asarray(A.ravel()), jnp.asarray(B.ravel())], axis=1)
     model = _model_arrays(model)
-    V, om, vp = _grid_jit(model, pairs, jnp.asarray(f), chunk, mesh)
+    check = _check_ops(True, model)
+    (V, om, vp), bad, time_scale = _grid_jit(model, pairs, jnp.asarray(f), chunk, mesh,
+                                             check)
+    if not check:
+        _raise_invalid(model.params, _codes(bad), "mirror.frequency_grid",
+                       skip=("alpha", "beta"))
     sh = A.shape
     return FrequencyGrid(alpha=jnp.asarray(a), beta=jnp.asarray(b),
                          voltage=V.reshape(sh + (f.size,)),
                          omega=om.reshape(sh + (f.size, om.shape[-1])),
-                         pull_in_voltage=vp.reshape(sh), time_scale=model.params.time_scale)
+                         pull_in_voltage=vp.reshape(sh), time_scale=time_scale)
 
 
 # ----------------------------------------------------------- internal resonance
@@ -461,7 +462,16 @@ def internal_resonance_voltage(
     _check_model(model, "internal_resonance_voltage")
     _check_throw(throw)
     _check_real("ratio", ratio, 0.0, np.inf, lo_open=True, hi_open=True)
-    out = _resonance_core(_model_arrays(model), jnp.asarray(ratio, float), bool(throw))
+    model = _model_arrays(model)
+    ratio = jnp.asarray(ratio, float)
+    check = _check_ops(throw, model, ratio)
+    out = _resonance_core(model, ratio, check)
+    if throw and not check and not out.result.is_traced():
+        # invalid parameters first (the same code as no crossing)
+        msg = (_violation(model.params) if np.any(np.asarray(out.result._value)
+                                                   == RESULTS.invalid_input._value) else None)
+        if msg is not None:
+            raise ValueError(f"mirror.internal_resonance_voltage: {msg}")
     if throw and not out.result.is_traced():
         if np.asarray(out.result._value) != RESULTS.successful._value:
             raise ValueError(

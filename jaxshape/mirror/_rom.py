@@ -57,7 +57,7 @@ from ._params import MirrorParams
 # same equations with effective stiffnesses (its branches: `_rom_branch`; the public
 # solves that take a GalerkinMirror: `_rom_solves`).
 from ._rom_branch import _condensed_fold, _equilibrium, _modes, _prepare
-from ._static_problem import _arrays, _branch_point, _check_bool, _guard, _Static
+from ._static_problem import _arrays, _branch_point, _check_bool, _guard, _Static, _traced
 
 Electrostatics = Literal["small-angle", "exact"]
 
@@ -180,7 +180,7 @@ class GalerkinMirror(AbstractMirrorModel):
         undamped = concrete_values(q)
         q = None if undamped is not None and np.all(np.isinf(undamped)) else q
         return _model_jit(_arrays(params), self.torsion, self.n_bending,
-                          self.symmetric_only, self.exact, q)
+                          self.symmetric_only, self.exact, q, _traced(q))
 
     def rest_state(self):
         """Coefficients of the equilibrium at V = 0 (theta = 0, gravity sag)."""
@@ -421,18 +421,19 @@ def galerkin_model(
                              "must be > 0 (inf: undamped)")
         quality_factor = jnp.asarray(quality_factor, float)
     return _model_jit(_arrays(params), _torsion(n_torsion, symmetric_only),
-                      n_bending, symmetric_only, electrostatics == "exact", quality_factor)
+                      n_bending, symmetric_only, electrostatics == "exact", quality_factor,
+                      _traced(quality_factor))
 
 
 @eqx.filter_jit
-def _model_jit(params, tor, n_bending, symmetric_only, exact, quality_factor):
+def _model_jit(params, tor, n_bending, symmetric_only, exact, quality_factor, check=True):
     # Traced parameters are not checked here: the model keeps them as given and its
     # matrices are built from safe stand-ins where an invariant fails, and every solve
     # that takes the model checks `model.params` with its own ``throw`` (raise, or NaN
     # and RESULTS.invalid_input for that lane only under jax.vmap). Concrete parameters
     # were checked when the MirrorParams was built.
     safe, _ = _guard(params, False)
-    if quality_factor is not None:
+    if quality_factor is not None and check:  # (concrete ones were checked eagerly)
         quality_factor = eqx.error_if(
             quality_factor, ~jnp.all(quality_factor > 0),
             "galerkin_model: quality_factor is invalid: each Q must be > 0 (inf: undamped)")

@@ -42,6 +42,25 @@ def _repr(obj, name, fields, hz=False) -> str:
         return eqx.Module.__repr__(obj)
 
 
+class _OmegaInSI(eqx.Module):
+    """``frequency_rad_s`` and ``frequency_hz`` of a result whose ``omega`` is
+    nondimensional (units 1/T) and whose ``time_scale`` is T [s] (the frequency results
+    `FrequencySweep`, `FrequencyGrid`, `NaturalFrequencies`)."""
+
+    omega: eqx.AbstractVar[Array]
+    time_scale: eqx.AbstractVar[Array]
+
+    @property
+    def frequency_rad_s(self) -> Array:
+        """omega / T [rad/s]."""
+        return self.omega / self.time_scale
+
+    @property
+    def frequency_hz(self) -> Array:
+        """omega / (2 pi T) [Hz]."""
+        return self.omega / (2.0 * math.pi * self.time_scale)
+
+
 class RomEquilibrium(eqx.Module):
     """Static equilibrium of the ROM at ``voltage``.
 

@@ -11,7 +11,6 @@ the other lanes keep their values.
 """
 
 import functools
-import math
 
 import equinox as eqx
 import jax
@@ -23,11 +22,12 @@ from ..numerics import RESULTS, fold_point, require_x64
 from ..numerics._x64 import concrete_values
 from ..numerics._secular import rank2_eigvalsh
 from ._rom_branch import (
-    RomEquilibrium, RomModes, _condensed_fold, _equilibrium, _modes, _prepare, _repr,
+    RomEquilibrium, RomModes, _OmegaInSI, _condensed_fold, _equilibrium, _modes, _prepare,
+    _repr,
 )
 from ._static_problem import (
-    PullIn, _arrays, _check_scalar_params, _check_throw, _check_voltages, _finish, _guard,
-    _mask,
+    PullIn, _arrays, _check_ops, _check_scalar_params, _check_throw, _check_voltages,
+    _finish, _guard, _mask, _raise_invalid, _replace,
 )
 from ._rom import GalerkinMirror, _model
 
@@ -93,8 +93,12 @@ def rom_pull_in(model: GalerkinMirror, *, throw: bool = True) -> PullIn:
     require_x64("mirror.rom_pull_in")
     _check_rom(model, "rom_pull_in")
     _check_throw(throw)
-    out, _ = _rom_pull_in_core(_arrays(model.params), model.torsion, model.n_bending,
-                               model.exact, bool(throw))
+    params = _arrays(model.params)
+    # concrete inputs: the callback-free core (cacheable), raised here from its code
+    check = _check_ops(throw, params, model.torsion)
+    out, _ = _rom_pull_in_core(params, model.torsion, model.n_bending, model.exact, check)
+    if throw and not check:
+        _raise_invalid(params, out.result, "mirror.rom_pull_in")
     return _finish(out, out.result, "mirror.rom_pull_in", throw)
 
 
@@ -105,7 +109,7 @@ def _voltage_guard(voltages, throw, what: str):
     if throw:
         voltages = eqx.error_if(voltages, ~ok,
                                 f"{what}: voltage is invalid: must be finite and >= 0 V")
-    return jnp.where(ok, voltages, 0.0), ~ok
+    return _replace(~ok, 0.0, voltages), ~ok  # (NaN derivative there)
 
 
 @eqx.filter_jit
@@ -127,6 +131,25 @@ def _volts(voltage):
     if volts.ndim != 1:
         raise ValueError(f"voltage: expected a scalar or 1-D array, got shape {volts.shape}")
     return volts
+
+
+_BAD_VOLTAGE = "voltage is invalid: must be finite and >= 0 V"
+
+
+def _solve_at(core, model, voltage, throw, what: str, *options):
+    """``core(params, basis..., volts, *options, check)`` at ``voltage`` [V] (scalar or
+    1-D): the check ops compiled in only for traced inputs; for concrete ones an
+    invalid input is raised here from the result code (same message)."""
+    volts = _volts(voltage)
+    params = _arrays(model.params)
+    check = _check_ops(throw, params, model.torsion, volts)
+    out = core(params, model.torsion, model.n_bending, model.symmetric_only, model.exact,
+               volts, *options, check)
+    if throw and not check:
+        _raise_invalid(params, out.result, f"mirror.{what}", _BAD_VOLTAGE)
+    if jnp.ndim(voltage) == 0:
+        out = jax.tree_util.tree_map(lambda a: a[0], out)
+    return out
 
 
 def _modes_text(model) -> str:
@@ -152,12 +175,8 @@ def rom_static_equilibrium(
         raise ValueError(f"branch={branch!r}: valid values are 'stable' and 'unstable'")
     v = _check_voltages(voltage)
     _check_throw(throw)
-    volts = _volts(voltage)
-    out = _equilibria_core(_arrays(model.params), model.torsion, model.n_bending,
-                           model.symmetric_only, model.exact, volts, branch == "stable",
-                           bool(throw))
-    if jnp.ndim(voltage) == 0:
-        out = jax.tree_util.tree_map(lambda a: a[0], out)
+    out = _solve_at(_equilibria_core, model, voltage, throw, "rom_static_equilibrium",
+                    branch == "stable")
     if throw and not out.result.is_traced():
         bad = np.asarray(out.result._value) == RESULTS.beyond_pull_in._value
         if bad.any():
@@ -226,7 +245,8 @@ def _frequencies_from_params(params, torsion, n_bending, symmetric_only, exact, 
     vp = jnp.sqrt(prep.nu_p / prep.s_t / model.params.gamma_6)  # one scalar to the host
     (om, vp), result = _mask((om, vp), bad, eq.result)  # (under EQX_ON_ERROR=nan)
     (om,), result = _mask((om,), v_bad, result)
-    return om, vp, result
+    # T [s] computed here: eagerly, its Saint-Venant series is ~20 op-by-op compilations
+    return om, vp, result, model.params.time_scale
 
 
 def _check_linearisation_range(v, pull_in_voltage, model):
@@ -259,17 +279,13 @@ def modal_analysis(model: GalerkinMirror, voltage, *, throw: bool = True) -> Rom
     _check_rom(model, "modal_analysis")
     v = _check_voltages(voltage)
     _check_throw(throw)
-    volts = _volts(voltage)
-    out = _modes_from_params(_arrays(model.params), model.torsion, model.n_bending,
-                             model.symmetric_only, model.exact, volts, bool(throw))
-    if jnp.ndim(voltage) == 0:
-        out = jax.tree_util.tree_map(lambda a: a[0], out)
+    out = _solve_at(_modes_from_params, model, voltage, throw, "modal_analysis")
     if throw:
         _check_linearisation_range(v, out.pull_in_voltage, model)
     return _finish(out, out.result, "mirror.modal_analysis", throw)
 
 
-class NaturalFrequencies(eqx.Module):
+class NaturalFrequencies(_OmegaInSI):
     """Natural frequencies of the ROM at voltages (`natural_frequencies`).
 
     - `voltage` [V]; `omega`: nondimensional frequencies (units 1/T, ascending), shape
@@ -282,16 +298,6 @@ class NaturalFrequencies(eqx.Module):
     pull_in_voltage: Float[Array, ""]
     time_scale: Float[Array, ""]
     result: RESULTS
-
-    @property
-    def frequency_rad_s(self) -> Array:
-        """omega / T [rad/s]."""
-        return self.omega / self.time_scale
-
-    @property
-    def frequency_hz(self) -> Array:
-        """omega / (2 pi T) [Hz]."""
-        return self.omega / (2.0 * math.pi * self.time_scale)
 
     def __repr__(self) -> str:
         return _repr(self, "NaturalFrequencies", (("voltage", "V"), ("pull_in_voltage", "V")),
@@ -320,9 +326,12 @@ def natural_frequencies(model: GalerkinMirror, voltage, *,
     if volts.ndim != 1:
         raise ValueError(f"voltage: expected a scalar or 1-D array, got shape {volts.shape}")
     params = _arrays(model.params)
-    om, vp, result = _frequencies_from_params(
+    check = _check_ops(throw, params, model.torsion, volts)
+    om, vp, result, time_scale = _frequencies_from_params(
         params, model.torsion, model.n_bending, model.symmetric_only, model.exact, volts,
-        bool(throw))
+        check)
+    if throw and not check:
+        _raise_invalid(params, result, "mirror.natural_frequencies", _BAD_VOLTAGE)
     if throw:
         _check_linearisation_range(v, vp, model)
     om = _finish(om, result, "mirror.natural_frequencies", throw)
@@ -331,5 +340,5 @@ def natural_frequencies(model: GalerkinMirror, voltage, *,
         om = om[0]
         result = eqx.tree_at(lambda r: r._value, result, result._value[0])
     return NaturalFrequencies(voltage=jnp.asarray(voltage, float), omega=om,
-                              pull_in_voltage=vp, time_scale=params.time_scale,
+                              pull_in_voltage=vp, time_scale=time_scale,
                               result=result)

@@ -383,9 +383,12 @@ def _guard(params, throw, skip: tuple = ()):
     `jax.vmap`), and ``safe`` is ``params`` with such lanes replaced by the Table 6.1
     values, so that the solve runs on harmless numbers (no NaN iterations, no
     while-loop running to its limit for the whole batch) and the caller masks those
-    lanes with NaN and ``RESULTS.invalid_input``. ``throw`` (a bool, traced or not):
-    raise through `equinox.branched_error_if` with the message naming the field and its
-    range (``throw`` is a Python bool, static under jit). ``skip``: fields the caller checks itself (the map's alpha, beta)."""
+    lanes with NaN and ``RESULTS.invalid_input`` (their derivatives are NaN too,
+    `_replace`). ``throw`` (a Python bool, static under jit): raise through
+    `equinox.branched_error_if` with the message naming the field and its range; the
+    public solvers pass True only for traced inputs (`_check_ops`), and raise the same
+    message on the host for concrete ones (`_raise_invalid`). ``skip``: fields the
+    caller checks itself (the map's alpha, beta)."""
     from ._params import _DEFAULTS, VIOLATIONS, MirrorParams
 
     if not isinstance(params, MirrorParams):
@@ -396,8 +399,27 @@ def _guard(params, throw, skip: tuple = ()):
         params = eqx.branched_error_if(params, bad, jnp.maximum(idx - 1, 0), VIOLATIONS)
     safe = eqx.tree_at(
         lambda p: [getattr(p, k) for k in _DEFAULTS], params,
-        [jnp.where(bad, _DEFAULTS[k], getattr(params, k)) for k in _DEFAULTS])
+        [_replace(bad, _DEFAULTS[k], getattr(params, k)) for k in _DEFAULTS])
     return safe, bad
+
+
+@jax.custom_jvp
+def _replace(bad, stand_in, x):
+    """``where(bad, stand_in, x)`` whose derivative with respect to ``x`` is NaN where
+    ``bad`` (the identity elsewhere). The solvers run invalid lanes on harmless stand-in
+    values and mask their outputs with NaN; with a plain `where` the gradient of such a
+    lane would be 0 (neither the stand-in nor the NaN constant depends on the input),
+    a silently wrong number. Forward values are those of `where`, bit for bit."""
+    return jnp.where(bad, stand_in, x)
+
+
+@_replace.defjvp
+def _replace_jvp(primals, tangents):
+    bad, stand_in, x = primals
+    tx = tangents[2]
+    # a factor, not where(bad, tx * nan, tx): its transpose would give 0 * nan = NaN in
+    # the valid lanes too
+    return _replace(bad, stand_in, x), tx * jnp.where(bad, jnp.nan, 1.0)
 
 
 def _mask(tree, bad, result: RESULTS | None = None, code=None):
@@ -418,6 +440,59 @@ def _mask(tree, bad, result: RESULTS | None = None, code=None):
     # elementwise (RESULTS.where takes only a scalar predicate)
     value = jnp.where(bad, code._value, result._value).astype(result._value.dtype)
     return tree, eqx.tree_at(lambda r: r._value, result, value)
+
+
+def _traced(*trees) -> bool:
+    """True if any leaf of ``trees`` is a tracer (a caller's jit/vmap/grad).
+
+    The public solvers compile their cores with the check ops (`equinox.error_if`, a
+    host callback) only then: with concrete inputs the core is the ``throw=False``
+    variant, which masks bad lanes and returns a result code, and the error is raised
+    on the host from that code (`_raise_invalid`, `_finish`). An executable with a host
+    callback is never written to JAX's persistent compilation cache, so this is what
+    lets a later process load the compiled solver instead of compiling it again."""
+    return any(isinstance(x, jax.core.Tracer) for x in jax.tree_util.tree_leaves(trees))
+
+
+def _check_ops(throw, *inputs) -> bool:
+    """The static ``throw`` of a jitted core: the check ops only for traced inputs."""
+    return bool(throw) and _traced(*inputs)
+
+
+def _violation(params, skip: tuple = ()) -> str | None:
+    """The message of the first `MirrorParams` invariant that concrete ``params`` break
+    (the text of the traced check, ``VIOLATIONS``), or None. NumPy on the host."""
+    from ._params import _FIELDS, _rules, MirrorParams, VIOLATIONS
+
+    if not isinstance(params, MirrorParams) or _traced(params):
+        return None
+    ns = type("_P", (), {k: np.asarray(getattr(params, k)) for k in _FIELDS})
+    with np.errstate(invalid="ignore"):
+        for k, (_, fields, ok, _) in enumerate(_rules(ns, np)):
+            if not set(fields) & set(skip) and not np.all(ok):
+                return VIOLATIONS[k]
+    return None
+
+
+def _raise_invalid(params, result, what: str, voltage_message: str | None = None,
+                   skip: tuple = ()) -> None:
+    """Host side of ``throw=True`` for concrete inputs: where ``result`` is
+    ``RESULTS.invalid_input``, raise ``ValueError`` with the message the traced check
+    gives (naming the `MirrorParams` field and its valid range; else
+    ``voltage_message``). Concrete `MirrorParams` are validated at construction, so this
+    fires only for fields set around the constructor (`equinox.tree_at`) or for inputs
+    the caller did not check eagerly."""
+    code = result._value if isinstance(result, RESULTS) else result
+    if isinstance(code, jax.core.Tracer):
+        # concrete inputs inside a caller's trace (closed over by jax.jit): the caller's
+        # `_finish` raises through error_if (the constructor validated the parameters)
+        return
+    if not np.any(np.asarray(code) == RESULTS.invalid_input._value):
+        return
+    msg = _violation(params, skip)
+    if msg is None:
+        msg = voltage_message or "an input is invalid"
+    raise ValueError(f"{what}: {msg}")
 
 
 def _is_concrete(result: RESULTS) -> bool:

@@ -41,8 +41,8 @@ from ._params import MirrorParams
 # and the frequency sweeps (rom.py, frequencies.py).
 from ._static_problem import (  # noqa: F401  (re-exported for those modules)
     PullIn, _arrays, _branch_point, _check_int, _check_real, _check_scalar_params,
-    _check_throw, _check_voltages, _finish, _fold, _guard, _is_concrete, _mask, _residual,
-    _Static,
+    _check_ops, _check_throw, _check_voltages, _finish, _fold, _guard, _is_concrete, _mask,
+    _raise_invalid, _replace, _residual, _Static,
 )
 
 Electrostatics = Literal["small-angle", "exact"]
@@ -88,7 +88,12 @@ def exact_pull_in(
     _Static.check_electrostatics(electrostatics)
     _check_throw(throw)
     _check_scalar_params(params, "exact_pull_in")
-    out = _pull_in_core(_arrays(params), electrostatics, bool(throw))
+    params = _arrays(params)
+    # concrete inputs: the callback-free core (cacheable), raised here from its code
+    check = _check_ops(throw, params)
+    out = _pull_in_core(params, electrostatics, check)
+    if throw and not check:
+        _raise_invalid(params, out.result, "mirror.exact_pull_in")
     return _finish(out, out.result, "mirror.exact_pull_in", throw)
 
 
@@ -129,7 +134,7 @@ def _equilibrium_core(params, voltage, stable_branch, electrostatics: str,
                                "must be finite and >= 0 V")
     bad = bad | ~v_ok
     v_in = voltage
-    voltage = jnp.where(v_ok, voltage, 0.0)
+    voltage = _replace(~v_ok, 0.0, voltage)  # (NaN derivative there)
     problem = _Static.of(params, electrostatics)
     fold = _fold(problem)
     nu_p = jax.lax.stop_gradient(fold.parameter)
@@ -210,9 +215,14 @@ def static_equilibrium(
     if np.ndim(voltage) != 0:
         raise ValueError(f"voltage: expected a scalar [V], got shape {np.shape(voltage)} "
                          "(jax.vmap over voltages for several)")
-    out = _equilibrium_core(_arrays(params), jnp.asarray(voltage, dtype=float),
-                            jnp.asarray(branch == "stable"), electrostatics,
-                            bool(throw))
+    params = _arrays(params)
+    voltage = jnp.asarray(voltage, dtype=float)
+    check = _check_ops(throw, params, voltage)
+    out = _equilibrium_core(params, voltage, jnp.asarray(branch == "stable"),
+                            electrostatics, check)
+    if throw and not check:
+        _raise_invalid(params, out.result, "mirror.static_equilibrium",
+                       "voltage is invalid: must be finite and >= 0 V")
     if throw and _is_concrete(out.result):
         beyond = np.asarray(out.result._value) == RESULTS.beyond_pull_in._value
         if beyond.any():
@@ -255,8 +265,12 @@ def equilibrium_branches(
     _Static.check_electrostatics(electrostatics)
     _check_int("num", num, 2, _MAX_BRANCH_POINTS)
     _check_real("r_max", r_max, 1e-4, 1.0, lo_open=True, hi_open=True)
-    return _branches_core(_arrays(params), int(num), electrostatics, float(r_max),
-                          bool(throw))
+    params = _arrays(params)
+    check = _check_ops(throw, params)
+    out = _branches_core(params, int(num), electrostatics, float(r_max), check)
+    if throw and not check:
+        _raise_invalid(params, out.result, "mirror.equilibrium_branches")
+    return out
 
 
 _MAX_BRANCH_POINTS = 1_000_000
@@ -353,7 +367,7 @@ def _map_params(params, kappa):
     if kappa is not None:
         k_ok = (kappa > 0) & (kappa < jnp.inf)
         bad = bad | ~k_ok
-        kappa = jnp.where(k_ok, kappa, params.kappa)
+        kappa = _replace(~k_ok, params.kappa, kappa)
         params = eqx.tree_at(lambda p: p.beam_length, params,
                              params.beam_length * jnp.sqrt(params.kappa / kappa))
     return params, bad
@@ -365,7 +379,7 @@ def _make_map_point(electrostatics: str):
         # Invalid electrodes are replaced by a harmless one and masked afterwards, so
         # that they cannot slow down or poison the vectorised Newton iterations.
         p = eqx.tree_at(lambda q: (q.alpha, q.beta), params,
-                        (jnp.where(ok, a, 0.1), jnp.where(ok, b, 0.9)))
+                        (_replace(~ok, 0.1, a), _replace(~ok, 0.9, b)))
         pi = _pull_in_raw(p, electrostatics)
         return pi.theta, pi.u, pi.voltage, pi.result._value
 
