@@ -123,6 +123,11 @@ class MirrorParams(eqx.Module):
     `jax.jit`. (Constructed while JAX runs in float32 the fields stay float64 NumPy
     arrays; the solvers refuse float32 anyway.)
 
+    Array fields (``MirrorParams(gap=[2.5e-6, 3e-6])``) are accepted on purpose: that is
+    how a batch of mirrors is handed to `jax.vmap` (one pytree with batched leaves; the
+    invariants are checked elementwise). Every solver takes one mirror and refuses such
+    parameters unbatched with an error naming the field and its shape.
+
     Invariants: every length > 0, 0 <= alpha < beta <= 1, moduli, density and
     permittivity > 0, all finite. Checked at construction when the values are concrete
     (``ValueError`` naming the field and its range); traced values (a `MirrorParams`
