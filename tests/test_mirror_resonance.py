@@ -190,7 +190,8 @@ def test_simulate_uses_the_models_electrostatics():
     for model, eq in ((exact, x_e), (M50, x_s)):
         _, ys = mirror.simulate(model, V_DC, 0.0, 0.006, t_end=200.0, ts=[0.0, 200.0])
         assert np.allclose(ys[-1, :2], [float(eq.theta), float(eq.u)], rtol=0, atol=1e-10)
-    _, drift = mirror.simulate(exact, V_DC, 0.0, 0.006, t_end=200.0, ts=[200.0],
+    # the same ts shape as above: the compiled exact-model simulation is reused
+    _, drift = mirror.simulate(exact, V_DC, 0.0, 0.006, t_end=200.0, ts=[0.0, 200.0],
                                y0=jnp.array([float(x_s.theta), float(x_s.u), 0.0, 0.0]))
     assert abs(drift[-1, 0] - float(x_s.theta)) > 1e-5
 
