@@ -95,6 +95,20 @@ def table_rows(results: list[dict]) -> list[dict]:
     return rows
 
 
+def _check_writable(out: Path) -> None:
+    """A ValueError naming --out if the file ``out`` cannot be written (its folder cannot
+    be made or written to)."""
+    import tempfile
+
+    try:
+        out.parent.mkdir(parents=True, exist_ok=True)
+        with tempfile.NamedTemporaryFile(dir=out.parent, prefix=".jaxshape-write-test-"):
+            pass
+    except OSError as exc:
+        raise ValueError(f"--out {out}: cannot write there "
+                         f"({exc.strerror or type(exc).__name__})") from exc
+
+
 def main(only=None, out="results/bench.json", quick: bool = False,
          json_out: bool = False) -> int:
     """Run the benchmarks (all, or those named in ``only``), print the table, write the
@@ -102,6 +116,7 @@ def main(only=None, out="results/bench.json", quick: bool = False,
     as one JSON list and everything else (progress, the text table) to standard error."""
     paths = _select(sorted(p for p in _bench_dir().glob("*.py") if not p.name.startswith("_")),
                     only)
+    _check_writable(Path(out))  # before minutes of benchmarks, not after
     stdout = sys.stdout
     with contextlib.redirect_stdout(sys.stderr) if json_out else contextlib.nullcontext():
         results = _run_all(paths, quick)

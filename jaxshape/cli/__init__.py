@@ -93,6 +93,9 @@ def _reproduce(args) -> int:
 
         _selected(load_experiments(), args.only)  # unknown names: error before any work
     out = Path(args.out)
+    from .._bench import _check_writable
+
+    _check_writable(out / "report.json")  # before the experiments run, not after
     t0 = time.perf_counter()
     import functools
 

@@ -16,6 +16,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from ._common import integer_option, number_option, read_params_file, writable_folder
 from ..crane import (
     CraneDesign, RobustOptimizer, ShaperOptimizer, load_design, optimize_robust,
     optimize_shaper, residual_after_stop, robust_samples, save_design, sway_metrics,
@@ -25,6 +26,10 @@ from ..crane._params import CraneParams
 from ..crane._shapers import DoubleStep, HoistPlan, TrolleyLimits
 
 # ------------------------------------------------------------------ CLI
+# Budgets of the design options: each robust sample is a four-bar simulation per design
+# step (101 samples x 80 steps is about the work of a full `reproduce` experiment).
+MAX_SAMPLES = 101
+MAX_STEPS = 10_000
 def _parse_robust(spec: str | None):
     """The stated uncertainty of ``--robust``: 'L=+-10%' (relative cable-length error),
     'L=+-1' (cable-length offset [m]), ',kbar=+-20%' or ',kbar=+-0.2' (radius of gyration,
@@ -76,37 +81,19 @@ def _robust_from_spec(params, spec, n_cable):
 
 
 # ------------------------------------------------------------------ CLI
+# Budgets of the design options: each robust sample is a four-bar simulation per design
+# step (101 samples x 80 steps is about the work of a full `reproduce` experiment).
+MAX_SAMPLES = 101
+MAX_STEPS = 10_000
 _TRANSFER_KEYS = ("distance", "hoist", "length_is", "hoist_acceleration", "hoist_velocity",
                   "trolley_start", "robust", "tolerance", "settle")
 
 
 def _read_params_file(path):
     """CraneParams fields (and an optional [transfer] table of CLI options) from TOML/JSON."""
-    import tomllib
-
-    p = Path(path)
-    try:
-        text = p.read_bytes()
-        doc = tomllib.loads(text.decode()) if p.suffix.lower() == ".toml" else json.loads(text)
-    except (OSError, ValueError) as exc:
-        raise ValueError(f"--params {str(p)!r}: cannot read it as "
-                         f"{'TOML' if p.suffix.lower() == '.toml' else 'JSON'}: {exc}") from None
-    if not isinstance(doc, dict):
-        raise ValueError(f"--params {str(p)!r}: expected a table of CraneParams fields")
-    doc = dict(doc)
-    transfer = doc.pop("transfer", {}) or {}
-    crane_tbl = doc.pop("crane", None)
-    fields = {f.name for f in dataclasses.fields(CraneParams)}
-    vals = dict(crane_tbl or {}) | doc
-    bad = sorted(set(vals) - fields)
-    if bad:
-        raise ValueError(f"--params {str(p)!r}: unknown crane field(s) {bad}; valid: "
-                         f"{sorted(fields)} and a [transfer] table")
-    bad = sorted(set(transfer) - set(_TRANSFER_KEYS))
-    if bad:
-        raise ValueError(f"--params {str(p)!r}: unknown [transfer] key(s) {bad}; valid: "
-                         f"{list(_TRANSFER_KEYS)}")
-    return vals, transfer
+    return read_params_file(path, system="crane",
+                            fields=[f.name for f in dataclasses.fields(CraneParams)],
+                            options_table="transfer", option_keys=_TRANSFER_KEYS)
 
 
 def _positive(name, x, zero_ok=False):
@@ -228,16 +215,20 @@ def cli_main(argv=None) -> int:
              else _positive("--trolley-start", args.trolley_start, zero_ok=True))
     tol = _positive("--tolerance", 0.05 if args.tolerance is None else args.tolerance)
     settle = _positive("--settle", 5.0 if args.settle is None else args.settle, zero_ok=True)
-    if not (isinstance(args.samples, int) and args.samples >= 1):
-        raise ValueError(f"--samples {args.samples!r}: must be an integer >= 1")
+    # every option is checked before the first solve (a bad one used to surface after
+    # minutes of compilation, or ran for minutes: --samples 100000)
+    integer_option("--samples", args.samples, 1, MAX_SAMPLES)
+    integer_option("--steps", args.steps, 1, MAX_STEPS)
+    number_option("--time-weight", args.time_weight, lo=0.0)
     spec = _parse_robust(args.robust)
     method = args.method or ("robust" if spec is not None else
                              ("adam" if args.levels else "levenberg-marquardt"))
     if method == "robust" and args.levels:
         raise ValueError("--levels: not used by --method robust (full-drive pulses)")
     limits = TrolleyLimits.of(params)
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
+    out = writable_folder("--out", args.out)
+    if args.save is not None:
+        writable_folder("--save", Path(args.save).parent)
     progress(f"S = {distance:g} m, cable length {' -> '.join(f'{x:.3f}' for x in L)} m, hoist "
              f"{hacc:g} m/s^2 / {hvel:g} m/s, trolley from t = {start:g} s")
     ds = DoubleStep().command(params, distance, hoist, limits, start=start)
@@ -322,8 +313,7 @@ def _summarize(params, trolley, hoist, start, samples, tol, settle):
 
 def _cli_load(args, progress):
     d = load_design(args.load)
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
+    out = writable_folder("--out", args.out)
     crit = d.info.get("criterion", {})
     tol = _positive("--tolerance", args.tolerance if args.tolerance is not None
                     else crit.get("tolerance_m", 0.05))

@@ -18,6 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ._common import integer_option, number_option, read_params_file, writable_folder
 from ..mirror import (
     DESIGN_VARIABLES, LumpedMirror, MirrorParams, galerkin_model, load_mirror_design,
     optimize_design, save_mirror_design,
@@ -37,35 +38,8 @@ def _flag(field: str) -> str:
 def _read_params_file(path):
     """MirrorParams fields (top level or a [mirror] table) and an optional [design] table
     of this command's options, from TOML (``.toml``) or JSON."""
-    import tomllib
-
-    p = Path(path)
-    kind = "TOML" if p.suffix.lower() == ".toml" else "JSON"
-    try:
-        raw = p.read_bytes()
-        doc = tomllib.loads(raw.decode()) if kind == "TOML" else json.loads(raw)
-    except (OSError, ValueError) as exc:
-        raise ValueError(f"--params {str(p)!r}: cannot read it as {kind}: "
-                         f"{' '.join(str(exc).split())}") from None
-    if not isinstance(doc, dict):
-        raise ValueError(f"--params {str(p)!r}: expected a table of MirrorParams fields")
-    doc = dict(doc)
-    design = doc.pop("design", {}) or {}
-    vals = dict(doc.pop("mirror", None) or {}) | doc
-    bad = sorted(set(vals) - set(_FIELDS))
-    if bad:
-        raise ValueError(f"--params {str(p)!r}: unknown mirror field(s) {bad}; valid: "
-                         f"{list(_FIELDS)} and a [design] table")
-    if not isinstance(design, dict):
-        raise ValueError(f"--params {str(p)!r}: [design] must be a table")
-    bad = sorted(set(design) - set(_DESIGN_KEYS))
-    if bad:
-        raise ValueError(f"--params {str(p)!r}: unknown [design] key(s) {bad}; valid: "
-                         f"{list(_DESIGN_KEYS)}")
-    for k, v in vals.items():
-        if isinstance(v, bool) or not isinstance(v, (int, float)):
-            raise ValueError(f"--params {str(p)!r}: {k} = {v!r} must be a number (SI)")
-    return {k: float(v) for k, v in vals.items()}, design
+    return read_params_file(path, system="mirror", fields=_FIELDS, options_table="design",
+                            option_keys=_DESIGN_KEYS)
 
 
 def _parser():
@@ -197,7 +171,11 @@ def cli_main(argv: list[str] | None = None) -> int:
     exit status; invalid option values raise ``ValueError`` naming the option (the
     ``jaxshape`` command prints it as one line with status 2)."""
     a = _parser().parse_args(argv)
-    out = Path(a.out)
+    # options checked before any computation (a bad one used to surface after the
+    # compilation, or as a traceback)
+    out = writable_folder("--out", a.out)
+    if a.save:
+        writable_folder("--save", Path(a.save).parent)
     if a.load:
         d = load_mirror_design(a.load)
         print(f"jaxshape design mirror: loaded {a.load} ({type(d.model).__name__})")
@@ -213,9 +191,11 @@ def cli_main(argv: list[str] | None = None) -> int:
     vary_s = _opt(a, design, "vary", ",".join(_DEFAULTS["vary"]))
     vary = [v.strip() for v in (vary_s.split(",") if isinstance(vary_s, str) else vary_s)
             if str(v).strip()]
-    steps = _opt(a, design, "steps", _DEFAULTS["steps"])
-    grid = _opt(a, design, "grid", _DEFAULTS["n_grid"])
-    lr = _opt(a, design, "lr", _DEFAULTS["learning_rate"])
+    steps = integer_option("--steps", _opt(a, design, "steps", _DEFAULTS["steps"]), 1, 100_000)
+    grid = integer_option("--grid", _opt(a, design, "grid", _DEFAULTS["n_grid"]), 2, 100_000)
+    lr = number_option("--lr", _opt(a, design, "lr", _DEFAULTS["learning_rate"]), lo=0.0,
+                       lo_open=True)
+    number_option("--margin", margin)
     pareto = _opt(a, design, "pareto", "")
     try:
         extra = [float(x) for x in (pareto.split(",") if isinstance(pareto, str) else pareto)

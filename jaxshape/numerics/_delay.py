@@ -82,7 +82,9 @@ class DDESolution(eqx.Module):
     - ``delay`` (`solve_multi_delay`: the (k,) delays), ``step``; ``result``:
       `RESULTS.successful` or `RESULTS.nonfinite`.
 
-    ``evaluate(t)`` interpolates (cubic Hermite, same order as the scheme) inside [t0, t_M].
+    ``evaluate(t)`` interpolates (cubic Hermite, same order as the scheme) inside [t0, t_M]
+    (``derivative=True``: y'(t)); a concrete t outside (or NaN) is a ValueError, a traced
+    one gives NaN there (no extrapolation).
     """
 
     ts: Float[Array, " M"]
@@ -94,7 +96,21 @@ class DDESolution(eqx.Module):
     result: RESULTS
 
     def evaluate(self, t, derivative: bool = False):
-        t = jnp.asarray(t)
+        t = jnp.asarray(t, dtype=float)
+        # inside the grid, up to rounding of the end time
+        slack = 1e-9 * self.step
+        ct, c0, c1 = (concrete_values(x) for x in (t, self.ts[0], self.ts[-1]))
+        if ct is not None and c0 is not None and c1 is not None:
+            if not np.all((ct >= c0 - slack) & (ct <= c1 + slack)):
+                raise ValueError(f"DDESolution.evaluate: t = {ct} is outside the solved "
+                                 f"interval [{float(c0)}, {float(c1)}] s")
+            return self._interpolate(t, derivative)
+        inside = (t >= self.ts[0] - slack) & (t <= self.ts[-1] + slack)
+        out = self._interpolate(t, derivative)
+        mask = jnp.where(inside, 1.0, jnp.nan)
+        return out * (mask[..., None] if self.ys.ndim > 1 else mask)
+
+    def _interpolate(self, t, derivative):
         m = self.ts.shape[0] - 1
         k = jnp.clip(jnp.floor((t - self.ts[0]) / self.step).astype(int), 0, m - 1)
         s = (t - self.ts[k]) / self.step
@@ -224,6 +240,113 @@ def _solve_core(f, t0, delay, history, history_derivative, args, y0, n_per, n_in
                        delay=jnp.asarray(delay), step=h, result=result)
 
 
+def _is_bool(v):
+    return isinstance(v, (bool, np.bool_))
+
+
+def _as_float_array(value, what: str, name: str):
+    """``value`` as a float array, or a TypeError naming the argument (a string, None...)."""
+    try:
+        return jnp.asarray(value, dtype=float)
+    except (TypeError, ValueError) as exc:
+        raise TypeError(f"{name}: {what} must be a number or an array of numbers, got "
+                        f"{value!r}") from exc
+
+
+def _check_options(name: str, vector_field, steps_per_delay, max_steps, throw) -> None:
+    """The options `solve_delay` and `solve_multi_delay` share (concrete Python values)."""
+    require_x64(f"numerics.{name}")
+    if not callable(vector_field):
+        raise TypeError(f"{name}: vector_field must be callable, got "
+                        f"{type(vector_field).__name__}")
+    if not _is_int(steps_per_delay) or steps_per_delay < 2:
+        raise ValueError(f"{name}: steps_per_delay must be an integer >= 2, got "
+                         f"{steps_per_delay!r}")
+    if not _is_int(max_steps) or max_steps < 1:
+        raise ValueError(f"{name}: max_steps must be a positive integer, got {max_steps!r}")
+    if not _is_bool(throw):
+        raise TypeError(f"{name}: throw must be True or False, got {throw!r}")
+
+
+def _check_t0(name: str, t0):
+    t0 = _as_float_array(t0, "t0", name)
+    c0 = concrete_values(t0)
+    if c0 is not None and not (c0.ndim == 0 and np.isfinite(c0)):
+        raise ValueError(f"{name}: t0 must be finite (a scalar time [s]), got {c0}")
+    return t0, c0
+
+
+def _span(name: str, t0_concrete, t1, shortest_delay: float) -> float:
+    """(t1 - t0) / shortest delay for a concrete horizon, checked."""
+    try:
+        t1f = float(t1)
+    except (TypeError, ValueError) as exc:
+        raise TypeError(f"{name}: t1 must be a number (the end time [s]) or None, got "
+                        f"{t1!r}") from exc
+    span = t1f - float(t0_concrete)
+    if not (np.isfinite(span) and span > 0):
+        raise ValueError(f"{name}: t1 must be finite and > t0, got t0={float(t0_concrete)}, "
+                         f"t1={t1}")
+    return span / shortest_delay
+
+
+def _history(name: str, history, history_derivative, t0, throw: bool):
+    """The history as a callable (a constant array becomes a pytree `_Constant`, so a new
+    value does not recompile), its derivative (None: by `jax.jvp`), and phi(t0), checked:
+    a 1-D state, and with ``throw`` finite when concrete (with ``throw=False`` a
+    non-finite history is the solve's ``RESULTS.nonfinite``)."""
+    if history_derivative is not None and not callable(history_derivative):
+        raise TypeError(f"{name}: history_derivative must be a callable of the time (or "
+                        f"None: by jax.jvp of the history), got "
+                        f"{type(history_derivative).__name__}")
+    if callable(history):
+        hist = history
+    else:
+        hist = _Constant(_as_float_array(history, "history (a constant state)", name))
+        if history_derivative is None:
+            history_derivative = _Constant(jnp.zeros_like(hist.value))
+    phi0 = jnp.asarray(hist(t0), dtype=float)
+    if phi0.ndim != 1:
+        raise ValueError(f"{name}: the state must be a 1-D array, the history returns "
+                         f"shape {phi0.shape}")
+    c = concrete_values(phi0)
+    if throw and c is not None and not np.all(np.isfinite(c)):
+        raise ValueError(f"{name}: history(t0) = {c.tolist()} is not finite")
+    return hist, history_derivative, phi0
+
+
+def _poison(sol: DDESolution, bad, t0=None) -> DDESolution:
+    """A solution whose traced inputs were invalid (``bad``): every array NaN (also its
+    gradients: a multiplicative mask, not a `where` that would give 0) and the code
+    `RESULTS.invalid_input`. Where ``bad`` is False the arrays are unchanged bit for bit."""
+    mask = jnp.where(bad, jnp.nan, 1.0)
+    result = RESULTS.where(bad, RESULTS.invalid_input, sol.result)
+    return DDESolution(ts=sol.ts * mask, ys=sol.ys * mask, dys_right=sol.dys_right * mask,
+                       dys_left=sol.dys_left * mask, delay=sol.delay * mask,
+                       step=sol.step * mask, result=result)
+
+
+def _finish(name: str, sol: DDESolution, bad, throw: bool, what: str) -> DDESolution:
+    """Invalid traced inputs and the non-finite check: ``throw=True`` raises (eagerly a
+    RuntimeError, traced `equinox.error_if`); ``throw=False`` leaves the result code."""
+    if bad is not None and not throw:
+        return _poison(sol, bad)
+    if throw:
+        r = concrete_values(sol.result._value)
+        if r is not None:
+            if np.any(r != RESULTS.successful._value):
+                raise RuntimeError(f"numerics.{name}: the solution became non-finite "
+                                   "(unstable system or too large a step; pass "
+                                   "throw=False to get the result code instead)")
+        else:
+            failed = sol.result != RESULTS.successful
+            if bad is not None:  # one error per cause: the input's, else the solve's
+                sol = eqx.error_if(sol, bad, f"numerics.{name}: {what}")
+                failed = failed & ~bad
+            sol = sol.result.error_if(sol, failed)
+    return sol
+
+
 def solve_delay(
     vector_field: Callable[[Any, Array, Array, Array, Any], Array],
     t0: float,
@@ -267,47 +390,41 @@ def solve_delay(
     and 1e-12 s exhaust memory).
 
     Raises ValueError for a delay that is not finite and > 0, bad step counts, a grid over
-    ``max_steps``, or a history that does not match y0. Traced delays are not checked
-    (pass ``n_intervals``); a non-finite solution is ``RESULTS.nonfinite``.
+    ``max_steps``, a non-finite history or one that does not match y0, or a vector field
+    that does not return the state's shape (TypeError for a non-number, a non-callable or
+    a non-bool flag). A traced delay or t0 (pass ``n_intervals``) is checked in the
+    program: an invalid one raises through `equinox.error_if` with ``throw=True``; with
+    ``throw=False`` that solve (that vmap lane) is all NaN, gradients included, with
+    ``RESULTS.invalid_input``. A non-finite solution is ``RESULTS.nonfinite``.
     """
-    require_x64("numerics.solve_delay")
-    if not callable(vector_field):
-        raise TypeError(f"solve_delay: vector_field must be callable, got "
-                        f"{type(vector_field).__name__}")
-    if not _is_int(steps_per_delay) or steps_per_delay < 2:
-        raise ValueError(f"solve_delay: steps_per_delay must be an integer >= 2, got "
-                         f"{steps_per_delay!r}")
-    if not _is_int(max_steps) or max_steps < 1:
-        raise ValueError(f"solve_delay: max_steps must be a positive integer, got "
-                         f"{max_steps!r}")
+    _check_options("solve_delay", vector_field, steps_per_delay, max_steps, throw)
+    if not _is_bool(stage_loop):
+        raise TypeError(f"solve_delay: stage_loop must be True or False, got {stage_loop!r}")
     c = concrete_values(match_tol)
     if c is None or not (np.ndim(c) == 0 and np.isfinite(c) and c >= 0):
         raise ValueError(f"solve_delay: match_tol must be a finite number >= 0, got "
                          f"{match_tol!r}")
-    delay = jnp.asarray(delay, dtype=float)
-    t0 = jnp.asarray(t0, dtype=float)
+    delay = _as_float_array(delay, "delay", "solve_delay")
+    if delay.ndim != 0:
+        raise ValueError(f"solve_delay: delay must be a scalar (one constant delay [s]; "
+                         f"several: solve_multi_delay), got shape {delay.shape}")
+    t0, c0 = _check_t0("solve_delay", t0)
     d = concrete_values(delay)
     if d is not None and not np.all(np.isfinite(d) & (d > 0)):
         raise ValueError(f"solve_delay: delay must be finite and > 0 (a constant delay tau "
                          f"in seconds), got {d}")
-    c0 = concrete_values(t0)
-    if c0 is not None and not np.all(np.isfinite(c0)):
-        raise ValueError(f"solve_delay: t0 must be finite, got {c0}")
     if n_intervals is None:
         if t1 is None or d is None or c0 is None:
             raise ValueError("solve_delay: n_intervals is required when t1 is None or the "
                              "delay / t0 is traced (the number of steps must be static)")
-        span = float(t1) - float(t0)
-        if not (np.isfinite(span) and span > 0):
-            raise ValueError(f"solve_delay: t1 must be finite and > t0, got t0={float(t0)}, "
-                             f"t1={t1}")
-        ratio = span / float(np.min(d))
+        ratio = _span("solve_delay", c0, t1, float(d))
         if ratio * steps_per_delay > max_steps:
             raise ValueError(
                 f"solve_delay: the grid needs ceil((t1 - t0) / delay) x steps_per_delay = "
-                f"{int(np.ceil(ratio))} x {steps_per_delay} steps (t1 - t0 = {span:.6g} s, "
-                f"delay = {float(np.min(d)):.6g} s), over the budget max_steps = {max_steps} "
-                "(pass a larger max_steps, a longer delay or fewer steps_per_delay)")
+                f"{int(np.ceil(ratio))} x {steps_per_delay} steps (t1 - t0 = "
+                f"{ratio * float(d):.6g} s, delay = {float(d):.6g} s), over the budget "
+                f"max_steps = {max_steps} (pass a larger max_steps, a longer delay or fewer "
+                "steps_per_delay)")
         n_intervals = int(np.ceil(ratio - 1e-12))
     if not _is_int(n_intervals) or n_intervals < 1:
         raise ValueError(f"solve_delay: n_intervals must be a positive integer, got "
@@ -318,43 +435,47 @@ def solve_delay(
             f"{steps_per_delay} = {n_intervals * steps_per_delay} steps, over the budget "
             f"max_steps = {max_steps} (pass a larger max_steps, a longer delay or fewer "
             "steps_per_delay)")
-
-    if callable(history):
-        hist = history
-    else:
-        hist = _Constant(jnp.asarray(history, dtype=float))
-        if history_derivative is None:
-            history_derivative = _Constant(jnp.zeros_like(hist.value))
-
-    phi0 = jnp.asarray(hist(t0), dtype=float)
-    if phi0.ndim != 1:
-        raise ValueError(f"the state must be a 1-D array, the history returns shape {phi0.shape}")
-    if y0 is None:
-        y0 = phi0
-    else:
-        y0 = jnp.asarray(y0, dtype=float)
-        a, b = concrete_values(y0), concrete_values(phi0)
-        if a is not None and b is not None:
-            if a.shape != b.shape:
-                raise ValueError(f"y0 has shape {a.shape} but history(t0) has shape {b.shape}")
-            gap = np.max(np.abs(a - b) / np.maximum(1.0, np.abs(b)))
-            if gap > match_tol:
-                raise ValueError(
-                    "the history does not match the initial state: history(t0) = "
-                    f"{b.tolist()}, y0 = {a.tolist()} (the solution must be continuous at "
-                    "switch-on; pass y0=None to start from history(t0))")
     if not _is_int(unroll) or not 1 <= unroll <= 10_000:
         raise ValueError(f"solve_delay: unroll must be an integer in [1, 10000], got "
                          f"{unroll!r}")
+
+    hist, history_derivative, phi0 = _history("solve_delay", history, history_derivative, t0,
+                                             throw)
+    if y0 is None:
+        y0 = phi0
+    else:
+        y0 = _as_float_array(y0, "y0", "solve_delay")
+        a, b = concrete_values(y0), concrete_values(phi0)
+        if y0.shape != phi0.shape:
+            raise ValueError(f"solve_delay: y0 has shape {y0.shape} but history(t0) has "
+                             f"shape {phi0.shape}")
+        if a is not None and b is not None:
+            gap = np.max(np.abs(a - b) / np.maximum(1.0, np.abs(b)))
+            if gap > match_tol:
+                raise ValueError(
+                    "solve_delay: the history does not match the initial state: history(t0) "
+                    f"= {b.tolist()}, y0 = {a.tolist()} (the solution must be continuous "
+                    "at switch-on; pass y0=None to start from history(t0))")
+    _check_field_shape("solve_delay", vector_field, t0, y0, y0, y0, args)
+    # Traced delay / t0 (vmap, grad over them): checked in the program. A bad lane is NaN
+    # with `RESULTS.invalid_input` (throw=False) or an error naming the argument.
+    bad = None
+    if d is None or c0 is None:
+        bad = ~(jnp.isfinite(delay) & (delay > 0)) | ~jnp.isfinite(t0)
     sol = _solve_core(vector_field, t0, delay, hist, history_derivative, args, y0,
                       int(steps_per_delay), int(n_intervals), int(unroll), bool(stage_loop))
-    if throw:
-        r = concrete_values(sol.result._value)
-        if r is not None:
-            if np.any(r != RESULTS.successful._value):
-                raise RuntimeError("numerics.solve_delay: the solution became non-finite "
-                                   "(unstable closed loop or too large a step; pass "
-                                   "throw=False to get the result code instead)")
-        else:
-            sol = sol.result.error_if(sol, sol.result != RESULTS.successful)
-    return sol
+    return _finish("solve_delay", sol, bad, throw,
+                   "delay must be finite and > 0 [s] and t0 finite")
+
+
+def _check_field_shape(name, vector_field, t, y, yd, dyd, args) -> None:
+    """vector_field(t, y, y_delayed, dy_delayed, args) must return y's shape (abstract
+    evaluation only: no computation)."""
+    try:
+        out = jax.eval_shape(vector_field, t, y, yd, dyd, args)
+    except Exception:  # let the solve itself report errors inside the user's function
+        return
+    shape = getattr(out, "shape", None)
+    if shape != y.shape:
+        raise ValueError(f"{name}: vector_field returns shape {shape}, but the state has "
+                         f"shape {y.shape} (it must return dy/dt of the state's shape)")

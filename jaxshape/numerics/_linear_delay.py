@@ -42,6 +42,19 @@ from ._x64 import concrete_values, require_x64
 from ._sweep import sweep
 
 
+def _as_array(name, x):
+    try:
+        return jnp.asarray(x, dtype=float)
+    except (TypeError, ValueError) as exc:
+        raise TypeError(f"LinearDelaySystem: {name} must be an array of numbers, got "
+                        f"{x!r}") from exc
+
+
+# Largest collocation matrix of `delay_rightmost_root`: n (nodes + 1) rows (a dense
+# eigenvalue problem of that size: 4096 is ~1 GB and a minute of LAPACK).
+MAX_COLLOCATION_SIZE = 4096
+
+
 def _check(name, x, bad_fn, what):
     """ValueError when concrete, `eqx.error_if` when traced (per lane under vmap)."""
     c = concrete_values(x)
@@ -70,9 +83,8 @@ class LinearDelaySystem(eqx.Module):
     delays: Array
 
     def __init__(self, A, B, delays):
-        A = jnp.asarray(A, dtype=float)
-        B = jnp.asarray(B, dtype=float)
-        delays = jnp.asarray(delays, dtype=float)
+        A, B, delays = (_as_array(name, x) for name, x in
+                        (("A", A), ("B", B), ("delays", delays)))
         if A.ndim != 2 or A.shape[0] != A.shape[1] or A.shape[0] < 1:
             raise ValueError(f"LinearDelaySystem: A must be a square (n, n) matrix [1/s], "
                              f"got shape {A.shape}")
@@ -230,6 +242,12 @@ def delay_rightmost_root(system: LinearDelaySystem, *, nodes: int = 32, count: i
         if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < lo:
             raise ValueError(f"delay_rightmost_root: {name} must be an integer >= {lo}, got "
                              f"{v!r}")
+    size = system.size * (int(nodes) + 1)
+    if size > MAX_COLLOCATION_SIZE:
+        raise ValueError(f"delay_rightmost_root: nodes = {nodes} needs a {size} x {size} "
+                         f"collocation eigenproblem (n (nodes + 1), n = {system.size}), over "
+                         f"the budget {MAX_COLLOCATION_SIZE} (32 nodes resolve the rightmost "
+                         "roots to ~1e-12 for the documented systems)")
     r, lam = _roots(system, int(nodes), int(count), int(newton_steps))
     bad = jnp.isnan(jnp.real(r))
     re = jnp.where(bad, -jnp.inf, jnp.real(r))
@@ -285,6 +303,9 @@ def delay_stability_chart(model: AbstractDelayModel, p1, p2, *, nodes: int = 32,
     (the model's design units, e.g. gain [N/m] x delay [s]): `jaxshape.numerics.sweep`
     (vmap, ``chunk`` points at a time). ``progress``: False/None, True (a tqdm bar) or
     ``progress(done, total, message)``; with progress and no ``chunk``, ten chunks.
+    Raises ValueError for empty or non-1-D grids, a ``chunk`` that is not an integer >= 1,
+    bad ``nodes`` / ``count``, and (through `LinearDelaySystem`) grid points whose system
+    has a non-finite entry or a delay <= 0.
     """
     require_x64("numerics.delay_stability_chart")
     check_progress(progress, "delay_stability_chart")
@@ -293,6 +314,14 @@ def delay_stability_chart(model: AbstractDelayModel, p1, p2, *, nodes: int = 32,
     if p1.ndim != 1 or p2.ndim != 1 or p1.size < 1 or p2.size < 1:
         raise ValueError(f"delay_stability_chart: p1 and p2 must be non-empty 1-D arrays, got "
                          f"shapes {p1.shape}, {p2.shape}")
+    if chunk is not None and (isinstance(chunk, bool) or not isinstance(chunk, (int, np.integer))
+                              or chunk < 1):
+        raise ValueError(f"delay_stability_chart: chunk = {chunk!r}: must be None or an "
+                         "integer >= 1")
+    for name, v, lo in (("nodes", nodes, 4), ("count", count, 1)):
+        if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < lo:
+            raise ValueError(f"delay_stability_chart: {name} must be an integer >= {lo}, "
+                             f"got {v!r}")
     grid = jnp.stack(jnp.meshgrid(p1, p2, indexing="ij"), axis=-1).reshape(-1, 2)
     _system_of(model, grid[0], "delay_stability_chart")      # clear errors up front
     total = grid.shape[0]
@@ -323,9 +352,21 @@ def maximize_decay_rate(model: AbstractDelayModel, p0, lower, upper, *, nodes: i
     The rightmost real part is not smooth where two root pairs tie (often the optimum), so
     start from the best point of a `delay_stability_chart`. ``progress``: False/None,
     True (a tqdm bar) or ``progress(done, total, message)``.
+    Raises ValueError for ``steps`` < 1, a ``learning_rate`` that is not finite and > 0,
+    non-finite or crossed bounds, and a ``p0`` outside the box.
     """
     require_x64("numerics.maximize_decay_rate")
     check_progress(progress, "maximize_decay_rate")
+    if isinstance(steps, bool) or not isinstance(steps, (int, np.integer)) or steps < 1:
+        raise ValueError(f"maximize_decay_rate: steps = {steps!r}: must be an integer >= 1")
+    if optimizer is None:
+        lr = concrete_values(learning_rate)
+        if lr is None or not (np.ndim(lr) == 0 and np.isfinite(lr) and lr > 0):
+            raise ValueError(f"maximize_decay_rate: learning_rate = {learning_rate!r}: must "
+                             "be a finite number > 0")
+    elif not isinstance(optimizer, optax.GradientTransformation):
+        raise TypeError(f"maximize_decay_rate: optimizer must be an "
+                        f"optax.GradientTransformation or None, got {type(optimizer).__name__}")
     p0 = jnp.asarray(p0, dtype=float)
     lo = jnp.broadcast_to(jnp.asarray(lower, dtype=float), p0.shape)
     hi = jnp.broadcast_to(jnp.asarray(upper, dtype=float), p0.shape)
@@ -335,6 +376,9 @@ def maximize_decay_rate(model: AbstractDelayModel, p0, lower, upper, *, nodes: i
         raise ValueError(f"maximize_decay_rate: p0, lower, upper must be finite with "
                          f"lower <= upper, got {c[0].tolist()}, {c[1].tolist()}, "
                          f"{c[2].tolist()}")
+    if all(v is not None for v in c) and np.any((c[0] < c[1]) | (c[0] > c[2])):
+        raise ValueError(f"maximize_decay_rate: p0 = {c[0].tolist()} is outside the box "
+                         f"[lower, upper] = [{c[1].tolist()}, {c[2].tolist()}]")
     _system_of(model, p0, "maximize_decay_rate")
 
     def objective(p, model):

@@ -36,8 +36,10 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array
 
-from ._x64 import concrete_values, require_x64
-from ._delay import MAX_DELAY_STEPS, DDESolution, _Constant, _history_arrays, _is_int
+from ._x64 import concrete_values
+from ._delay import (MAX_DELAY_STEPS, _as_float_array, _check_field_shape, _check_options,
+                     _check_t0, _finish, _history, _history_arrays, _span,
+                     _is_int, DDESolution)
 from ._roots import RESULTS
 
 
@@ -138,28 +140,20 @@ def solve_multi_delay(
     ceil((t1 - t0) / min(delays)). Returns a `DDESolution` (``delay`` is the delays array).
     With one delay it is the same scheme as `solve_delay` (agreement to rounding).
 
-    Raises ValueError for delays that are not finite and > 0 or not multiples of h
-    (traced: `equinox.error_if`), bad step counts, a grid over ``max_steps``; a non-finite
-    solution raises RuntimeError, or is ``RESULTS.nonfinite`` with ``throw=False``.
+    Raises ValueError for delays that are not finite and > 0 or not multiples of h, bad
+    step counts, a grid over ``max_steps``, a non-finite history; traced delays are checked
+    in the program: an error through `equinox.error_if` with ``throw=True``, else that
+    solve (vmap lane) is NaN, gradients included, with ``RESULTS.invalid_input``. A
+    non-finite solution raises RuntimeError, or is ``RESULTS.nonfinite`` with
+    ``throw=False``.
     """
-    require_x64("numerics.solve_multi_delay")
-    if not callable(vector_field):
-        raise TypeError(f"solve_multi_delay: vector_field must be callable, got "
-                        f"{type(vector_field).__name__}")
-    if not _is_int(steps_per_delay) or steps_per_delay < 2:
-        raise ValueError(f"solve_multi_delay: steps_per_delay must be an integer >= 2, got "
-                         f"{steps_per_delay!r}")
-    if not _is_int(max_steps) or max_steps < 1:
-        raise ValueError(f"solve_multi_delay: max_steps must be a positive integer, got "
-                         f"{max_steps!r}")
-    delays = jnp.asarray(delays, dtype=float)
+    name = "solve_multi_delay"
+    _check_options(name, vector_field, steps_per_delay, max_steps, throw)
+    delays = _as_float_array(delays, "delays", name)
     if delays.ndim != 1 or delays.shape[0] < 1:
         raise ValueError(f"solve_multi_delay: delays must be a 1-D sequence of k >= 1 delays "
                          f"[s], got shape {delays.shape}")
-    t0 = jnp.asarray(t0, dtype=float)
-    c0 = concrete_values(t0)
-    if c0 is not None and not np.isfinite(c0):
-        raise ValueError(f"solve_multi_delay: t0 must be finite, got {c0}")
+    t0, c0 = _check_t0(name, t0)
     d = concrete_values(delays)
     if d is not None and not np.all(np.isfinite(d) & (d > 0)):
         raise ValueError(f"solve_multi_delay: delays must be finite and > 0 (constant delays "
@@ -178,26 +172,19 @@ def solve_multi_delay(
     h = delays[0] / m[0]
     # the grid is locked to every delay: tau_j = m_j h (checked also when traced)
     mis = jnp.abs(delays - h * jnp.asarray(m, float)) > 1e-9 * jnp.abs(delays)
-    bad = ~jnp.all(jnp.isfinite(delays) & (delays > 0)) | jnp.any(mis)
-    if d is not None:
+    bad = ~jnp.all(jnp.isfinite(delays) & (delays > 0)) | jnp.any(mis) | ~jnp.isfinite(t0)
+    if d is not None and c0 is not None:
         if bool(bad):
             raise ValueError(f"solve_multi_delay: delays {d.tolist()} are not "
                              f"delay_steps {list(m)} times one step h = delays[0] / "
                              f"delay_steps[0]")
-    else:
-        delays = eqx.error_if(delays, bad, "solve_multi_delay: delays must be finite, > 0 "
-                              "and equal delay_steps x one common step")
-        h = delays[0] / m[0]
+        bad = None
     L = min(m)
     if n_blocks is None:
         if t1 is None or d is None or c0 is None:
             raise ValueError("solve_multi_delay: n_blocks is required when t1 is None or the "
                              "delays / t0 are traced (the number of steps must be static)")
-        span = float(t1) - float(c0)
-        if not (np.isfinite(span) and span > 0):
-            raise ValueError(f"solve_multi_delay: t1 must be finite and > t0, got "
-                             f"t0={float(c0)}, t1={t1}")
-        ratio = span / float(np.min(d))
+        ratio = _span(name, c0, t1, float(np.min(d)))
         if ratio * L > max_steps:
             raise ValueError(f"solve_multi_delay: the grid needs {int(np.ceil(ratio))} x {L} "
                              f"steps, over the budget max_steps = {max_steps}")
@@ -209,25 +196,11 @@ def solve_multi_delay(
         raise ValueError(f"solve_multi_delay: the grid needs n_blocks x min(delay_steps) = "
                          f"{n_blocks} x {L} = {n_blocks * L} steps, over the budget "
                          f"max_steps = {max_steps}")
-    if callable(history):
-        hist = history
-    else:
-        hist = _Constant(jnp.asarray(history, dtype=float))
-        if history_derivative is None:
-            history_derivative = _Constant(jnp.zeros_like(hist.value))
-    y0 = jnp.asarray(hist(t0), dtype=float)
-    if y0.ndim != 1:
-        raise ValueError(f"solve_multi_delay: the state must be a 1-D array, the history "
-                         f"returns shape {y0.shape}")
+    hist, history_derivative, y0 = _history(name, history, history_derivative, t0, throw)
+    k = delays.shape[0]
+    _check_field_shape(name, vector_field, t0, y0, jnp.zeros((k,) + y0.shape),
+                       jnp.zeros((k,) + y0.shape), args)
     sol = _multi_core(vector_field, t0, h, delays, hist, history_derivative, args, y0, m,
                       int(n_blocks))
-    if throw:
-        r = concrete_values(sol.result._value)
-        if r is not None:
-            if np.any(r != RESULTS.successful._value):
-                raise RuntimeError("numerics.solve_multi_delay: the solution became "
-                                   "non-finite (unstable system or too large a step; pass "
-                                   "throw=False to get the result code instead)")
-        else:
-            sol = sol.result.error_if(sol, sol.result != RESULTS.successful)
-    return sol
+    return _finish(name, sol, bad, throw, "delays must be finite, > 0 and equal "
+                   "delay_steps x one common step, and t0 finite")

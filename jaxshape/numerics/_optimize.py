@@ -90,16 +90,39 @@ class OptimizeResult(eqx.Module):
 def box_projection(lower: PyTree, upper: PyTree) -> Callable[[PyTree], PyTree]:
     """A projection onto the box ``lower <= x <= upper`` (leafwise clip), for
     ``optimize(projection=...)``. ``lower``/``upper`` have the structure of the parameters
-    (or are scalars)."""
+    (or are scalars).
+
+    Raises ValueError for a NaN bound or a lower bound above the upper one (concrete
+    bounds), and, when the projection is applied, for bounds that are neither of the
+    parameters' structure nor one array broadcasting to every leaf."""
+    for name, b in (("lower", lower), ("upper", upper)):
+        for leaf in jax.tree_util.tree_leaves(b):
+            v = concrete_values(leaf)
+            if v is not None and np.any(np.isnan(np.asarray(v, dtype=float))):
+                raise ValueError(f"box_projection: {name} = {b!r} has a NaN bound")
+    if jax.tree_util.tree_structure(lower) == jax.tree_util.tree_structure(upper):
+        for lo_, hi_ in zip(jax.tree_util.tree_leaves(lower), jax.tree_util.tree_leaves(upper)):
+            a, b = concrete_values(lo_), concrete_values(hi_)
+            if a is not None and b is not None and np.any(np.asarray(a, float) >
+                                                          np.asarray(b, float)):
+                raise ValueError(f"box_projection: lower = {lower!r} exceeds upper = "
+                                 f"{upper!r} (lower <= upper is required)")
+
+    def bound(name, b, x):
+        if jax.tree_util.tree_structure(b) == jax.tree_util.tree_structure(x):
+            return jax.tree_util.tree_map(lambda a, c: jnp.broadcast_to(c, jnp.shape(a)), x, b)
+        try:  # one array (or scalar) broadcast to every leaf
+            return jax.tree_util.tree_map(lambda a: jnp.broadcast_to(jnp.asarray(b),
+                                                                     jnp.shape(a)), x)
+        except (TypeError, ValueError) as exc:
+            raise ValueError(f"box_projection: {name} (structure "
+                             f"{jax.tree_util.tree_structure(b)}) is neither of the "
+                             f"parameters' structure {jax.tree_util.tree_structure(x)} nor "
+                             "one array that broadcasts to every leaf") from exc
 
     def project(x):
-        lo = jax.tree_util.tree_map(lambda a, b: jnp.broadcast_to(b, jnp.shape(a)), x, lower) \
-            if jax.tree_util.tree_structure(lower) == jax.tree_util.tree_structure(x) \
-            else jax.tree_util.tree_map(lambda a: jnp.broadcast_to(lower, jnp.shape(a)), x)
-        hi = jax.tree_util.tree_map(lambda a, b: jnp.broadcast_to(b, jnp.shape(a)), x, upper) \
-            if jax.tree_util.tree_structure(upper) == jax.tree_util.tree_structure(x) \
-            else jax.tree_util.tree_map(lambda a: jnp.broadcast_to(upper, jnp.shape(a)), x)
-        return jax.tree_util.tree_map(jnp.clip, x, lo, hi)
+        return jax.tree_util.tree_map(jnp.clip, x, bound("lower", lower, x),
+                                      bound("upper", upper, x))
 
     return project
 
@@ -119,6 +142,18 @@ def _check_options(max_steps, rtol, optimizer, loop):
                         f"{type(optimizer).__name__}")
     if loop not in ("scan", "python"):
         raise ValueError(f"optimize: loop = {loop!r}: must be 'scan' or 'python'")
+
+
+def _check_callables(fn, projection, value_and_grad, has_aux, keep_best):
+    if value_and_grad is None and not callable(fn):
+        raise TypeError(f"optimize: fn must be callable, got {type(fn).__name__}")
+    for name, f in (("projection", projection), ("value_and_grad", value_and_grad)):
+        if f is not None and not callable(f):
+            raise TypeError(f"optimize: {name} must be callable or None, got "
+                            f"{type(f).__name__}")
+    for name, flag in (("has_aux", has_aux), ("keep_best", keep_best)):
+        if not isinstance(flag, (bool, np.bool_)):
+            raise TypeError(f"optimize: {name} = {flag!r}: must be True or False")
 
 
 def _finite_tree(tree) -> Array:
@@ -172,6 +207,7 @@ def optimize(
     """
     require_x64("numerics.optimize")
     _check_options(max_steps, rtol, optimizer, loop)
+    _check_callables(fn, projection, value_and_grad, has_aux, keep_best)
     check_progress(progress, "optimize")
     if progress and loop == "scan":
         raise ValueError("optimize: progress needs loop='python' (a scan loop is one "

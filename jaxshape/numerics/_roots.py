@@ -70,6 +70,7 @@ def newton_solve(
     _check_tolerances(rtol, atol, max_steps)
     _check_bool("throw", throw)
     _check_bool("residual_first", residual_first)
+    y0 = _check_problem("newton_solve", fn, y0, args)
     if residual_first:
         closed = eqx.filter_closure_convert(fn, y0, args)
         y, ok = optx.internal.implicit_jvp(
@@ -83,6 +84,34 @@ def newton_solve(
     solver = optx.Newton(rtol=rtol, atol=atol, linear_solver=lx.LU())
     sol = optx.root_find(fn, solver, y0, args, max_steps=max_steps, throw=throw)
     return sol.value, RESULTS.promote(sol.result)
+
+
+def _check_problem(name, fn, y0, args):
+    """fn callable; an array y0 (a pytree of arrays passes unchanged) of numbers, with
+    fn(y0, args) of its shape (abstract evaluation: no computation). A non-finite y0 is
+    not an error here: the solve reports it as a failure code (callers with
+    ``throw=False`` rely on that). Returns y0 (an integer array as float)."""
+    if not callable(fn):
+        raise TypeError(f"{name}: fn must be callable, got {type(fn).__name__}")
+    if isinstance(y0, (str, bytes)) or y0 is None:
+        raise TypeError(f"{name}: y0 must be an array of numbers, got {y0!r}")
+    if not isinstance(y0, (jax.Array, np.ndarray, np.number, int, float)) \
+            or isinstance(y0, bool):
+        return y0
+    y0 = jnp.asarray(y0)
+    if not jnp.issubdtype(y0.dtype, jnp.inexact):
+        if not jnp.issubdtype(y0.dtype, jnp.integer):
+            raise TypeError(f"{name}: y0 must be an array of numbers, got dtype {y0.dtype}")
+        y0 = y0.astype(float)
+    try:
+        out = jax.eval_shape(fn, y0, args)
+    except Exception:  # errors inside the user's function: reported by the solve itself
+        return y0
+    if getattr(out, "shape", None) != y0.shape:
+        raise ValueError(f"{name}: fn(y0, args) returns shape {getattr(out, 'shape', None)}"
+                         f", but y0 has shape {y0.shape} (a root find needs as many "
+                         "equations as unknowns)")
+    return y0
 
 
 def _check_bool(name, value):
@@ -195,6 +224,14 @@ def fold_point(
         raise ValueError(f"x0: expected a 1-D state vector, got shape {x0.shape}")
     if jnp.ndim(p0) != 0:
         raise ValueError(f"p0: expected a scalar parameter, got shape {jnp.shape(p0)}")
+    _check_bool("residual_first", residual_first)
+    if not callable(residual):
+        raise TypeError(f"fold_point: residual must be callable, got "
+                        f"{type(residual).__name__}")
+    for nm, val in (("x0", x0), ("p0", p0)):
+        v = concrete_values(val)
+        if v is not None and not np.all(np.isfinite(v)):
+            raise ValueError(f"fold_point: {nm} = {v.tolist()} is not finite")
     n = x0.shape[0]
     if null_vector0 is None:
         jac0 = jax.jacfwd(residual)(x0, p0, args)

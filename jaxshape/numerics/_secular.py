@@ -58,6 +58,8 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Bool, Float
 
+from ._x64 import concrete_values
+
 _MAX_STEPS = 48
 
 
@@ -195,6 +197,10 @@ def rank2_eigvalsh(
     iteration did not converge in ``max_steps`` or whose eigenvalues fail the trace /
     Frobenius-norm check (see module docstring); use a dense solver for those. Runs in
     the caller's dtype (float64 for the library).
+
+    Raises ValueError for wrong shapes, an asymmetric (concrete) S, ``blocks`` not in
+    (0, N) or ``max_steps`` not in [1, 10000]; TypeError for a non-bool ``psd``.
+    Non-finite inputs give ``converged`` False (NaN eigenvalues).
     """
     d, c, S = jnp.asarray(d), jnp.asarray(c), jnp.asarray(S)
     if d.ndim != 1 or d.shape[0] < 1:
@@ -205,8 +211,23 @@ def rank2_eigvalsh(
         raise ValueError(f"c: expected shape (N, 2) = ({n}, 2), got {c.shape}")
     if S.ndim < 2 or S.shape[-2:] != (2, 2):
         raise ValueError(f"S: expected shape (..., 2, 2), got {S.shape}")
-    if blocks is not None and not (isinstance(blocks, int) and 0 < blocks < n):
+    if blocks is not None and (isinstance(blocks, (bool, np.bool_))
+                               or not isinstance(blocks, (int, np.integer))
+                               or not 0 < blocks < n):
         raise ValueError(f"blocks = {blocks!r}: must be an int with 0 < blocks < N = {n}")
+    if not isinstance(psd, (bool, np.bool_)):
+        raise TypeError(f"psd = {psd!r}: must be True or False")
+    if isinstance(max_steps, (bool, np.bool_)) or not isinstance(max_steps, (int, np.integer)) \
+            or not 1 <= max_steps <= 10_000:
+        raise ValueError(f"max_steps = {max_steps!r}: must be an integer in [1, 10000]")
+    # Non-finite entries are not an error: such a matrix is reported as not converged
+    # (callers with a batch beyond pull-in, say, rely on that and fall back).
+    v = concrete_values(S)
+    if v is not None and np.all(np.isfinite(v)):
+        asym = np.abs(v[..., 0, 1] - v[..., 1, 0])
+        if np.any(asym > 1e-10 * np.maximum(np.max(np.abs(v), axis=(-2, -1)), 1e-300)):
+            raise ValueError("S: must be symmetric (S[..., 0, 1] == S[..., 1, 0] to 1e-10 "
+                             f"relative), got {v.tolist() if v.size < 13 else 'a batch'}")
     return _rank2(d, c, S, blocks, psd, max_steps)
 
 

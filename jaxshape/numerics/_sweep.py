@@ -29,10 +29,38 @@ from ._x64 import is_tracer
 
 
 def _leading(batch) -> int:
-    sizes = {np.shape(x)[0] for x in jax.tree_util.tree_leaves(batch)}
+    leaves = jax.tree_util.tree_leaves(batch)
+    if not leaves:
+        raise ValueError("sweep: batch has no arrays (a pytree of arrays sharing a leading "
+                         "batch axis is expected)")
+    shapes = [np.shape(x) for x in leaves]
+    if any(len(s) == 0 for s in shapes):
+        raise ValueError(f"sweep: every batch leaf needs a leading batch axis, got a scalar "
+                         f"leaf (leaf shapes {shapes}; a Python list of numbers is a pytree "
+                         "of scalars: pass jnp.asarray(list))")
+    sizes = {s[0] for s in shapes}
     if len(sizes) != 1:
         raise ValueError(f"sweep: batch leaves must share one leading axis, got sizes {sizes}")
     return sizes.pop()
+
+
+def _check_options(fn, chunk, mesh, axis) -> None:
+    """The concrete options of `sweep`: a clear error naming the argument."""
+    if not callable(fn):
+        raise TypeError(f"sweep: fn must be callable, got {type(fn).__name__}")
+    if chunk is not None and (isinstance(chunk, (bool, np.bool_))
+                              or not isinstance(chunk, (int, np.integer)) or chunk < 1):
+        raise ValueError(f"sweep: chunk = {chunk!r} is invalid: must be None or an integer "
+                         ">= 1 (elements per chunk)")
+    if mesh is not None and not isinstance(mesh, Mesh):
+        raise TypeError(f"sweep: mesh must be a jax.sharding.Mesh (e.g. "
+                        f"numerics.batch_mesh()) or None, got {type(mesh).__name__}")
+    if axis is not None:
+        if mesh is None:
+            raise ValueError(f"sweep: axis = {axis!r} needs a mesh (axis names a mesh axis)")
+        if axis not in mesh.axis_names:
+            raise ValueError(f"sweep: axis = {axis!r} is not an axis of the mesh "
+                             f"{tuple(mesh.axis_names)}")
 
 
 def _pad(batch, multiple: int):
@@ -116,7 +144,8 @@ def sweep(
       compiled sweep is reused across calls (the cache is keyed on ``fn``).
     - `batch`: pytree of arrays sharing their leading axis.
     - `args`: pytree broadcast to every element (parameters); replicated over a mesh.
-    - `chunk`: process this many elements at a time (bounded memory).
+    - `chunk`: process this many elements at a time (bounded memory): None or an
+      integer >= 1 (a chunk larger than the batch is one chunk).
     - `mesh`: a `jax.sharding.Mesh`; the batch axis is sharded over its axis `axis`
       (default: the mesh's first axis name). Called eagerly, the batch is placed on the
       mesh and one sharded jit runs (chunk by chunk with `chunk`); called under `jax.jit`,
@@ -128,8 +157,14 @@ def sweep(
 
     **Returns:** the stacked outputs, identical (to rounding) whichever of plain, chunked
     or sharded evaluation is used.
+
+    **Raises:** TypeError for a non-callable ``fn``, a ``mesh`` that is not a Mesh or a bad
+    ``progress``; ValueError for a ``chunk`` that is not an integer >= 1, an ``axis``
+    without a mesh or not in it, a batch without arrays, with a scalar leaf, or with
+    leaves of different leading sizes.
     """
     check_progress(progress, "numerics.sweep")
+    _check_options(fn, chunk, mesh, axis)
     traced = is_tracer(batch)
     has_args = args is not None
     _leading(batch)  # a clear error for ragged batches (static shapes: also when traced)
@@ -202,5 +237,14 @@ def _chunks(f, batch, step, progress):
 
 def batch_mesh(devices=None, axis: str = "batch") -> Mesh:
     """A one-dimensional mesh over ``devices`` (default: all devices of all hosts)."""
-    devs = np.asarray(jax.devices() if devices is None else devices)
+    if not isinstance(axis, str) or not axis:
+        raise TypeError(f"batch_mesh: axis must be a non-empty string (the mesh axis name), "
+                        f"got {axis!r}")
+    devs = np.asarray(jax.devices() if devices is None else devices, dtype=object)
+    if devs.size == 0:
+        raise ValueError("batch_mesh: devices is empty (pass None for all devices, or a "
+                         "list of jax devices)")
+    if not all(isinstance(d, jax.Device) for d in devs.reshape(-1)):
+        raise TypeError("batch_mesh: devices must be jax devices (e.g. jax.devices()), got "
+                        f"{[type(d).__name__ for d in devs.reshape(-1)][:3]}")
     return Mesh(devs.reshape(-1), (axis,))

@@ -12,6 +12,9 @@ def require_x64(name: str) -> None:
     (singular-Jacobian) systems lose half of that. Library code must not flip the global
     flag at import, so the caller is told how to do it.
     """
+    if not isinstance(name, str):
+        raise TypeError(f"require_x64: name must be a string (the caller's name, for the "
+                        f"message), got {name!r}")
     if not jax.config.jax_enable_x64:
         raise RuntimeError(
             f"jaxshape.{name} requires float64, but JAX is running in float32. "
