@@ -84,7 +84,10 @@ def _free_port() -> int:
         return s.getsockname()[1]
 
 
-def _run_two(env, timeout=240):
+def _run_two(env, timeout=240, meanwhile=lambda: None):
+    """Run the two workers; ``meanwhile()`` runs in this process while they start and
+    compute (the single-process reference: the three processes overlap). Returns the
+    workers' JSON and what ``meanwhile`` returned."""
     port = _free_port()
     grids = json.dumps([_ALPHAS.tolist(), _BETAS.tolist(), _KS.tolist(), _GAMMAS.tolist(),
                         _NU])
@@ -93,6 +96,7 @@ def _run_two(env, timeout=240):
                               text=True) for i in range(2)]
     outs = []
     try:
+        ref = meanwhile()
         for p in procs:
             outs.append(p.communicate(timeout=timeout))
     finally:
@@ -102,19 +106,21 @@ def _run_two(env, timeout=240):
                 p.communicate()
     for p, (out, err) in zip(procs, outs):
         assert p.returncode == 0, err[-3000:]
-    return [json.loads(out.strip().splitlines()[-1]) for out, _ in outs]
+    return [json.loads(out.strip().splitlines()[-1]) for out, _ in outs], ref
+
+
+def _reference():
+    from jaxshape.crane import stability_chart
+    from jaxshape.mirror import MirrorParams, pull_in_map
+
+    ref = [np.asarray(x) for x in pull_in_map(MirrorParams.table_6_1(), _ALPHAS, _BETAS)]
+    return ref, stability_chart(_NU, _KS, _GAMMAS)
 
 
 def test_two_processes_share_pull_in_map_and_stability_chart(jax_cache_env):
     env = dict(jax_cache_env, XLA_FLAGS="")  # one CPU device per process
     env.pop("JAX_COORDINATOR_ADDRESS", None)
-    workers = _run_two(env)
-
-    from jaxshape.crane import stability_chart
-    from jaxshape.mirror import MirrorParams, pull_in_map
-
-    ref = [np.asarray(x) for x in pull_in_map(MirrorParams.table_6_1(), _ALPHAS, _BETAS)]
-    chart = stability_chart(_NU, _KS, _GAMMAS)
+    workers, (ref, chart) = _run_two(env, meanwhile=_reference)
     assert sorted(w["pid"] for w in workers) == [0, 1]
     for w in workers:
         assert (w["processes"], w["devices"], w["local"]) == (2, 2, 1)

@@ -75,11 +75,12 @@ def test_pull_in_converges_with_finite_values_and_gradients(p):
         assert abs(gi - fd) <= tol * abs(fd) + 1e-9 * v / max(abs(x0), 1e-12), (name, gi, fd)
 
 
-@settings(max_examples=8, deadline=None, derandomize=True,
+@settings(max_examples=6, deadline=None, derandomize=True,
           suppress_health_check=[HealthCheck.too_slow])
-@given(mirrors(), st.lists(st.floats(0.0, 0.6), min_size=1, max_size=4))
+@given(mirrors(), st.lists(st.floats(0.0, 0.6), min_size=3, max_size=3))
 def test_map_does_not_depend_on_batch_composition(p, alphas):
-    """vmap over N electrodes equals N single solves, whatever else is in the batch."""
+    """vmap over N electrodes equals N single solves, whatever else is in the batch
+    (N = 3 random electrodes: one compiled map shape for every example)."""
     betas = np.array([0.75, 1.0])
     th, u, v, res = pull_in_map(p, np.asarray(alphas), betas)
     for i, a in enumerate(alphas):
@@ -313,3 +314,209 @@ def test_newton_solve_random_valid_roots(a):
     x, res = _newton_jit(a)
     assert int(res._value) == 0
     np.testing.assert_allclose(float(x[0]), np.sqrt(a), rtol=1e-12)
+
+
+# ======================================================== issue 17: more of the public API
+# Random valid inputs give finite results and a successful code; random invalid inputs
+# (eager, jitted, vmapped) give an error naming the argument or a failure code (NaN) for
+# that lane only. Each test shares one compiled function across its examples.
+from jaxshape import numerics  # noqa: E402
+from jaxshape.crane import CATALOGUE, PiecewiseConstantAcceleration, residual_vibration  # noqa: E402
+
+_SHAPERS = sorted(CATALOGUE)
+
+
+def _vibration_np(amps, times, w, z):
+    """Residual vibration of an impulse sequence on omega, zeta: the closed form
+    exp(-z w t_N) |sum A_i exp(z w t_i) exp(i w_d t_i)| (numpy, independent of the library)."""
+    a, t = np.asarray(amps), np.asarray(times)
+    wd, e = w * np.sqrt(1 - z * z), np.exp(z * w * t)
+    return np.exp(-z * w * t[-1]) * np.hypot(np.sum(a * e * np.cos(wd * t)),
+                                             np.sum(a * e * np.sin(wd * t)))
+
+
+@settings(max_examples=8, deadline=None, derandomize=True)
+@given(st.sampled_from(_SHAPERS), st.floats(0.1, 10.0), st.floats(0.0, 0.3),
+       st.floats(0.3, 3.0))
+def test_impulse_shapers_random_valid(name, w, z, ratio):
+    """Amplitudes sum to 1, times start at 0 and increase, and `residual_vibration` off
+    the design frequency equals the closed form on the impulses."""
+    shaper = CATALOGUE[name]
+    amps, times = (np.asarray(x) for x in shaper.impulses(w, z))
+    assert np.isfinite(amps).all() and np.isfinite(times).all()
+    assert abs(amps.sum() - 1.0) < 1e-12 and times[0] == 0.0 and np.all(np.diff(times) > 0)
+    got = float(residual_vibration(shaper, w, ratio * w, z))
+    assert abs(got - _vibration_np(amps, times, ratio * w, z)) < 1e-12
+
+
+@settings(max_examples=12, deadline=None, derandomize=True)
+@given(st.sampled_from(_SHAPERS),
+       st.one_of(st.tuples(st.sampled_from(["omega"]),
+                           st.sampled_from([0.0, -1.0, np.nan, np.inf, -np.inf])),
+                 st.tuples(st.sampled_from(["zeta"]),
+                           st.sampled_from([-0.1, 1.0, 1.5, np.nan, np.inf]))))
+def test_impulse_shapers_random_invalid(name, bad):
+    field, value = bad
+    kw = {"omega": 1.0, "zeta": 0.0} | {field: value}
+    with pytest.raises(ValueError, match=field):
+        CATALOGUE[name].impulses(kw["omega"], kw["zeta"])
+
+
+_CRANE_FIELDS = ("trolley_spacing", "spreader_spacing", "cg_offset", "radius_of_gyration",
+                 "payload_mass", "gravity", "damping")
+
+
+@settings(max_examples=12, deadline=None, derandomize=True)
+@given(st.sampled_from(_CRANE_FIELDS), st.sampled_from([np.nan, np.inf, -1.0, -1e3]))
+def test_crane_params_random_invalid_field_named(name, value):
+    if name == "cg_offset" and value == -1.0:
+        value = np.nan  # a negative CG offset below the trolley line may be valid geometry
+    with pytest.raises(ValueError, match=name):
+        CraneParams.full_scale(**{name: value})
+
+
+@settings(max_examples=6, deadline=None, derandomize=True)
+@given(st.lists(st.floats(-1.0, 1.0), min_size=1, max_size=5),
+       st.lists(st.floats(0.1, 5.0), min_size=5, max_size=5), st.floats(0.0, 3.0))
+def test_piecewise_profile_position_is_the_closed_form(levels, gaps, t_query):
+    """x(t) of a piecewise-constant acceleration profile vs summing the exact segments."""
+    n = len(levels)
+    times = np.concatenate([[0.0], np.cumsum(gaps[: n - 1])])
+    prof = PiecewiseConstantAcceleration(times, levels)
+    t = float(times[-1] + t_query)
+    x = v = 0.0
+    edges = np.append(times, t)
+    for a, t0, t1 in zip(levels, edges[:-1], edges[1:]):
+        dt = t1 - t0
+        x, v = x + v * dt + 0.5 * a * dt * dt, v + a * dt
+    np.testing.assert_allclose(float(prof.position(t)), x, rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(float(prof.velocity(t)), v, rtol=1e-12, atol=1e-12)
+
+
+@settings(max_examples=6, deadline=None, derandomize=True,
+          suppress_health_check=[HealthCheck.too_slow])
+@given(mirrors(), st.floats(1.01, 5.0))
+def test_static_equilibrium_beyond_pull_in_is_a_coded_nan(p, over):
+    """A voltage above V_p (random factor), jitted with throw=False: NaN theta and u and a
+    failure code, never a value marked successful (the vmapped lanes: test_mirror_traced)."""
+    vp = float(exact_pull_in(p).voltage)
+    out = _eq_jit["stable"](p, over * vp)
+    assert int(out.result._value) != 0
+    assert np.isnan(float(out.theta)) and np.isnan(float(out.u))
+
+
+# ---------------------------------------------------------------- numerics
+def _retarded(t, y, yd, dyd, a):  # y' = -a y(t - tau), history 1
+    return -a * yd
+
+
+_dde = jax.jit(lambda a, tau: numerics.solve_delay(_retarded, 0.0, None, jnp.ones(1), tau, a,
+                                                   n_intervals=2, steps_per_delay=4,
+                                                   throw=False))
+_dde_batch = jax.jit(jax.vmap(_dde.__wrapped__, in_axes=(None, 0)))
+
+
+@settings(max_examples=10, deadline=None, derandomize=True)
+@given(st.floats(0.1, 2.0), st.floats(0.2, 2.0))
+def test_solve_delay_random_valid_is_the_method_of_steps(a, tau):
+    """y(2 tau) = 1 - 2 a tau + a^2 tau^2 / 2 (the exact quadratic of the method of steps;
+    RK4 with exact Hermite history is exact on it up to rounding)."""
+    sol = _dde(a, tau)
+    assert int(sol.result._value) == 0
+    exact = 1 - 2 * a * tau + 0.5 * (a * tau) ** 2
+    assert abs(float(sol.ys[-1, 0]) - exact) < 1e-12 * max(1.0, abs(exact))
+
+
+@settings(max_examples=10, deadline=None, derandomize=True)
+@given(st.lists(st.one_of(st.floats(0.2, 2.0),
+                          st.sampled_from([0.0, -1.0, np.nan, np.inf, -np.inf])),
+                min_size=4, max_size=4), st.floats(0.1, 2.0))
+def test_solve_delay_random_invalid_delays_vmapped(delays, a):
+    """Exactly the lanes with an invalid delay are NaN with invalid_input; the others
+    equal the batch in which the bad delays are replaced by valid ones."""
+    d = np.asarray(delays)
+    bad = ~(np.isfinite(d) & (d > 0))
+    out = _dde_batch(a, jnp.asarray(d))
+    codes = np.asarray(out.result._value)
+    assert np.array_equal(codes != 0, bad)
+    assert np.all(codes[bad] == RESULTS.invalid_input._value)
+    assert np.isnan(np.asarray(out.ys)[bad]).all()
+    ref = _dde_batch(a, jnp.asarray(np.where(bad, 1.0, d)))
+    assert np.array_equal(np.asarray(out.ys)[~bad], np.asarray(ref.ys)[~bad])
+    if bad.any():  # eager: the error names the delay
+        with pytest.raises(ValueError, match="delay must be finite and > 0"):
+            numerics.solve_delay(_retarded, 0.0, 1.0, jnp.ones(1), float(d[bad][0]), a)
+
+
+def _sweep_fn(x, c):
+    return jnp.sin(c * x[0]) + x[1] ** 2
+
+
+@settings(max_examples=5, deadline=None, derandomize=True)
+@given(st.integers(1, 20), st.integers(1, 25))
+def test_sweep_random_chunks_equal_plain(n, chunk):
+    b = (jnp.linspace(0.0, 1.0, n), jnp.linspace(-1.0, 2.0, n))
+    plain = np.asarray(numerics.sweep(_sweep_fn, b, 1.7))
+    chunked = np.asarray(numerics.sweep(_sweep_fn, b, 1.7, chunk=chunk))
+    np.testing.assert_allclose(chunked, plain, rtol=0, atol=1e-15)
+
+
+@settings(max_examples=8, deadline=None, derandomize=True)
+@given(st.sampled_from([0, -1, -100, 2.5, True, "4", 1e9 + 0.5]))
+def test_sweep_random_invalid_chunk(chunk):
+    with pytest.raises(ValueError, match="chunk"):
+        numerics.sweep(_sweep_fn, (jnp.zeros(3), jnp.zeros(3)), 1.0, chunk=chunk)
+
+
+_rank2 = jax.jit(numerics.rank2_eigvalsh)
+
+
+@settings(max_examples=10, deadline=None, derandomize=True)
+@given(st.lists(st.floats(-5.0, 5.0), min_size=6, max_size=6, unique=True),
+       st.lists(st.floats(-2.0, 2.0), min_size=12, max_size=12),
+       st.lists(st.floats(-2.0, 2.0), min_size=3, max_size=3))
+def test_rank2_eigvalsh_random_vs_dense(d, c, s):
+    """diag(d) - c S c^T for random d, c and symmetric S: numpy's dense eigvalsh."""
+    d = np.sort(np.asarray(d))
+    c = np.asarray(c).reshape(6, 2)
+    S = np.array([[s[0], s[1]], [s[1], s[2]]])
+    w, ok = _rank2(jnp.asarray(d), jnp.asarray(c), jnp.asarray(S))
+    ref = np.linalg.eigvalsh(np.diag(d) - c @ S @ c.T)
+    scale = np.abs(d).max() + np.abs(c).max() ** 2 * np.abs(S).max() * 2
+    if bool(ok):  # a lane that is not converged is reported (callers fall back to dense)
+        np.testing.assert_allclose(np.asarray(w), ref, rtol=0, atol=1e-10 * scale)
+
+
+@pytest.mark.slow
+@settings(max_examples=30, deadline=None, derandomize=True,
+          suppress_health_check=[HealthCheck.too_slow])
+@given(st.lists(st.one_of(st.floats(1.0, 60.0),
+                          st.sampled_from([0.5, -20.0, np.nan, np.inf])),
+                min_size=3, max_size=3))
+def test_frequency_coefficients_random_lanes_slow(lengths):
+    """Crane frequencies (2.15) over a vmapped batch of random cable lengths: valid lanes
+    finite and successful, invalid ones (below |d - w| / 2, NaN, inf) NaN with
+    invalid_input (slow: the measured frequency compiles a simulation, ~1 min)."""
+    from jaxshape.crane import frequency_coefficients
+
+    L = np.asarray(lengths)
+    p = CraneParams.full_scale()
+    bad = ~(np.isfinite(L) & (L > float(p.min_cable_length)))
+    out = _freq_batch(p, jnp.asarray(L))
+    codes = np.asarray(out.result._value)
+    assert np.array_equal(codes != 0, bad)
+    assert np.isnan(np.asarray(out.omega_o)[bad]).all()
+    assert np.isfinite(np.asarray(out.omega_o)[~bad]).all()
+    for x in L[bad]:
+        with pytest.raises(ValueError, match="cable_length"):
+            frequency_coefficients(p, float(x))
+
+
+def _freq_batch(p, L):
+    from jaxshape.crane import frequency_coefficients
+
+    global _FREQ
+    if "_FREQ" not in globals():
+        _FREQ = jax.jit(jax.vmap(lambda p_, l_: frequency_coefficients(p_, l_, throw=False),
+                                 in_axes=(None, 0)))
+    return _FREQ(p, L)

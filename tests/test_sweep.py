@@ -82,12 +82,14 @@ _SCRIPT = textwrap.dedent("""
                                       steps_per_period=32, mesh=m)[0] for m in (None, mesh))
     diffs.append(float(np.max(np.abs(a0 - a1))))
     # robust-shaper samples (four-bar DAE per sample), a short transfer
-    from jaxshape.crane import CraneParams, DoubleStep, HoistPlan, TrolleyLimits
+    from jaxshape.crane import CraneParams, HoistPlan, TrolleyLimits
     from jaxshape.crane import TwoStepDesign, robust_residuals, robust_samples
     cp = CraneParams.full_scale()
     plan = HoistPlan.constant(cp, 20.0)
     lim = TrolleyLimits.of(cp)
-    design = TwoStepDesign.from_command(DoubleStep().command(cp, 30.0, plan, lim))
+    # any two-step command will do (the check is sharded vs single-device residuals, not
+    # the design): a fixed one, so no double-step solve is compiled (a fifth of the run)
+    design = TwoStepDesign(jnp.array([2.5, 1.0, 2.5, 1.0]))
     smp = robust_samples(cp, [-0.5, 0.5], [0.9, 1.1])
     r0, r1 = (np.asarray(robust_residuals(design, 30.0, plan, lim, smp, window=3.0, n=8,
                                           mesh=m)[0]) for m in (None, mesh))
