@@ -131,8 +131,11 @@ def test_ds_gradient_matches_finite_difference(params, limits):
         p = CraneParams.full_scale(radius_of_gyration=kbar)
         return sh.DoubleStep().command(p, 50.0, plan, limits, start=2.0).switching_times[0]
 
-    g = jax.grad(ta1)(jnp.asarray(1.0))
-    fd = central_difference(lambda k: float(ta1(jnp.asarray(k))), 1.0, 1e-4)
+    # One compiled program gives the gradient and the values of the finite difference (the
+    # eager solve is a second compilation of the DS solve, about as large: half the time)
+    vg = jax.jit(jax.value_and_grad(ta1))
+    _, g = vg(jnp.asarray(1.0))
+    fd = central_difference(lambda k: float(vg(jnp.asarray(k))[0]), 1.0, 1e-4)
     assert abs(float(g)) > 1e-3
     assert_rel(float(g), fd, 1e-5, "d t_a1 / d kbar")
 

@@ -394,3 +394,75 @@ def test_double_step_traced_bad_inputs_nan_lane():
     h = jax.jit(lambda S: _DS.command(P, S, _PLAN, _LIM).switching_times)
     with pytest.raises(Exception, match="transfer distance is invalid: must be finite and > 0"):
         jax.block_until_ready(h(-10.0))
+
+
+# ---------------------------------------------------------- gradients at invalid lanes (issue 17)
+def test_grad_at_invalid_traced_input_is_nan():
+    """jax.grad at an invalid traced input with throw=False is NaN (it was 0: the mask had
+    no derivative, so an invalid lane looked like a flat optimum); at a valid input the
+    gradient is unchanged (finite differences), and under vmap only the bad lane is NaN."""
+    ss = _sh.SingleStep(coast_cycles=1)
+
+    def end(S):
+        return ss.command(P, S, _CONST, _LIM, throw=False).end_time
+
+    g = jax.grad(end)
+    assert math.isnan(float(g(-5.0)))
+    fd = (float(end(50.0 + 1e-4)) - float(end(50.0 - 1e-4))) / 2e-4
+    assert abs(float(g(50.0)) - fd) < 1e-7
+    gv = np.asarray(jax.vmap(g)(jnp.array([50.0, -5.0])))
+    assert gv[0] == float(g(50.0)) and math.isnan(gv[1])
+
+    def sway(L):  # simulate's guard: the invalid lane runs on stand-ins, its gradient NaN
+        return simulate(MODEL, P, TROLLEY, L, (0.0, 10.0), throw=False).sway[-1]
+
+    gs = jax.grad(sway)
+    assert math.isnan(float(gs(0.5)))  # 0.5 m < |d - w| / 2
+    fd = (float(sway(20.0 + 1e-4)) - float(sway(20.0 - 1e-4))) / 2e-4
+    assert abs(float(gs(20.0)) - fd) < 1e-6 * max(1.0, abs(fd))
+
+    def sway_kbar(kb):  # a traced scalar params field (its tangent used to be dropped)
+        p = CraneParams.full_scale(radius_of_gyration=kb)
+        return simulate(MODEL, p, TROLLEY, 20.0, (0.0, 10.0), throw=False).sway[-1]
+
+    gk = jax.grad(sway_kbar)
+    assert math.isnan(float(gk(-1.0)))
+    fd = (float(sway_kbar(1.0 + 1e-5)) - float(sway_kbar(1.0 - 1e-5))) / 2e-5
+    assert abs(float(gk(1.0)) - fd) < 1e-6 * max(1.0, abs(fd))
+
+
+def test_initial_state_sway_beyond_the_model_refused():
+    """FourBar/DoublePendulum.initial_state(sway=3) returned a value although (2.8) has no
+    real spreader angle beyond arcsin(w/d): now a ValueError naming sway and the range;
+    traced, an error (throw=True) or a NaN lane (throw=False)."""
+    lim = float(P.max_sway)
+    for model in (crane.FourBar(), DoublePendulum()):
+        with pytest.raises(ValueError, match=r"sway = 3 rad is outside the model's valid "
+                           rf"range \|sway\| < arcsin\(w / d\) = {lim:.6g} rad"):
+            model.initial_state(P, 17.5, sway=3.0)
+    with pytest.raises(ValueError, match="sway = -0.6 rad is outside"):
+        crane.FourBar().initial_state(P, 17.5, sway=-0.6)
+    crane.FourBar().initial_state(P, 17.5, sway=0.5)  # inside: fine
+    m = crane.FourBar()
+    g = jax.jit(jax.vmap(lambda s: m.initial_state(P, 17.5, sway=s, throw=False)))
+    ys = np.asarray(g(jnp.array([0.2, 3.0])))
+    np.testing.assert_allclose(ys[0], np.asarray(m.initial_state(P, 17.5, sway=0.2)),
+                               rtol=1e-14, atol=1e-14)
+    assert np.all(np.isnan(ys[1]))
+    f = jax.jit(lambda s: DoublePendulum().initial_state(P, 17.5, sway=s))
+    with pytest.raises(Exception, match="sway is outside the model's valid range"):
+        jax.block_until_ready(f(3.0))
+
+
+def test_profile_non_finite_time():
+    """position/velocity/acceleration(t=nan) gave a silent NaN (or, for a Constant, its
+    value): a ValueError when t is concrete; traced, NaN at that t for every profile."""
+    pr = PiecewiseConstantAcceleration([0.0, 6.0], [0.5, 0.0])
+    for fn in (pr.position, pr.velocity, pr.acceleration, crane.Constant(3.0).position):
+        with pytest.raises(ValueError, match=r"t = \[?nan\]? s must be finite"):
+            fn(math.nan)
+    with pytest.raises(ValueError, match="must be finite"):
+        pr.position(np.array([1.0, np.inf]))
+    for prof in (pr, crane.Constant(3.0)):
+        out = np.asarray(jax.jit(lambda t, prof=prof: prof.position(t))(jnp.array([1.0, jnp.nan])))
+        assert out[0] == float(prof.position(1.0)) and np.isnan(out[1])

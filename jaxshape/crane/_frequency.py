@@ -146,7 +146,8 @@ def frequency_coefficients(params: CraneParams, cable_length: ArrayLike, *,
     check_cable_length(params, cable_length)
     checks = traced_checks(params, cable_length)
     out = _coefficients_jit(float_leaves(params), float_leaves(cable_length))
-    return apply_guard(out, checks, throw, RESULTS, "crane.frequency_coefficients: ")
+    return apply_guard(out, checks, throw, RESULTS, "crane.frequency_coefficients: ",
+                       (params, cable_length))
 
 
 def k_constants(params: CraneParams, cable_length: ArrayLike) -> dict[str, Array]:

@@ -42,7 +42,7 @@ import numpy as np
 from jaxtyping import Array, ArrayLike
 
 from ..numerics import RESULTS, newton_solve, require_x64
-from ._params import CraneParams, traced_checks
+from ._params import CraneParams, poison_invalid, traced_checks
 
 
 # ---------------------------------------------------------------- shared geometry
@@ -216,6 +216,34 @@ def _traced_state_checks(what, **kw):
             for name, x in kw.items() if isinstance(x, jax.core.Tracer)]
 
 
+def _sway_range_message(what):
+    return (f"{what}: sway is outside the model's valid range |sway| < arcsin(w / d) "
+            "(CraneParams.max_sway; pi/2 if d <= w) [rad]: beyond it the spreader angle "
+            "(2.8) is not real")
+
+
+def _check_sway_range(what, params, sway):
+    """Eager: |sway| < `CraneParams.max_sway` (the four-bar hangs only there: (2.8))."""
+    v = None if isinstance(sway, jax.core.Tracer) else np.asarray(sway, dtype=float)
+    d, w = params.trolley_spacing, params.spreader_spacing
+    if v is None or isinstance(d, jax.core.Tracer) or isinstance(w, jax.core.Tracer):
+        return
+    lim = float(np.arcsin(np.minimum(np.asarray(w, float) / np.asarray(d, float), 1.0)).max())
+    if not np.all(np.abs(v) < lim):
+        bad = v.ravel()[np.argmax(np.abs(v).ravel())] if v.size else v
+        raise ValueError(f"{what}: sway = {float(bad):.6g} rad is outside the model's valid "
+                         f"range |sway| < arcsin(w / d) = {lim:.6g} rad (CraneParams.max_sway):"
+                         " beyond it the spreader angle (2.8) is not real")
+
+
+def _traced_sway_check(what, params, sway):
+    if not (isinstance(sway, jax.core.Tracer) or isinstance(params.trolley_spacing, jax.core.Tracer)
+            or isinstance(params.spreader_spacing, jax.core.Tracer)):
+        return []
+    return [(jnp.any(~(jnp.abs(jnp.asarray(sway, dtype=float)) < params.max_sway)),
+             _sway_range_message(what))]
+
+
 # ---------------------------------------------------------------- 2x2 lineax solver
 class SPD2x2(lx.AbstractLinearSolver):
     """A `lineax` solver for 2x2 symmetric positive definite operators, in closed form:
@@ -373,12 +401,28 @@ class FourBar(AbstractCraneModel):
 
     def initial_state(self, params, L, Ldot=0.0, sway=0.0, sway_rate=0.0, *, throw=True):
         """Consistent (q, qdot): Phi(q) = 0 and sway(q) = phi by Newton (optimistix);
-        Phi_q qdot = 2 L Ldot and d(sway)/dq qdot = phidot by one linear solve."""
+        Phi_q qdot = 2 L Ldot and d(sway)/dq qdot = phidot by one linear solve.
+
+        ``sway`` [rad] must satisfy |sway| < `CraneParams.max_sway` = arcsin(w/d) (beyond
+        it (2.8) has no real spreader angle): a ValueError naming sway and the range when
+        concrete; traced, an `equinox.error_if` error (``throw=True``) or NaN (``throw=False``,
+        that lane only, with NaN derivatives)."""
         require_x64("crane.FourBar.initial_state")
         params.check_cable_length(L)
         _check_state_args("FourBar.initial_state", Ldot=Ldot, sway=sway, sway_rate=sway_rate)
+        _check_sway_range("FourBar.initial_state", params, sway)
         L, Ldot, sway, sway_rate = (jnp.asarray(v, dtype=float) for v in (L, Ldot, sway, sway_rate))
         p = jax.tree_util.tree_map(lambda x: jnp.asarray(x, dtype=float), params)
+        if throw and not any(isinstance(x, jax.core.Tracer) for x in jax.tree_util.tree_leaves(
+                (p, L, Ldot, sway, sway_rate))):
+            # concrete inputs (checked above): a core without equinox errors (no host
+            # callback, so the persistent compilation cache can keep it), raising here
+            y, ok = _four_bar_ic(p, L, Ldot, sway, sway_rate, "host")
+            if not bool(ok):
+                raise RuntimeError(
+                    f"FourBar.initial_state: no consistent configuration found (Newton on "
+                    f"(2.1) failed) for L = {np.asarray(L)} m, sway = {np.asarray(sway)} rad")
+            return y
         return _four_bar_ic(p, L, Ldot, sway, sway_rate, throw)
 
 
@@ -399,11 +443,14 @@ def _four_bar_ic(params, L, Ldot, sway, sway_rate, throw):
     b = jnp.stack([2.0 * L * Ldot, 2.0 * L * Ldot, sway_rate])
     qd = lx.linear_solve(lx.MatrixLinearOperator(A), b, lx.LU(), throw=False).value
     y = jnp.concatenate([q, qd])
+    if throw == "host":  # concrete inputs, checked on the host: (y, Newton converged)
+        return y, result == RESULTS.successful
     # a traced invalid input (cable length at or below |d - w| / 2, NaN, a bad field) is
     # named as such (issue 17: it used to surface as "Newton failed")
     checks = traced_checks(params, L, "FourBar.initial_state: L (the cable length)")
     checks += _traced_state_checks("FourBar.initial_state", Ldot=Ldot, sway=sway,
                                    sway_rate=sway_rate)
+    checks += _traced_sway_check("FourBar.initial_state", params, sway)
     bads = [b for b, _ in checks]
     valid = jax.lax.stop_gradient(~jnp.any(jnp.stack(bads))) if bads else jnp.asarray(True)
     if throw:
@@ -411,8 +458,10 @@ def _four_bar_ic(params, L, Ldot, sway, sway_rate, throw):
             y = eqx.branched_error_if(y, ~valid, jnp.argmax(jnp.stack(bads)),
                                       [m for _, m in checks])
         y = result.error_if(y, valid & (result != RESULTS.successful))
-    # throw=False: NaN for an invalid input or a failed solve (per lane under vmap)
-    return jnp.where(valid & (result == RESULTS.successful), y, jnp.nan)
+    # throw=False: NaN for an invalid input or a failed solve (per lane under vmap), and a
+    # NaN derivative there (poison_invalid), not the 0 of a plain where
+    return poison_invalid(y, valid & (result == RESULTS.successful),
+                          (params, L, Ldot, sway, sway_rate))
 
 
 # ---------------------------------------------------------------- double pendulum
@@ -523,16 +572,22 @@ class DoublePendulum(AbstractCraneModel):
         V = -params.payload_mass * params.gravity * pendulum_cg(y[0], L, params)[1]
         return T_minus_V + 2.0 * V
 
-    def initial_state(self, params, L, Ldot=0.0, sway=0.0, sway_rate=0.0):
+    def initial_state(self, params, L, Ldot=0.0, sway=0.0, sway_rate=0.0, *, throw=True):
+        """(phi, phidot) = (sway, sway_rate); |sway| < `CraneParams.max_sway`. Traced
+        invalid inputs: an `equinox.error_if` error, or (``throw=False``) NaN."""
         params.check_cable_length(L, "DoublePendulum.initial_state: L (the cable length)")
         _check_state_args("DoublePendulum.initial_state", Ldot=Ldot, sway=sway,
                           sway_rate=sway_rate)
+        _check_sway_range("DoublePendulum.initial_state", params, sway)
         y = jnp.stack([jnp.asarray(sway, dtype=float), jnp.asarray(sway_rate, dtype=float)])
         checks = traced_checks(params, L, "DoublePendulum.initial_state: L (the cable length)"
                                ) + _traced_state_checks("DoublePendulum.initial_state",
                                                         sway=sway, sway_rate=sway_rate)
+        checks += _traced_sway_check("DoublePendulum.initial_state", params, sway)
         if checks:  # traced (jit/vmap/grad): the same invariants as an equinox error
             bads = jnp.stack([jnp.asarray(b) for b, _ in checks])
+            if not throw:  # NaN (and NaN derivatives) instead: no host callback compiled
+                return poison_invalid(y, ~jnp.any(bads), (params, L, sway, sway_rate))
             y = eqx.branched_error_if(y, jnp.any(bads), jnp.argmax(bads), [m for _, m in checks])
         return y
 
@@ -591,7 +646,7 @@ class SimplePendulum(AbstractCraneModel):
         m = params.payload_mass
         return 0.5 * m * ell**2 * y[1]**2 - m * params.gravity * ell * jnp.cos(y[0])
 
-    def initial_state(self, params, L, Ldot=0.0, sway=0.0, sway_rate=0.0):
+    def initial_state(self, params, L, Ldot=0.0, sway=0.0, sway_rate=0.0, *, throw=True):
         return jnp.stack([jnp.asarray(sway, dtype=float), jnp.asarray(sway_rate, dtype=float)])
 
 

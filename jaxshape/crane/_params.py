@@ -248,11 +248,13 @@ def traced_checks(params: "CraneParams", cable_length=None,
     return out
 
 
-def apply_guard(out, checks, throw: bool, results, prefix: str = ""):
+def apply_guard(out, checks, throw: bool, results, prefix: str = "", inputs=None):
     """Traced checks on a result with a ``result`` field: with ``throw`` an
     `equinox.branched_error_if` naming the first failing check; without, NaN floating
     outputs and ``results.invalid_input`` where the input is invalid (per lane under vmap),
-    the other lanes untouched. ``out.result`` is an item of the enumeration ``results``."""
+    the other lanes untouched; the derivatives with respect to the traced leaves of
+    ``inputs`` are NaN in an invalid lane (`poison_invalid`). ``out.result`` is an item of
+    the enumeration ``results``."""
     if not checks:
         return out
     bads = jnp.stack([jnp.asarray(b) for b, _ in checks])
@@ -261,7 +263,7 @@ def apply_guard(out, checks, throw: bool, results, prefix: str = ""):
         return eqx.branched_error_if(out, ~valid, jnp.argmax(bads),
                                      [prefix + m for _, m in checks])
     res = out.result
-    out = nan_where_invalid(out, valid)
+    out = poison_invalid(out, valid, inputs)
     return eqx.tree_at(lambda o: o.result, out,
                        results.where(valid, res, results.invalid_input))
 
@@ -286,8 +288,37 @@ def float_leaves(tree):
     return jax.tree_util.tree_map(_float_leaf, tree)
 
 
+def poison_invalid(tree, valid, inputs):
+    """Floating leaves of ``tree`` NaN where ``valid`` is False, with a NaN derivative there
+    with respect to every traced floating leaf of ``inputs`` (None ``valid``: as is).
+
+    A plain ``jnp.where(valid, x, nan)`` has derivative 0 in the invalid lane, so
+    `jax.grad` at an invalid traced input returned 0 (a flat optimum) instead of NaN. Here
+    the NaN branch is ``nan + p`` with p = where(valid, 0, nan) * sum(u - stop_gradient(u))
+    over the inputs u: its value is NaN and its derivative in every input is NaN, while the
+    solver internals still get a zero cotangent from the invalid lane (a NaN pushed into an
+    implicit solve's adjoint would raise there). Valid lanes: the value and derivative of
+    x exactly (the other branch is not selected and its cotangent 0 * 0)."""
+    if valid is None:
+        return tree
+    us = [u for u in jax.tree_util.tree_leaves(inputs)
+          if isinstance(u, jax.core.Tracer) and eqx.is_inexact_array(u)]
+    if us:
+        zero = sum(jnp.sum(u - jax.lax.stop_gradient(u)) for u in us)
+        poison = jnp.where(valid, 0.0, jnp.nan) * zero
+    else:
+        poison = jnp.asarray(0.0)
+
+    def f(x):
+        if eqx.is_inexact_array(x):
+            return jnp.where(valid, x, (jnp.nan + poison).astype(x.dtype))
+        return x
+    return jax.tree_util.tree_map(f, tree)
+
+
 def nan_where_invalid(tree, valid):
-    """Floating leaves of ``tree`` replaced by NaN where ``valid`` is False (None: as is)."""
+    """Floating leaves of ``tree`` replaced by NaN where ``valid`` is False (None: as is).
+    (Derivative 0 there: see `poison_invalid` for the public outputs.)"""
     if valid is None:
         return tree
 

@@ -51,20 +51,37 @@ class AbstractProfile(eqx.Module):
         return jnp.zeros((0,))
 
     def position(self, t: ArrayLike) -> Array:
-        return _vectorised(lambda s: self.evaluate(s)[0], t)
+        """x(t) at time(s) t [s] (any shape). Non-finite t: a ValueError when concrete;
+        traced (under jit/vmap/grad), NaN at that t, for every profile alike."""
+        return _vectorised(lambda s: self.evaluate(s)[0], t, "position")
 
     def velocity(self, t: ArrayLike) -> Array:
-        return _vectorised(lambda s: self.evaluate(s)[1], t)
+        """dx/dt at time(s) t [s]; non-finite t as in `position`."""
+        return _vectorised(lambda s: self.evaluate(s)[1], t, "velocity")
 
     def acceleration(self, t: ArrayLike) -> Array:
-        return _vectorised(lambda s: self.evaluate(s)[2], t)
+        """d^2x/dt^2 at time(s) t [s]; non-finite t as in `position`."""
+        return _vectorised(lambda s: self.evaluate(s)[2], t, "acceleration")
 
 
-def _vectorised(fn, t):
+def _vectorised(fn, t, what="position"):
+    c = concrete_values(t)
+    if c is not None:
+        if c.dtype.kind not in "iuf" or isinstance(t, (bool, np.bool_)):
+            raise TypeError(f"profile.{what}: t = {t!r}: expected a real time (s)")
+        if not np.all(np.isfinite(c)):
+            raise ValueError(f"profile.{what}: t = {c.tolist() if c.size < 8 else c!r} s "
+                             "must be finite")
     t = jnp.asarray(t, dtype=float)
     if t.ndim == 0:
-        return fn(t)
-    return jax.vmap(fn)(t.ravel()).reshape(t.shape)
+        out = fn(t)
+    else:
+        out = jax.vmap(fn)(t.ravel()).reshape(t.shape)
+    if c is None:
+        # traced t: NaN where t is not finite, whatever the profile (a Constant would
+        # otherwise return its value at t = NaN, a piecewise profile a NaN)
+        out = jnp.where(jnp.isfinite(t), out, jnp.nan)
+    return out
 
 
 class Constant(AbstractProfile):

@@ -147,10 +147,11 @@ def _entry(what, params, distance, hoist, limits, start, throw, *, use_limits=Tr
     return checks
 
 
-def _guard(cmd, checks, what, throw):
+def _guard(cmd, checks, what, throw, inputs=None):
     """NaN outputs and RESULTS.invalid_input for a traced invalid input (throw=False, per
-    lane under vmap), or an error naming it (throw=True)."""
-    return apply_guard(cmd, checks, throw, RESULTS, what + ": ")
+    lane under vmap; NaN derivatives in ``inputs`` there), or an error naming it
+    (throw=True)."""
+    return apply_guard(cmd, checks, throw, RESULTS, what + ": ", inputs)
 
 
 def _finish(cmd: ShapedCommand, what: str, throw: bool, detail: str = "") -> ShapedCommand:
@@ -287,7 +288,8 @@ class SingleStep(AbstractShaper):
                                              start_time=t0)
         cmd = ShapedCommand(prof, hoist, t0 + t3,
                             jnp.stack([t1, t2, t3, _f(n), acc]), result)
-        return _finish(_guard(cmd, checks, what, throw), what, throw)
+        return _finish(_guard(cmd, checks, what, throw,
+                              (params, distance, hoist, limits, start)), what, throw)
 
     def _choose_n(self, params, S, L, limits):
         vals = [concrete_values(x) for x in (S, L, limits.max_acceleration,
@@ -467,7 +469,8 @@ class DoubleStep(AbstractShaper):
         levels = jnp.stack([a, 0 * a, a, 0 * a, -a, 0 * a, -a, 0 * a])
         prof = PiecewiseConstantAcceleration(times, levels, start_time=t0)
         cmd = ShapedCommand(prof, hoist, times[-1], z, result)
-        cmd = _guard(cmd, checks, "crane.DoubleStep.command", throw)
+        cmd = _guard(cmd, checks, "crane.DoubleStep.command", throw,
+                     (params, distance, hoist, limits, start))
         return _finish(cmd, "crane.DoubleStep.command", throw, detail)
 
 
@@ -506,4 +509,5 @@ class Convolved(AbstractShaper):
         jumps = (bj[:, None] * A[None, :]).ravel()
         prof = _steps_to_profile(times, jumps, t0)
         cmd = ShapedCommand(prof, hoist, jnp.max(times), ti, RESULTS.successful)
-        return _guard(cmd, checks, "crane.Convolved.command", throw)
+        return _guard(cmd, checks, "crane.Convolved.command", throw,
+                      (params, distance, hoist, limits, start, self))

@@ -25,8 +25,8 @@ from ._controller import AbstractController
 from ._solution import RESULTS, CraneSolution
 from ..numerics import require_x64
 from ..numerics._x64 import concrete_values, is_tracer
-from ._models import AbstractCraneModel
-from ._params import CraneParams, nan_where_invalid, traced_checks
+from ._models import AbstractCraneModel, DoublePendulum, FourBar, SimplePendulum
+from ._params import CraneParams, nan_where_invalid, poison_invalid, traced_checks
 from ._profiles import AbstractProfile, as_profile
 
 
@@ -80,12 +80,22 @@ def _simulate_core(model, params, trolley, hoist, t0, t1, y0, ts, rtol, atol, dt
             ts = jnp.where(valid, ts, t0)
     b = segment_breakpoints(trolley, hoist, t0, t1)
     K = b.shape[0] - 1
+    ic_ok = None
     if y0 is None:
         L0, Ld0, _ = hoist.evaluate(t0, t0)
         if valid is not None:
             L0 = jnp.where(valid, L0, 1.0 + params.min_cable_length)
             Ld0 = jnp.where(valid, Ld0, 0.0)
-        y0 = model.initial_state(params, L0, Ld0)
+        if isinstance(model, _QUIET_IC_MODELS):
+            # no equinox error inside the solve: a compiled simulate without host callbacks
+            # (the persistent compilation cache stores only those); a failed initial state
+            # is the code invalid_input with NaN outputs instead (`simulate` raises on the
+            # host for throw=True)
+            y0 = model.initial_state(params, L0, Ld0, throw=False)
+            ic_ok = jnp.all(jnp.isfinite(y0))
+            y0 = jnp.where(ic_ok, y0, jnp.zeros_like(y0))
+        else:
+            y0 = model.initial_state(params, L0, Ld0)
     elif valid is not None:
         y0 = jnp.where(valid, y0, 0.0)
     s_out = jnp.interp(ts, b, jnp.arange(K + 1, dtype=b.dtype))
@@ -125,12 +135,16 @@ def _simulate_core(model, params, trolley, hoist, t0, t1, y0, ts, rtol, atol, dt
                         cable_length=L, payload_position=pos, payload_offset=off,
                         constraint_residual=res, result=result,
                         num_steps=sol.stats["num_steps"])
-    if valid is not None:
-        out = nan_where_invalid(out, valid)
+    ok = valid if ic_ok is None else ic_ok if valid is None else valid & ic_ok
+    if ok is not None:
+        out = nan_where_invalid(out, ok)
         out = eqx.tree_at(lambda o: o.result, out,
-                          RESULTS.where(valid, result, RESULTS.invalid_input))
+                          RESULTS.where(ok, result, RESULTS.invalid_input))
     return out
 
+
+# Library models whose initial_state takes throw=False (NaN instead of an equinox error).
+_QUIET_IC_MODELS = (FourBar, DoublePendulum, SimplePendulum)
 
 # Inputs to `_simulate_core` that can carry a gradient, in order.
 _DIFF_ARGS = ("params", "trolley", "hoist", "t0", "t1", "y0", "ts", "rtol", "atol", "dt0",
@@ -161,6 +175,11 @@ def _simulate_grad(diff, model, solver, max_steps, fixed, final_only):
 def _perturbed_leaves(perturbed, diff):
     leaves, treedef = jax.tree_util.tree_flatten(diff)
     flags = treedef.flatten_up_to(perturbed)
+    # a perturbed Python-float leaf (a traced scalar in a params field reaches the fwd rule
+    # as a typed float) is a 0-d float64 array here (it was skipped: no tangent at all)
+    leaves = [jnp.asarray(x, dtype=float)
+              if f is True and isinstance(x, float) and not isinstance(x, bool) else x
+              for x, f in zip(leaves, flags)]
     idx = [i for i, (x, f) in enumerate(zip(leaves, flags))
            if f is True and eqx.is_inexact_array(x)]
     return leaves, treedef, idx, [int(np.prod(leaves[i].shape)) for i in idx]
@@ -453,6 +472,9 @@ def simulate(
     else:
         sol = _core(model, diff, adjoint, solver=solver, max_steps=max_steps, fixed=fixed,
                     final_only=final_only)
+    if checks and not throw:
+        # jax.grad at an invalid lane: NaN, not the 0 of the stand-ins (poison_invalid)
+        sol = poison_invalid(sol, valid, diff[:10])
     if throw:
         res = sol.result
         if concrete_values(res._value) is not None:
