@@ -86,7 +86,7 @@ def _simulate_core(model, params, trolley, hoist, t0, t1, y0, ts, rtol, atol, dt
         if valid is not None:
             L0 = jnp.where(valid, L0, 1.0 + params.min_cable_length)
             Ld0 = jnp.where(valid, Ld0, 0.0)
-        if isinstance(model, _QUIET_IC_MODELS):
+        if any(type(model).initial_state is m.initial_state for m in _QUIET_IC_MODELS):
             # no equinox error inside the solve: a compiled simulate without host callbacks
             # (the persistent compilation cache stores only those); a failed initial state
             # is the code invalid_input with NaN outputs instead (`simulate` raises on the
@@ -143,7 +143,8 @@ def _simulate_core(model, params, trolley, hoist, t0, t1, y0, ts, rtol, atol, dt
     return out
 
 
-# Library models whose initial_state takes throw=False (NaN instead of an equinox error).
+# Library models whose initial_state takes throw=False (NaN instead of an equinox error);
+# a subclass that overrides initial_state is called as the interface states (no throw).
 _QUIET_IC_MODELS = (FourBar, DoublePendulum, SimplePendulum)
 
 # Inputs to `_simulate_core` that can carry a gradient, in order.
