@@ -220,6 +220,7 @@ def _solve_core(f, t0, delay, history, history_derivative, args, y0, n_per, n_in
     def interval(carry, _):
         y_start, n, Y, FP, FL, FMID = carry
         k1 = f(t0 + n * h, y_start, Y[0], FP[0], args)
+        _check_field_shape("solve_delay", k1, y_start)  # at trace time: free per call
         (y_end, _, n_end), (ys, fps, fls, fms) = jax.lax.scan(
             step, (y_start, k1, n), (Y[:-1], Y[1:], FP, FL, FMID), unroll=unroll)
         Ynew = jnp.concatenate([y_start[None], ys])
@@ -456,7 +457,6 @@ def solve_delay(
                     "solve_delay: the history does not match the initial state: history(t0) "
                     f"= {b.tolist()}, y0 = {a.tolist()} (the solution must be continuous "
                     "at switch-on; pass y0=None to start from history(t0))")
-    _check_field_shape("solve_delay", vector_field, t0, y0, y0, y0, args)
     # Traced delay / t0 (vmap, grad over them): checked in the program. A bad lane is NaN
     # with `RESULTS.invalid_input` (throw=False) or an error naming the argument.
     bad = None
@@ -468,14 +468,10 @@ def solve_delay(
                    "delay must be finite and > 0 [s] and t0 finite")
 
 
-def _check_field_shape(name, vector_field, t, y, yd, dyd, args) -> None:
-    """vector_field(t, y, y_delayed, dy_delayed, args) must return y's shape (abstract
-    evaluation only: no computation)."""
-    try:
-        out = jax.eval_shape(vector_field, t, y, yd, dyd, args)
-    except Exception:  # let the solve itself report errors inside the user's function
-        return
-    shape = getattr(out, "shape", None)
+def _check_field_shape(name, dy, y) -> None:
+    """vector_field must return dy/dt of the state's shape (checked while tracing the
+    solve, so a compiled call pays nothing)."""
+    shape = getattr(dy, "shape", None)
     if shape != y.shape:
         raise ValueError(f"{name}: vector_field returns shape {shape}, but the state has "
                          f"shape {y.shape} (it must return dy/dt of the state's shape)")

@@ -79,6 +79,7 @@ def _multi_core(f, t0, h, delays, history, history_derivative, args, y0, m, n_bl
         t = t0 + n * h
         ymid = 0.5 * (ys0 + ys1) + 0.125 * h * (fps - fls)
         k1 = f(t, y, ys0, fps, args)
+        _check_field_shape("solve_multi_delay", k1, y)  # at trace time: free per call
         k2 = f(t + 0.5 * h, y + (0.5 * h) * k1, ymid, fms, args)
         k3 = f(t + 0.5 * h, y + (0.5 * h) * k2, ymid, fms, args)
         k4 = f(t + h, y + h * k3, ys1, fls, args)
@@ -197,9 +198,6 @@ def solve_multi_delay(
                          f"{n_blocks} x {L} = {n_blocks * L} steps, over the budget "
                          f"max_steps = {max_steps}")
     hist, history_derivative, y0 = _history(name, history, history_derivative, t0, throw)
-    k = delays.shape[0]
-    _check_field_shape(name, vector_field, t0, y0, jnp.zeros((k,) + y0.shape),
-                       jnp.zeros((k,) + y0.shape), args)
     sol = _multi_core(vector_field, t0, h, delays, hist, history_derivative, args, y0, m,
                       int(n_blocks))
     return _finish(name, sol, bad, throw, "delays must be finite, > 0 and equal "

@@ -82,13 +82,19 @@ def newton_solve(
             y = result.error_if(y, result != RESULTS.successful)
         return y, result
     solver = optx.Newton(rtol=rtol, atol=atol, linear_solver=lx.LU())
-    sol = optx.root_find(fn, solver, y0, args, max_steps=max_steps, throw=throw)
+    try:
+        sol = optx.root_find(fn, solver, y0, args, max_steps=max_steps, throw=throw)
+    except (ValueError, TypeError) as exc:  # e.g. lineax: "LU ... square matrices"
+        err = _shape_error("newton_solve", fn, y0, args, exc)
+        if err is exc:
+            raise
+        raise err from exc
     return sol.value, RESULTS.promote(sol.result)
 
 
 def _check_problem(name, fn, y0, args):
-    """fn callable; an array y0 (a pytree of arrays passes unchanged) of numbers, with
-    fn(y0, args) of its shape (abstract evaluation: no computation). A non-finite y0 is
+    """fn callable; an array y0 (a pytree of arrays passes unchanged) of numbers. A
+    non-finite y0 is
     not an error here: the solve reports it as a failure code (callers with
     ``throw=False`` rely on that). Returns y0 (an integer array as float)."""
     if not callable(fn):
@@ -103,15 +109,22 @@ def _check_problem(name, fn, y0, args):
         if not jnp.issubdtype(y0.dtype, jnp.integer):
             raise TypeError(f"{name}: y0 must be an array of numbers, got dtype {y0.dtype}")
         y0 = y0.astype(float)
+    return y0
+
+
+def _shape_error(name, fn, y0, args, exc):
+    """The clear error for a residual of the wrong shape, found after the fact (no
+    abstract evaluation on every call: it would cost each eager call a trace)."""
     try:
         out = jax.eval_shape(fn, y0, args)
-    except Exception:  # errors inside the user's function: reported by the solve itself
-        return y0
-    if getattr(out, "shape", None) != y0.shape:
-        raise ValueError(f"{name}: fn(y0, args) returns shape {getattr(out, 'shape', None)}"
-                         f", but y0 has shape {y0.shape} (a root find needs as many "
-                         "equations as unknowns)")
-    return y0
+    except Exception:
+        return exc
+    if getattr(out, "shape", None) != getattr(y0, "shape", None):
+        return ValueError(f"{name}: fn(y0, args) returns shape "
+                          f"{getattr(out, 'shape', None)}, but y0 has shape "
+                          f"{getattr(y0, 'shape', None)} (a root find needs as many equations "
+                          "as unknowns)")
+    return exc
 
 
 def _check_bool(name, value):
