@@ -446,10 +446,15 @@ def _pull_in(model, p):
     lumped model) or the ROM's fold system."""
     if isinstance(model, GalerkinMirror):
         from ._rom_solves import _rom_pull_in_core
-        from ._static_problem import _finish
+        from ._static_problem import _check_ops, _finish, _raise_invalid
 
-        out, _ = _rom_pull_in_core(_arrays(p), model.torsion, model.n_bending, model.exact,
-                                   True)
+        params = _arrays(p)
+        # concrete parameters: the callback-free (persistently cacheable) core, raised here
+        check = _check_ops(True, params, model.torsion)
+        out, _ = _rom_pull_in_core(params, model.torsion, model.n_bending, model.exact,
+                                   check)
+        if not check:
+            _raise_invalid(params, out.result, "mirror.optimize_design")
         return _finish(out, out.result, "mirror.optimize_design", True)
     return exact_pull_in(p, electrostatics=model.electrostatics)
 
