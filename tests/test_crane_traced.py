@@ -413,6 +413,10 @@ def test_grad_at_invalid_traced_input_is_nan():
     gv = np.asarray(jax.vmap(g)(jnp.array([50.0, -5.0])))
     assert gv[0] == float(g(50.0)) and math.isnan(gv[1])
 
+
+def test_simulate_grad_at_invalid_traced_input_is_nan():
+    """simulate(throw=False): an invalid lane runs on safe stand-ins; its gradient is NaN
+    (it was 0), valid gradients match finite differences, also for a traced params field."""
     def sway(L):  # simulate's guard: the invalid lane runs on stand-ins, its gradient NaN
         return simulate(MODEL, P, TROLLEY, L, (0.0, 10.0), throw=False).sway[-1]
 
