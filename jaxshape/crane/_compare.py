@@ -366,5 +366,5 @@ def plot_shaper_comparison(comparison: ShaperComparison, *, ylim_factor: float =
                     va="center", fontsize=7)
     bx.set_xlim(0, 1.25 * float(np.max(np.asarray(cmp.move_time_s))))
     bx.set_xlabel("move time [s]")
-    bx.set_title("green: meets the criterion (worst residual); * recommended", fontsize=9)
+    bx.set_title("green: meets the criterion (worst residual)\n* recommended", fontsize=9)
     return fig

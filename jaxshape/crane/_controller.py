@@ -34,6 +34,7 @@ class AbstractController(eqx.Module):
         numerical options of the solver the law needs (for `DelayedFeedback` a
         `DelaySolverOptions`; None: its defaults), passed through from
         ``crane.simulate(..., solver_options=...)``; ``rtol``/``atol`` are the tolerances
-        of any open-loop (diffrax) part. Returns the law's solution Module (for
-        `DelayedFeedback`, a ``FeedbackSolution`` on the delay solver's grid).
+        of any open-loop (diffrax) part. Returns a `jaxshape.crane.CraneSolution`
+        (the open loop's type, with the closed-loop fields the law has; for
+        `DelayedFeedback` all of them, on the delay solver's grid).
         """

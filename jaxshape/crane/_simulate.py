@@ -360,8 +360,8 @@ def simulate(
       with a cable too short for the geometry.
     - ``controller``: a `jaxshape.crane.AbstractController` (e.g. `DelayedFeedback`) closes
       the loop (``trolley`` is then the operator's profile) through ``controller.closed_loop``
-      (the delayed feedback's neutral delay equation: a ``FeedbackSolution`` on the delay
-      grid; ``saveat`` must be None). ``solver_options``: the controller's solver options
+      (the delayed feedback's neutral delay equation: the same `CraneSolution`, with its
+      closed-loop fields set, on the delay grid; ``saveat`` must be None). ``solver_options``: the controller's solver options
       (a `jaxshape.crane.DelaySolverOptions` for `DelayedFeedback`); with a controller,
       ``solver``, ``dt0``, ``adjoint``, ``steps_per_segment`` and ``max_steps`` (the
       diffrax options of the open loop) are refused, not ignored.
