@@ -199,8 +199,11 @@ def optimize(
     - ``callback(step, value)``: called after every evaluation with the step index and the
       objective as a float (Python loop only), e.g. for a caller's own logging.
     - ``jit``: with ``loop="python"``, compile the value-and-gradient and the update
-      (default); False calls ``value_and_grad`` as given (a caller that compiles its own
-      per-sample functions) and applies the update op by op.
+      (default, two programs); ``"step"`` compiles value, gradient, update and projection
+      as one program per iteration (the arithmetic of a hand-written loop whose step is one
+      ``jax.jit``: XLA contracts and fuses across the program, so the rounding differs
+      from two programs by ulps); False calls ``value_and_grad`` as given (a caller that
+      compiles its own per-sample functions) and applies the update op by op.
 
     A non-finite objective or gradient stops the run (``stop_code`` 2) and keeps the best
     finite iterate; it is never reported as converged.
@@ -214,8 +217,8 @@ def optimize(
                          "compiled call)")
     if callback is not None and (loop == "scan" or not callable(callback)):
         raise ValueError("optimize: callback must be a callable and needs loop='python'")
-    if not isinstance(jit, bool):
-        raise TypeError(f"optimize: jit = {jit!r}: must be True or False")
+    if not (isinstance(jit, bool) or (isinstance(jit, str) and jit == "step")):
+        raise TypeError(f"optimize: jit = {jit!r}: must be True, False or 'step'")
     if isinstance(progress_every, bool) or not isinstance(progress_every, int) \
             or progress_every < 1:
         raise ValueError(f"optimize: progress_every = {progress_every!r}: must be an "
@@ -232,8 +235,8 @@ def optimize(
     x0 = project(x0)
     if loop == "scan":
         return _scan(vg, split, x0, args, optimizer, max_steps, project, rt, keep_best)
-    return _python(vg, split, x0, args, optimizer, max_steps, project, rt, keep_best,
-                   progress, progress_every, callback, jit, str(description))
+    return _python(vg, bool(has_aux), x0, args, optimizer, max_steps, project, rt,
+                   keep_best, progress, progress_every, callback, jit, str(description))
 
 
 def _update(optimizer, project, x, g, state):
@@ -244,6 +247,20 @@ def _update(optimizer, project, x, g, state):
 # Module level, so that repeated runs with the same optimizer and projection objects reuse
 # one compiled update (a per-run wrapper compiled it again on every call).
 _update_jit = eqx.filter_jit(_update)
+
+
+def _split(out, has_aux: bool):
+    (val, aux), g = (out if has_aux else ((out[0], None), out[1]))
+    return val, aux, g
+
+
+@eqx.filter_jit
+def _fused_step(vg, has_aux, optimizer, project, x, state, args):
+    """``jit="step"``: value, gradient and the projected update of one iteration in one
+    program (module level, ``has_aux`` a static bool: repeated runs share it)."""
+    val, aux, g = _split(vg(x, args), has_aux)
+    x_new, state_new = _update(optimizer, project, x, g, state)
+    return val, aux, _finite_tree(g), x_new, state_new
 
 
 def _scan(vg, split, x0, args, optimizer, max_steps, project, rtol, keep_best):
@@ -264,9 +281,11 @@ def _scan(vg, split, x0, args, optimizer, max_steps, project, rtol, keep_best):
         stop_now = active & (~finite | small)
         x_new, state_new = _update(optimizer, project, x, g, state)
         keep = stopped | stop_now
+        # the frozen iterate stops the run; the optimizer state after the stop is never
+        # read, so it is not selected (a select there changes XLA's fusion, and with it the
+        # rounding of every step, against a plain scan of the same update)
         x_next = jax.tree_util.tree_map(lambda a, b: jnp.where(keep, a, b), x, x_new)
-        state_next = jax.tree_util.tree_map(lambda a, b: jnp.where(keep, a, b), state,
-                                            state_new)
+        state_next = state_new
         n_it = n_it + active.astype(n_it.dtype)
         code = jnp.where(active, new_code, code)
         hist = (val, aux)
@@ -286,8 +305,11 @@ def _scan(vg, split, x0, args, optimizer, max_steps, project, rtol, keep_best):
     return OptimizeResult(px, pv, pa, {"value": hv, "aux": ha}, n_it, pk, converged, code)
 
 
-def _python(vg, split, x0, args, optimizer, max_steps, project, rtol, keep_best, progress,
+def _python(vg, has_aux, x0, args, optimizer, max_steps, project, rtol, keep_best, progress,
             progress_every, callback, jit, description):
+    def split(out):
+        return _split(out, has_aux)
+
     step_vg = eqx.filter_jit(vg) if jit else vg
     x, state = x0, optimizer.init(x0)
     best = (x0, np.inf, None, 0)
@@ -295,9 +317,14 @@ def _python(vg, split, x0, args, optimizer, max_steps, project, rtol, keep_best,
     code, prev = 1, None
     with Progress(progress, total=max_steps, desc=description, where="optimize") as bar:
         for k in range(max_steps):
-            val, aux, g = split(step_vg(x, args))
+            if jit == "step":
+                val, aux, g_finite, x_new, state_new = _fused_step(
+                    vg, has_aux, optimizer, project, x, state, args)
+            else:
+                val, aux, g = split(step_vg(x, args))
+                g_finite = _finite_tree(g)
             v = float(val)
-            finite = math.isfinite(v) and bool(_finite_tree(g))
+            finite = math.isfinite(v) and bool(g_finite)
             values.append(v)
             auxes.append(aux)
             if callback is not None:
@@ -315,7 +342,10 @@ def _python(vg, split, x0, args, optimizer, max_steps, project, rtol, keep_best,
                 code = 0
                 break
             prev = v
-            x, state = (_update_jit if jit else _update)(optimizer, project, x, g, state)
+            if jit == "step":
+                x, state = x_new, state_new
+            else:
+                x, state = (_update_jit if jit else _update)(optimizer, project, x, g, state)
     n_it = len(values)
     if keep_best and best[1] < np.inf:
         px, pv, pa, pk = best

@@ -13,7 +13,7 @@ import numpy as np
 import optax
 
 from ..._progress import Progress, check_progress
-from ...numerics import require_x64
+from ...numerics import OptimizeResult, optimize, require_x64
 from .._models import AbstractCraneModel, FourBar
 from .._params import CraneParams
 from .._profiles import PiecewiseConstantAcceleration
@@ -181,34 +181,36 @@ def _stage_amplitudes(wr, gr, tv, a, omegas):
     return a / omegas**2 * jnp.sqrt(re**2 + im**2 + 1e-30), jnp.sum(w * (s + 0.5 * w)) / tv
 
 
+def _stage_loss(x, args):
+    """c / tv + 100 max(0, smooth_max(amplitudes) / tol - 1)^2 (the stage version of
+    `optimize_robust`'s cost, on the linear model), with (max amplitude [m], c [s], x) as
+    auxiliary output: the driver's history then holds every iterate."""
+    tv, a, omegas, tol = args
+    amp, c = _stage_amplitudes(x[0], x[1], tv, a, omegas)
+    R = smooth_max(amp, 1e-3 * tol)
+    return c / tv + 100.0 * jax.nn.relu(R / tol - 1.0)**2, (jnp.max(amp), c, x)
+
+
 @eqx.filter_jit
 def _stage_solve(wr, gr, tv, a, omegas, tol, steps, lr0):
-    """Adam on c / tv + 100 max(0, smooth_max(amplitudes) / tol - 1)^2 (the stage
-    version of `optimize_robust`'s cost, on the linear model); the fastest iterate whose
-    max amplitude is below tol (else the smallest-amplitude one)."""
-    adam = optax.scale_by_adam()
+    """Adam (`jaxshape.numerics.optimize`, scan loop, cosine-decayed rate from ``lr0`` [s]
+    to 5 % of it) on `_stage_loss`; returns the fastest iterate whose max amplitude is
+    below tol (else the smallest-amplitude one), the earliest on a tie. One compiled
+    program (``tv``, ``a``, ``tol``, ``steps``, ``lr0`` static)."""
+    def rate(count):
+        return lr0 * (0.05 + 0.95 * 0.5 * (1 + jnp.cos(jnp.pi * count / steps)))
 
-    def loss(x):
-        amp, c = _stage_amplitudes(x[0], x[1], tv, a, omegas)
-        R = smooth_max(amp, 1e-3 * tol)
-        return c / tv + 100.0 * jax.nn.relu(R / tol - 1.0)**2, (jnp.max(amp), c)
-
-    def body(carry, k):
-        x, st, best = carry
-        (val, (amp, c)), g = jax.value_and_grad(loss, has_aux=True)(x)
-        upd, st = adam.update(g, st, x)
-        lr = lr0 * (0.05 + 0.95 * 0.5 * (1 + jnp.cos(jnp.pi * k / steps)))
-        score = jnp.where(amp <= tol, c, 1e6 + amp)
-        better = score < best[0]
-        best = jax.tree_util.tree_map(lambda b, n: jnp.where(better, n, b), best,
-                                      (score, x[0], x[1]))
-        x = jax.tree_util.tree_map(lambda p, u: p - lr * u, x, upd)
-        return (x, st, best), None
-
-    x0 = (wr, gr)
-    init = (x0, adam.init(x0), (jnp.asarray(jnp.inf), wr, gr))
-    (_, _, best), _ = jax.lax.scan(body, init, jnp.arange(steps, dtype=float))
-    return best[1], best[2]
+    adam = optax.chain(optax.scale_by_adam(), optax.scale_by_schedule(rate),
+                       optax.scale(-1.0))
+    res = optimize(_stage_loss, (wr, gr), (tv, a, omegas, tol), optimizer=adam,
+                   max_steps=steps, has_aux=True, keep_best=False)
+    amp, c, (ws, gs) = res.history["aux"]
+    # the selection rule is not the objective's minimum: fastest feasible iterate first
+    score = jnp.where(amp <= tol, c, 1e6 + amp)
+    score = jnp.where(jnp.isnan(score), jnp.inf, score)
+    k = jnp.argmin(score)
+    ok = jnp.isfinite(score[k])
+    return jnp.where(ok, ws[k], wr), jnp.where(ok, gs[k], gr)
 
 
 def robust_initial_design(params: CraneParams, distance, hoist: HoistPlan,
@@ -308,6 +310,8 @@ class RobustResult(eqx.Module):
     - ``feasible``: some iterate met the criterion (if False the least-bad one is returned);
     - ``initial_move_time`` [s], ``initial_worst_residual`` [m]: the start's;
     - ``history``: per step a dict (step, loss, smooth_max_m, stop_time); ``window`` [s];
+    - ``optimization``: the driver's `jaxshape.numerics.OptimizeResult` (its history holds
+      every iterate in ``history["aux"]``).
     """
 
     design: MultiPulseDesign
@@ -323,6 +327,7 @@ class RobustResult(eqx.Module):
     history: list
     window: float
     step: int
+    optimization: OptimizeResult | None = None
 
     def __repr__(self):
         return (f"RobustResult(feasible={self.feasible}, move_time={self.move_time:.4f} s, "
@@ -331,21 +336,37 @@ class RobustResult(eqx.Module):
                 f"{1e3 * self.initial_worst_residual:.3f} mm)")
 
 
+def _robust_vg_args(design, args):
+    data, n, rtol, temperature, model = args
+    (val, (R, stop, _)), g = jax.value_and_grad(_robust_loss, has_aux=True)(
+        design, data, n, rtol, temperature, model)
+    return (val, (R, stop, design)), g
+
+
+def _guarded_adam(schedule, steps):
+    """optax Adam with the rate ``schedule(k)`` [s] of step k (tabulated from Python step
+    numbers) whose update is zero, and its state kept, when the direction is not finite
+    (a failed solve must not move the design)."""
+
+    def init(params):
+        return (_ADAM.init(params), jnp.asarray(0))
+
+    rates = jnp.stack([jnp.asarray(schedule(k)) for k in range(steps)])
+
+    def update(g, state, params=None):
+        st, count = state
+        upd, new = _ADAM.update(g, st, params)
+        ok = jnp.all(jnp.stack([jnp.all(jnp.isfinite(u))
+                                for u in jax.tree_util.tree_leaves(upd)]))
+        upd = jax.tree_util.tree_map(lambda u: jnp.where(ok, u, 0.0), upd)
+        new = jax.tree_util.tree_map(lambda a, b: jnp.where(ok, a, b), new, st)
+        lr = rates[jnp.minimum(count, steps - 1)]
+        return (jax.tree_util.tree_map(lambda u: -(lr * u), upd), (new, count + 1))
+
+    return optax.GradientTransformation(init, update)
+
+
 _ADAM = optax.scale_by_adam()  # one instance: its functions are static jit arguments
-
-
-@eqx.filter_jit
-def _robust_step(design, state, lr, data, n, rtol, temperature, model):
-    (val, aux), g = jax.value_and_grad(_robust_loss, has_aux=True)(design, data, n, rtol,
-                                                                   temperature, model)
-    upd, new_state = _ADAM.update(g, state, design)
-    # a failed solve (inf / NaN cost) must not move the design: keep the iterate
-    ok = jnp.isfinite(val) & jnp.all(jnp.stack([jnp.all(jnp.isfinite(u))
-                                                for u in jax.tree_util.tree_leaves(upd)]))
-    upd = jax.tree_util.tree_map(lambda u: jnp.where(ok, u, 0.0), upd)
-    new = jax.tree_util.tree_map(lambda d, u: d - lr * u, design, upd)
-    state = jax.tree_util.tree_map(lambda a, b: jnp.where(ok, a, b), new_state, state)
-    return new, state, val, aux, upd
 
 
 def optimize_robust(params: CraneParams, distance, hoist: HoistPlan, limits: TrolleyLimits,
@@ -364,15 +385,16 @@ def optimize_robust(params: CraneParams, distance, hoist: HoistPlan, limits: Tro
     1. Design variables: a `MultiPulseDesign` (default ``init``: `robust_initial_design`,
        ZVD in pulse form at the stage frequencies), so distance, rest and the drive limits
        hold for every iterate.
-    2. ``steps`` optax Adam steps (cosine-decayed rate from ``learning_rate`` [s]) on
+    2. ``steps`` optax Adam steps (cosine-decayed rate from ``learning_rate`` [s]), run by
+       `jaxshape.numerics.optimize`, on
        J = t_stop / t_ref + penalty max(0, R / ((1 - margin) tolerance) - 1)^2, R the
        `smooth_max` (log-sum-exp, an upper bound of the sampled max |x|) of the payload
        offsets over all samples and ``n`` window times (vmapped crane simulations,
        reverse mode through diffrax): the move time in the objective and the worst case
        as a penalised constraint, with a ``margin`` for the coarse design grid;
-       ``temperature`` [m] of the log-sum-exp defaults to tolerance / 50. A failed step
-       tightens rtol 100x once, then redoes the previous update with half the rate, else
-       stops with the iterates so far.
+       ``temperature`` [m] of the log-sum-exp defaults to tolerance / 50. A simulation
+       that fails inside the solver is evaluated again once at a 100x tighter rtol (kept
+       for the later steps); a second failure raises a `RuntimeError` saying so.
     3. Every iterate with R <= tolerance is a candidate; the candidates are checked
        from the fastest on by `residual_after_stop` (``verify_n`` window times, tighter
        rtol) and the first that meets the criterion at every sample is returned.
@@ -408,48 +430,40 @@ def optimize_robust(params: CraneParams, distance, hoist: HoistPlan, limits: Tro
                                  samples=samples, tolerance=tolerance) if init is None else init
     data = _robust_data(params, distance, hoist, limits, samples, start, settle, window,
                         (1 - opt.margin) * tolerance, opt.penalty)
-    state = _ADAM.init(init)
-    design, history, cands = init, [], []
-    prev = None  # (design, Adam direction, rate) of the last update, to redo it shorter
-    tightened = False
+    # cosine decay from learning_rate to 5 % of it (optax's schedule), tabulated per step
+    adam = _guarded_adam(optax.cosine_decay_schedule(opt.learning_rate, steps, alpha=0.05),
+                         steps)
     with Progress(progress, total=steps + 1, desc=fn) as bar:
-        for k in range(steps):
-            # cosine decay from learning_rate to 5 % of it (optax's schedule, evaluated here
-            # so that the rate is a traced argument: one compilation for any rate and count)
-            lr = jnp.asarray(optax.cosine_decay_schedule(opt.learning_rate, steps,
-                                                         alpha=0.05)(k))
-            out = None
-            for retry in range(5):
-                try:
-                    out = _robust_step(design, state, lr, data, n, rtol, temperature, model)
-                    break
-                except (eqx.EquinoxRuntimeError, jax.errors.JaxRuntimeError):
-                    # a simulation of this iterate failed inside the solver (its derivative
-                    # met a non-finite value; seen at rtol 1e-8 on the 1:10 scale model, not
-                    # at 1e-10): first tighten rtol 100x, then redo the previous update with
-                    # half its rate (Adam's state does not depend on the rate)
-                    if rtol > 1e-11 and not tightened:
-                        rtol, tightened = rtol / 100, True
-                        bar.update(0, f"step {k}: simulation failed; rtol -> {rtol:g}")
-                        continue
-                    if prev is None or retry == 4:
-                        bar.update(0, f"step {k}: simulation failed; stopping here")
-                        break
-                    d_prev, u_prev, lr_prev = prev
-                    prev = (d_prev, u_prev, lr_prev / 2)
-                    half = lr_prev / 2
-                    design = jax.tree_util.tree_map(lambda d, u, h=half: d - h * u, d_prev,
-                                                    u_prev)
-            if out is None:
+        res = None
+        while res is None:
+            try:
+                # one compiled step per iteration: value, gradient and the Adam update in
+                # one program (jit="step"), the former loop's arithmetic
+                res = optimize(None, init, (data, n, rtol, temperature, model),
+                               optimizer=adam, max_steps=steps, has_aux=True,
+                               value_and_grad=_robust_vg_args, loop="python", jit="step",
+                               callback=lambda k, v: bar.update(1, loss=f"{v:.4g}"))
+            except (eqx.EquinoxRuntimeError, jax.errors.JaxRuntimeError) as err:
+                # a simulation of an iterate failed inside the solver (its derivative met a
+                # non-finite value; seen at rtol 1e-8 on the 1:10 scale model, not at 1e-10)
+                if rtol > 1e-11:
+                    rtol = rtol / 100
+                    bar.update(0, f"simulation failed; restarting at rtol {rtol:g}")
+                    continue
+                raise RuntimeError(f"{fn}: a simulation failed inside the solver also at "
+                                   f"rtol = {rtol:g} (pass a smaller learning_rate or "
+                                   "another start design)") from err
+        vals = np.asarray(res.history["value"])
+        Rs, stops, designs = res.history["aux"]
+        Rs, stops = np.asarray(Rs), np.asarray(stops)
+        history, cands = [], []
+        for k in range(len(vals)):
+            if not np.isfinite(vals[k]):
                 break
-            new, state, val, (R, stop, _), upd = out
-            prev = (design, upd, lr)
-            R, stop = float(R), float(stop)
-            history.append(dict(step=k, loss=float(val), smooth_max_m=R, stop_time=stop))
-            cands.append((R > tolerance, stop if R <= tolerance else R, k, design))
-            bar.update(1, loss=f"{float(val):.4g}", R_mm=f"{1e3 * R:.1f}",
-                       t_stop=f"{stop:.3f}")
-            design = new
+            R, stop = float(Rs[k]), float(stops[k])
+            d = jax.tree_util.tree_map(lambda x, k=k: x[k], designs)
+            history.append(dict(step=k, loss=float(vals[k]), smooth_max_m=R, stop_time=stop))
+            cands.append((R > tolerance, stop if R <= tolerance else R, k, d))
         if not cands:  # the very first simulation failed: report the start design
             cands = [(True, np.inf, 0, init)]
         cands.sort(key=lambda c: (c[0], c[1], c[2]))
@@ -472,4 +486,4 @@ def optimize_robust(params: CraneParams, distance, hoist: HoistPlan, limits: Tro
                    f"{1e3 * tolerance:g} mm); start {t0_:.3f} s / {1e3 * np.max(r0):.1f} mm")
     return RobustResult(d, d.profile(distance, limits, start), stop, stop - start,
                         float(np.max(r)), r, feasible, init, t0_ - start, float(np.max(r0)),
-                        history, window, k)
+                        history, window, k, res)
