@@ -283,6 +283,8 @@ def test_cli_params_file_shared_reader(tmp_path):
     ("mirror", ["--lr", "-1"], "--lr -1.0: must be a finite number > 0"),
     ("mirror", ["--margin", "inf"], "--margin inf: must be a finite number"),
     ("mirror", ["--out", "/dev/null/x"], "--out '/dev/null/x': cannot write there"),
+    ("mirror", ["--save", "/tmp"], "--save '/tmp': is a folder"),
+    ("crane", ["--save", "/tmp"], "--save '/tmp': is a folder"),
 ])
 def test_design_options_checked_before_any_solve(system, argv, match, tmp_path, monkeypatch):
     """Each used to run the double-step solve / the compilation first (or for minutes)."""

@@ -90,3 +90,12 @@ def writable_folder(flag: str, folder) -> Path:
         raise ValueError(f"{flag} {str(folder)!r}: cannot write there "
                          f"({exc.strerror or type(exc).__name__})") from None
     return folder
+
+
+def writable_file(flag: str, path) -> Path:
+    """``path`` can be written as a file: not an existing folder, its folder writable."""
+    path = Path(path)
+    if path.is_dir():
+        raise ValueError(f"{flag} {str(path)!r}: is a folder (a file name is expected)")
+    writable_folder(flag, path.parent)
+    return path

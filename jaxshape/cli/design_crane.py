@@ -10,13 +10,13 @@ import argparse
 import dataclasses
 import json
 import time
-from pathlib import Path
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ._common import integer_option, number_option, read_params_file, writable_folder
+from ._common import (integer_option, number_option, read_params_file, writable_file,
+                      writable_folder)
 from ..crane import (
     CraneDesign, RobustOptimizer, ShaperOptimizer, load_design, optimize_robust,
     optimize_shaper, residual_after_stop, robust_samples, save_design, sway_metrics,
@@ -228,7 +228,7 @@ def cli_main(argv=None) -> int:
     limits = TrolleyLimits.of(params)
     out = writable_folder("--out", args.out)
     if args.save is not None:
-        writable_folder("--save", Path(args.save).parent)
+        writable_file("--save", args.save)
     progress(f"S = {distance:g} m, cable length {' -> '.join(f'{x:.3f}' for x in L)} m, hoist "
              f"{hacc:g} m/s^2 / {hvel:g} m/s, trolley from t = {start:g} s")
     ds = DoubleStep().command(params, distance, hoist, limits, start=start)

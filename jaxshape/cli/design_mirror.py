@@ -18,7 +18,8 @@ from pathlib import Path
 
 import numpy as np
 
-from ._common import integer_option, number_option, read_params_file, writable_folder
+from ._common import (integer_option, number_option, read_params_file, writable_file,
+                      writable_folder)
 from ..mirror import (
     DESIGN_VARIABLES, LumpedMirror, MirrorParams, galerkin_model, load_mirror_design,
     optimize_design, save_mirror_design,
@@ -175,7 +176,7 @@ def cli_main(argv: list[str] | None = None) -> int:
     # compilation, or as a traceback)
     out = writable_folder("--out", a.out)
     if a.save:
-        writable_folder("--save", Path(a.save).parent)
+        writable_file("--save", a.save)
     if a.load:
         d = load_mirror_design(a.load)
         print(f"jaxshape design mirror: loaded {a.load} ({type(d.model).__name__})")
