@@ -10,6 +10,8 @@ from ._profiles import (
 from ._models import (
     AbstractCraneModel as AbstractCraneModel,
     FourBar as FourBar,
+)
+from ._pendulums import (
     DoublePendulum as DoublePendulum,
     SimplePendulum as SimplePendulum,
 )

@@ -136,7 +136,7 @@ def _coefficients_autodiff(params, L):
     interpolant's coefficients are exact to about 1e-12): 36 evaluations of E, where nested
     third-order autodiff of E took about a minute to compile.
     """
-    from ._models import DoublePendulum
+    from ._pendulums import DoublePendulum
 
     L = _f(L)
     k3 = params.vertical_cable_projection(L)

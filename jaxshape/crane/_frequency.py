@@ -33,7 +33,7 @@ from jaxtyping import Array, ArrayLike
 
 from ..numerics import RESULTS, require_x64
 from ..numerics._x64 import concrete_values, is_tracer
-from ._models import DoublePendulum
+from ._pendulums import DoublePendulum
 from ._params import CraneParams, apply_guard, check_cable_length, float_leaves, traced_checks
 
 

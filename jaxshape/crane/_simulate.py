@@ -25,7 +25,8 @@ from ._controller import AbstractController
 from ._solution import RESULTS, CraneSolution
 from ..numerics import require_x64
 from ..numerics._x64 import concrete_values, is_tracer
-from ._models import AbstractCraneModel, DoublePendulum, FourBar, SimplePendulum
+from ._models import AbstractCraneModel, FourBar
+from ._pendulums import DoublePendulum, SimplePendulum
 from ._params import CraneParams, nan_where_invalid, poison_invalid, traced_checks
 from ._profiles import AbstractProfile, as_profile
 

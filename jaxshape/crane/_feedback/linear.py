@@ -391,7 +391,7 @@ def linear_coefficients(params, cable_length):
 
 @eqx.filter_jit
 def _linear_coefficients(params, L):
-    from .._models import DoublePendulum
+    from .._pendulums import DoublePendulum
 
     y = jnp.zeros(2)
     dp = DoublePendulum()
