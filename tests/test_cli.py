@@ -153,6 +153,10 @@ def test_installed_script_help_exits_0_and_bad_option_2():
     r = subprocess.run([sys.executable, "-m", "jaxshape.cli", "bench", "--frob"],
                        capture_output=True, text=True, timeout=120)
     assert r.returncode == 2 and r.stderr.count("\n") == 1 and "--frob" in r.stderr, r.stderr
+    # `python -m jaxshape` is the same command
+    r = subprocess.run([sys.executable, "-m", "jaxshape", "reproduce", "--help"],
+                       capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0 and "--only" in r.stdout, r.stderr
 
 
 _CACHE_SCRIPT = textwrap.dedent("""

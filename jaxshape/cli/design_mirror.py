@@ -135,8 +135,7 @@ def _plots(res, out: Path) -> None:
 
     plt = figure_style()
     r0 = res[0]
-    fig, ax = plt.subplots(1, 2, figsize=(12, 4.2))
-    fig.subplots_adjust(wspace=0.5)
+    fig, ax = plt.subplots(1, 2, figsize=(12, 4.6))
     ax[0].plot(r0.history["V_p"], label="V_p")
     ax[0].set_xlabel("Adam step")
     ax[0].set_ylabel("pull-in voltage V_p [V]")
@@ -144,14 +143,18 @@ def _plots(res, out: Path) -> None:
     ax2.plot(r0.history["min_ratio"], "C1", label="min omega_2/(2 omega_1)")
     ax2.axhline(1 + r0.margin, color="C1", ls=":", label="1 + margin")
     ax2.set_ylabel("min omega_2/(2 omega_1) [1]")
-    ax[0].legend(loc="upper left", fontsize=8)
-    ax2.legend(loc="center right", fontsize=8)
+    # one legend for both y axes, below the panel (two legends on a twin axis covered the
+    # ratio curve; constrained layout keeps it inside the canvas)
+    h0, l0 = ax[0].get_legend_handles_labels()
+    h2, l2 = ax2.get_legend_handles_labels()
+    ax[0].legend(h0 + h2, l0 + l2, loc="upper center", bbox_to_anchor=(0.5, -0.18),
+                 ncols=3, fontsize=8)
     for k in r0.variables:
         lo, hi = DESIGN_VARIABLES[k][1]
         ax[1].plot((r0.history[k] - lo) / (hi - lo), label=f"{k} (fraction of its box)")
     ax[1].set_xlabel("Adam step")
     ax[1].set_ylabel("design variable, (x - lo)/(hi - lo) [1]")
-    ax[1].legend(fontsize=8)
+    ax[1].legend(loc="upper center", bbox_to_anchor=(0.5, -0.18), ncols=2, fontsize=8)
     fig.savefig(out / "design_history.png", dpi=120, bbox_inches="tight")
     plt.close(fig)
     if len(res) > 1:
