@@ -244,6 +244,11 @@ def compare_shapers(params: CraneParams, cable_length: ArrayLike | None, *,
                          f"frequency_range (got {', '.join(given)})")
     axis = {"cable_length_range": "cable_length", "frequency_range": "frequency"}.get(
         given[0] if given else "", "length_error")
+    # the range first: a reversed range is named as such, not as a missing design input
+    if axis == "cable_length":
+        _range("cable_length_range", cable_length_range, "[m]")
+    elif axis == "frequency":
+        _range("frequency_range", frequency_range, "[Hz]")
     if cable_length is None and design_frequency is None:
         raise ValueError("compare_shapers: cable_length = None needs a design_frequency [Hz]")
     if cable_length is None and axis != "frequency":
@@ -311,8 +316,8 @@ def _range(name, rng, unit):
         raise ValueError(f"compare_shapers: {name} = {rng!r} is invalid: must be a pair "
                          f"(low, high) {unit}") from None
     if not (np.isfinite(lo) and np.isfinite(hi) and 0 < lo < hi):
-        raise ValueError(f"compare_shapers: {name} = {rng!r} is invalid: must be finite with "
-                         f"0 < low < high {unit}")
+        raise ValueError(f"compare_shapers: {name} = {rng!r} is invalid: must be increasing "
+                         f"and positive, finite with 0 < low < high {unit}")
     return lo, hi
 
 

@@ -34,7 +34,8 @@ from jaxtyping import Array, ArrayLike
 from ..numerics import RESULTS, require_x64
 from ..numerics._x64 import concrete_values, is_tracer
 from ._pendulums import DoublePendulum
-from ._params import CraneParams, apply_guard, check_cable_length, float_leaves, traced_checks
+from ._params import (CraneParams, apply_guard, check_cable_length, check_flag,
+                      check_unbatched, float_leaves, traced_checks)
 
 
 class FrequencyCoefficients(eqx.Module):
@@ -134,7 +135,8 @@ def frequency_coefficients(params: CraneParams, cable_length: ArrayLike, *,
     """omega_o, c1..c4 of (2.15) by Taylor expansion of the autodiff equation of motion.
 
     ``cable_length`` is L of (2.1) [m] (the cable, not the CG depth), L > |d - w| / 2.
-    Differentiable in every field of ``params`` and in L; vmap over L works. Invalid input
+    Differentiable in every field of ``params`` and in L; vmap over L works (a concrete
+    array L or array-valued params outside vmap are refused: map with `jax.vmap`). Invalid input
     raises a ValueError naming it (eager) or an `equinox.error_if` error (traced, under
     jit/vmap/grad); with ``throw=False`` a traced invalid input gives NaN coefficients and
     ``result = RESULTS.invalid_input`` for that lane only.
@@ -143,6 +145,14 @@ def frequency_coefficients(params: CraneParams, cable_length: ArrayLike, *,
     if not isinstance(params, CraneParams):
         raise TypeError(f"frequency_coefficients: params must be a CraneParams, got "
                         f"{type(params).__name__}")
+    check_flag("throw", throw, "frequency_coefficients")
+    check_unbatched(params, "frequency_coefficients")
+    if type(cable_length) is not float and not is_tracer(cable_length) \
+            and np.ndim(cable_length) != 0:
+        raise ValueError(f"frequency_coefficients: cable_length has shape "
+                         f"{np.shape(cable_length)}: expected a scalar length (m); for "
+                         "several lengths map over them with jax.vmap(lambda L: "
+                         "frequency_coefficients(params, L))(lengths)")
     check_cable_length(params, cable_length)
     checks = traced_checks(params, cable_length)
     out = _coefficients_jit(float_leaves(params), float_leaves(cable_length))

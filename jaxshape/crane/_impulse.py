@@ -33,41 +33,7 @@ from jaxtyping import Array, ArrayLike
 
 from ..numerics import RESULTS, newton_solve, require_x64
 from ..numerics._x64 import concrete_values
-
-
-def _f(x):
-    return jnp.asarray(x, dtype=float)
-
-
-# ============================================================== input checks
-def _check(x, name: str, ok, rng: str, who: str):
-    """Concrete: ValueError naming the argument and its range. Traced: `eqx.error_if`."""
-    v = concrete_values(x)
-    if v is not None:
-        v = np.asarray(v, dtype=float)
-        with np.errstate(invalid="ignore"):
-            good = np.all(np.isfinite(v) & ok(v))
-        if not good:
-            shown = float(v) if v.ndim == 0 else v
-            raise ValueError(f"{who}: {name} = {shown!r} is invalid: must be {rng}")
-        return v  # numpy: stays concrete inside a trace
-    x = _f(x)
-    return eqx.error_if(x, ~(jnp.isfinite(x) & ok(x)), f"{who}: {name} is invalid (traced "
-                        f"value): must be {rng}")
-
-
-def _check_omega(omega, who):
-    return _check(omega, "omega", lambda v: v > 0, "finite and > 0 [rad/s]", who)
-
-
-def _check_zeta(zeta, who, zmax=1.0, inclusive=False):
-    ok = (lambda v: (v >= 0) & (v <= zmax)) if inclusive else (lambda v: (v >= 0) & (v < zmax))
-    z = _check(zeta, "zeta", ok, f"a damping ratio with 0 <= zeta {'<=' if inclusive else '<'}"
-               f" {zmax:g}", who)
-    if jnp.ndim(z) != 0:
-        raise ValueError(f"{who}: zeta must be a scalar damping ratio (got shape "
-                         f"{jnp.shape(z)}); vmap over it instead")
-    return z
+from ._impulse_checks import _check, _check_omega, _check_zeta, _f
 
 
 # ============================================================== linear catalogue
@@ -285,10 +251,12 @@ class _ExtraInsensitive(AbstractImpulseShaper):
     def __check_init__(self):
         lo, hi = self.tolerance_range
         v = concrete_values(self.tolerance)
-        if v is not None and not (np.size(v) == 1 and np.isfinite(v) and lo <= v <= hi):
-            raise ValueError(f"{self.name}: tolerance = {v!r} is invalid: must be a residual "
-                             f"vibration fraction with {lo:g} <= tolerance <= {hi:g} "
-                             "(e.g. 0.05 for 5 %)")
+        real = v is None or v.dtype.kind in "iuf"  # a str or bool: TypeError, not a ufunc's
+        if not real or v is not None and not (np.size(v) == 1 and np.isfinite(v)
+                                              and lo <= v <= hi):
+            raise (ValueError if real else TypeError)(
+                f"{self.name}: tolerance = {v!r} is invalid: must be a residual "
+                f"vibration fraction with {lo:g} <= tolerance <= {hi:g} (e.g. 0.05 for 5 %)")
 
     def _tol(self):
         lo, hi = self.tolerance_range
@@ -535,11 +503,14 @@ def residual_vibration(shaper: AbstractImpulseShaper, omega_design: ArrayLike,
     (Multiply by 100 for percent.)
     """
     who = "residual_vibration"
+    if not isinstance(shaper, AbstractImpulseShaper):
+        raise TypeError(f"{who}: shaper = {shaper!r} must be a shaper instance, e.g. ZV()")
     zeta = _check_zeta(zeta, who)
     omega = _check(omega, "omega", lambda v: v >= 0, "finite and >= 0 [rad/s]", who)
     if jnp.ndim(omega_design) != 0:
         raise ValueError(f"{who}: omega_design must be a scalar design frequency [rad/s] (got "
                          f"shape {jnp.shape(omega_design)}); vmap over it instead")
+    _check(omega_design, "omega_design", lambda v: v > 0, "finite and > 0 [rad/s]", who)
     A, t = shaper.impulses(omega_design, zeta if design_zeta is None else design_zeta)
     return _residual(A, t, omega, zeta)
 

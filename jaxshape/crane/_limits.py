@@ -77,6 +77,9 @@ class TrolleyLimits(eqx.Module):
     @classmethod
     def of(cls, params: CraneParams, inversion_delay: ArrayLike = 0.0) -> "TrolleyLimits":
         """The trolley limits stored in `CraneParams` (full scale: 0.5 m/s^2, 3 m/s)."""
+        if not isinstance(params, CraneParams):
+            raise TypeError(f"TrolleyLimits.of: params must be a CraneParams, got "
+                            f"{type(params).__name__}")
         return cls(params.max_trolley_acceleration, params.max_trolley_velocity,
                    inversion_delay)
 
@@ -93,6 +96,12 @@ class HoistPlan(eqx.Module):
     profile: AbstractProfile
     min_length: float = eqx.field(static=True, default=0.0)
     max_length: float = eqx.field(static=True, default=math.inf)
+
+    def __check_init__(self):
+        if not isinstance(self.profile, AbstractProfile):
+            raise TypeError(f"HoistPlan: profile = {self.profile!r} must be a profile of the "
+                            "cable length (e.g. Constant(L)); build plans with "
+                            "HoistPlan.constant / move / moves")
 
     # --------------------------------------------------------------- constructors
     @classmethod

@@ -154,12 +154,38 @@ def random_operator(seed: int, params: CraneParams, *, n_trolley_cycles: int = 4
                            speed_fraction=float(speed_fraction))
 
 
+def _check_settling_inputs(ts, sway_m, steps, threshold, min_window, where):
+    """ValueErrors naming the argument: 1-D ts and sway_m of one length, steps (k, 2),
+    threshold > 0 and min_window >= 0 finite. Returns (ts, |sway_m|, steps) as arrays."""
+    for name, v, lo in (("threshold", threshold, None), ("min_window", min_window, 0.0)):
+        try:
+            a = None if isinstance(v, (bool, str)) else np.asarray(v, dtype=float)
+        except (TypeError, ValueError):
+            a = None
+        if a is None or a.ndim != 0 or not np.isfinite(a) or (a <= 0 if lo is None
+                                                               else a < lo):
+            raise ValueError(f"{where}: {name} = {v!r} must be a finite number "
+                             f"{'> 0 m' if lo is None else '>= 0 s'}")
+    ts, sway_m = np.asarray(ts, dtype=float), np.asarray(sway_m, dtype=float)
+    if ts.ndim != 1 or ts.size == 0 or sway_m.shape != ts.shape:
+        raise ValueError(f"{where}: ts has shape {ts.shape} and sway_m {sway_m.shape}: they "
+                         "must be non-empty 1-D arrays of one length (the sway [m] at each time "
+                         "[s])")
+    steps = np.asarray(steps, dtype=float)
+    if steps.size == 0:
+        steps = steps.reshape(0, 2)
+    if steps.ndim != 2 or steps.shape[1] != 2:
+        raise ValueError(f"{where}: steps has shape {steps.shape}: expected (k, 2), one "
+                         "(start, end) pair [s] per acceleration step")
+    return ts, np.abs(sway_m), steps
+
+
 def settling_times(ts, sway_m, steps, threshold: float = 5e-3, min_window: float = 4.0):
     """For each acceleration step (start, end): time after its end until |sway| stays below
     ``threshold`` [m] up to the next step's start. If it does not settle in that window: inf
     when the window is at least ``min_window`` [s] long, NaN (not measurable) otherwise."""
-    ts, sway_m = np.asarray(ts), np.abs(np.asarray(sway_m))
-    steps = np.asarray(steps)
+    ts, sway_m, steps = _check_settling_inputs(ts, sway_m, steps, threshold, min_window,
+                                               "settling_times")
     order = np.argsort(steps[:, 0])
     steps = steps[order]
     out = []
@@ -193,8 +219,8 @@ def settling_report(ts, sway_m, steps, threshold: float = 5e-3, min_window: floa
     ``sway_at_window_end`` [m] (max |sway| over the last 0.5 s of the window) and
     ``peak_after`` [m] (max |sway| in the window).
     """
-    ts, sway_m = np.asarray(ts), np.abs(np.asarray(sway_m))
-    steps = np.asarray(steps)
+    ts, sway_m, steps = _check_settling_inputs(ts, sway_m, steps, threshold, min_window,
+                                               "settling_report")
     steps = steps[np.argsort(steps[:, 0])]
     out = []
     for i, (s, e) in enumerate(steps):

@@ -198,6 +198,35 @@ def check_cable_length(params: CraneParams, cable_length, what: str = "cable_len
         )
 
 
+def check_flag(name: str, value, where: str) -> None:
+    """A TypeError naming ``name`` unless ``value`` is a bool (``throw='no'`` is truthy and
+    was silently taken as True)."""
+    if not isinstance(value, (bool, np.bool_)):
+        raise TypeError(f"{where}: {name} = {value!r} must be True or False, got "
+                        f"{type(value).__name__}")
+
+
+_FIELDS = ("trolley_spacing", "spreader_spacing", "cg_offset", "radius_of_gyration",
+           "payload_mass", "gravity", "damping", "max_trolley_velocity",
+           "max_trolley_acceleration", "max_hoist_velocity", "max_hoist_acceleration")
+
+
+def check_unbatched(params: "CraneParams", where: str) -> None:
+    """Refuse concrete array-valued `CraneParams` fields in a solver called outside
+    `jax.vmap`: array fields are the batch form for vmap (as `MirrorParams`), not a grid a
+    solver sweeps (it would broadcast them into wrong shapes or raise deep inside)."""
+    for name in _FIELDS:
+        v = getattr(params, name)
+        if type(v) is float or isinstance(v, jax.core.Tracer):
+            continue
+        if np.ndim(v) != 0:
+            raise ValueError(
+                f"{where}: CraneParams.{name} has shape {np.shape(v)}: the solvers take "
+                "scalar fields; array fields are the batch form for jax.vmap (map the "
+                "solver over the batched params, e.g. jax.vmap(lambda p: solver(p, ...))"
+                "(params))")
+
+
 # ------------------------------------------------------------------ traced invariants
 # The invariants of `CraneParams.__check_init__` as traced predicates (bad = True), with
 # messages naming the field and its valid range, for `equinox.error_if` under jit/vmap/grad

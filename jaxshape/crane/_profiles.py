@@ -31,7 +31,7 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, ArrayLike
 
-from ..numerics._x64 import concrete_values
+from ..numerics._x64 import concrete_values, is_tracer
 
 
 class AbstractProfile(eqx.Module):
@@ -84,6 +84,18 @@ def _vectorised(fn, t, what="position"):
     return out
 
 
+def _check_real(name, x):
+    """TypeError naming ``name`` unless ``x`` is real (numbers, nested lists, arrays)."""
+    if is_tracer(x):  # a tracer, or a list holding one (checked where concrete)
+        return
+    try:
+        kind = np.asarray(x).dtype.kind
+    except (TypeError, ValueError):
+        kind = "O"
+    if isinstance(x, (str, bytes, bool, np.bool_)) or x is None or kind not in "iuf":
+        raise TypeError(f"{name} = {x!r}: expected real numbers (SI)")
+
+
 class Constant(AbstractProfile):
     """x(t) = value: a trolley at rest or a fixed cable length."""
 
@@ -95,6 +107,9 @@ class Constant(AbstractProfile):
                 and np.asarray(value).dtype.kind not in "iuf"):
             raise TypeError(f"Constant profile value = {value!r}: expected a real number "
                             "(SI units: m for a position or cable length)")
+        if not is_tracer(value) and np.ndim(value) != 0:
+            raise ValueError(f"Constant profile value has shape {np.shape(value)}: expected "
+                             "a scalar (m); for a batch build the profile inside jax.vmap")
         self.value = jnp.asarray(value, dtype=float)
 
     def __check_init__(self):
@@ -131,6 +146,19 @@ class PiecewiseConstantAcceleration(AbstractProfile):
     def __init__(self, switch_times: ArrayLike, levels: ArrayLike,
                  initial_position: ArrayLike = 0.0, initial_velocity: ArrayLike = 0.0,
                  start_time: ArrayLike = 0.0):
+        args = (("switch_times", switch_times), ("levels", levels),
+                ("initial_position", initial_position), ("initial_velocity", initial_velocity),
+                ("start_time", start_time))
+        for name, x in args:
+            _check_real(f"PiecewiseConstantAcceleration: {name}", x)
+        for name, x in args[:2]:
+            if not is_tracer(x):
+                n = np.ndim(x)
+                if n != 1 or np.size(x) == 0:
+                    raise ValueError(
+                        f"PiecewiseConstantAcceleration: {name} has shape {np.shape(x)}: "
+                        "expected a non-empty 1-D array (one entry per switch; use Constant "
+                        "for a fixed position, and build batches inside jax.vmap)")
         self.switch_times = jnp.asarray(switch_times, dtype=float)
         self.levels = jnp.asarray(levels, dtype=float)
         self.initial_position = jnp.asarray(initial_position, dtype=float)
@@ -201,6 +229,11 @@ class SmoothProfile(AbstractProfile):
     """
 
     fn: object
+
+    def __check_init__(self):
+        if not callable(self.fn):
+            raise TypeError(f"SmoothProfile: fn = {self.fn!r} must be a callable of t (s) "
+                            "returning the position (use Constant for a fixed value)")
 
     def evaluate(self, t, ref=None):
         t = jnp.asarray(t, dtype=float)

@@ -43,7 +43,7 @@ from jaxtyping import Array, ArrayLike
 
 from ..numerics import RESULTS, newton_solve, require_x64
 from ..numerics._x64 import concrete_values
-from ._params import CraneParams, apply_guard, check_cable_length, traced_checks
+from ._params import CraneParams, apply_guard, check_cable_length, check_unbatched, traced_checks
 from ._profiles import PiecewiseConstantAcceleration
 
 __all__ = [
@@ -119,6 +119,7 @@ def _entry(what, params, distance, hoist, limits, start, throw, *, use_limits=Tr
         raise TypeError(f"{what}: throw = {throw!r}: must be True or False")
     if not isinstance(params, CraneParams):
         raise TypeError(f"{what}: params must be a CraneParams, got {type(params).__name__}")
+    check_unbatched(params, what)
     if not isinstance(hoist, HoistPlan):
         raise TypeError(f"{what}: hoist must be a HoistPlan (HoistPlan.constant / move / "
                         f"moves), got {type(hoist).__name__}")

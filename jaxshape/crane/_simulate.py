@@ -27,8 +27,11 @@ from ..numerics import require_x64
 from ..numerics._x64 import concrete_values, is_tracer
 from ._models import AbstractCraneModel, FourBar
 from ._pendulums import DoublePendulum, SimplePendulum
-from ._params import CraneParams, nan_where_invalid, poison_invalid, traced_checks
-from ._profiles import AbstractProfile, as_profile
+from ._params import (CraneParams, check_flag, check_unbatched, nan_where_invalid,
+                      poison_invalid, traced_checks)
+from ._profiles import AbstractProfile
+from ._sim_checks import check_step_budget as _check_step_budget
+from ._sim_checks import named_profile as _named_profile
 
 
 def _as_array_tree(tree):
@@ -381,6 +384,14 @@ def simulate(
     if not isinstance(model, AbstractCraneModel):
         raise TypeError(f"simulate: model must be a FourBar, DoublePendulum or SimplePendulum, "
                         f"got {type(model).__name__}")
+    check_flag("throw", throw, "simulate")
+    check_flag("check_limits", check_limits, "simulate")
+    if isinstance(saveat, (str, bytes)):
+        raise TypeError(f"simulate: saveat = {saveat!r} must be None, an int (that many "
+                        "equispaced output times) or an array of times [s]")
+    if solver is not None and not isinstance(solver, diffrax.AbstractSolver):
+        raise TypeError(f"simulate: solver = {solver!r} must be a diffrax solver instance, "
+                        "e.g. diffrax.Tsit5() (default diffrax.Dopri8())")
     if controller is not None:
         # the controller integrates its own closed loop (a delay law needs the delay solver)
         if not isinstance(controller, AbstractController):
@@ -406,8 +417,10 @@ def simulate(
                    steps_per_segment=steps_per_segment, saveat=saveat, dt0=dt0)
     if not isinstance(params, CraneParams):
         raise TypeError(f"simulate: params must be a CraneParams, got {type(params).__name__}")
-    trolley = as_profile(0.0 if trolley is None else trolley)
-    hoist = as_profile(hoist)
+    check_unbatched(params, "simulate")
+    trolley = _named_profile(0.0 if trolley is None else trolley,
+                             "trolley (the trolley position f(t) [m])")
+    hoist = _named_profile(hoist, "hoist (the cable length L(t) [m])")
     if len(t_span) != 2:
         raise ValueError(f"simulate: t_span must be (t0, t1), got {t_span!r}")
     # concrete times as NumPy float64 (no eager device dispatch; same compiled solve)
@@ -421,6 +434,8 @@ def simulate(
                          "t_span[1] > t_span[0]")
     if check_limits and c0 is not None and c1 is not None and np.ndim(c0) == 0:
         check_profiles(params, trolley, hoist, c0, c1)
+    if steps_per_segment is None and c0 is not None and c1 is not None:
+        _check_step_budget(params, trolley, hoist, y0, c0, c1, max_steps)
     if saveat is None:
         ts = jnp.reshape(t1, (1,)) if is_tracer(t1) else np.reshape(t1, (1,))
     elif isinstance(saveat, int) and not isinstance(saveat, bool):
@@ -482,7 +497,13 @@ def simulate(
         if concrete_values(res._value) is not None:
             bad = np.asarray(res._value) != RESULTS.successful._value
             if np.any(bad):
-                raise RuntimeError(f"crane.simulate failed: {RESULTS[res]} "
+                msg = str(RESULTS[res])
+                if "maximum number of solver steps" in msg and c0 is not None \
+                        and c1 is not None:
+                    msg += (f" (t_span = ({float(np.min(c0)):.6g}, {float(np.max(c1)):.6g}) s "
+                            f"with max_steps = {max_steps}: pass a larger max_steps, looser "
+                            "rtol/atol, or a shorter t_span)")
+                raise RuntimeError(f"crane.simulate failed: {msg} "
                                    "(pass throw=False to get the result code instead)")
         else:
             if checks:

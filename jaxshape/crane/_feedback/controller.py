@@ -1,5 +1,6 @@
 """The delayed-position feedback law (3.10) as a crane controller."""
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array
@@ -31,7 +32,9 @@ class DelayedFeedback(AbstractDelayFeedback):
     - ``delay`` tau_d [s], finite and > 0 (it is the whole loop delay: measurement, sampling
       and drive lags are folded into it, see `sensor_delay`).
     - ``switch_on`` [s], finite: the controller acts from this time (end of a shaped
-      maneuver).
+      maneuver). Times are absolute (``t_span[0]`` may be negative), so any finite value is
+      meaningful: switch_on <= t_span[0] closes the loop from the start with a rest history
+      (the ramp, if any, then already partly done at t_span[0]).
     - ``ramp`` [s], finite and >= 0, or None (default): r(t) rises from 0 to 1 over
       [switch_on, switch_on + ramp] (C^2, quintic); the trolley position, velocity and
       acceleration stay continuous at switch-on, the trolley position is exactly
@@ -76,6 +79,15 @@ class DelayedFeedback(AbstractDelayFeedback):
     servo_bandwidth: float | Array = 0.0
 
     def __check_init__(self):
+        for name in ("gain", "delay", "switch_on", "ramp", "quantization", "sensor_delay",
+                     "servo_bandwidth"):
+            x = getattr(self, name)
+            if x is None and name == "ramp" or isinstance(x, jax.core.Tracer):
+                continue
+            if isinstance(x, (str, bytes, bool, np.bool_)) or x is None \
+                    or np.asarray(x).dtype.kind not in "iuf":
+                raise TypeError(f"DelayedFeedback.{name} = {x!r}: expected a real number "
+                                f"(SI), got {type(x).__name__}")
         d = concrete_values(jnp.asarray(self.delay))
         if d is not None and not np.all(np.isfinite(d) & (d > 0)):
             raise ValueError(f"DelayedFeedback.delay = {d} s is invalid: it must be finite "

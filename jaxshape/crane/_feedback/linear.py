@@ -164,6 +164,8 @@ def rightmost_root(K, gamma, nu, *, n_chain: int = 12, iters: int = 60, throw: b
     """
     require_x64("crane.rightmost_root")
     where = "crane.rightmost_root"
+    if not isinstance(throw, (bool, np.bool_)):
+        raise TypeError(f"{where}: throw = {throw!r} must be True or False")
     n_chain = static_int("n_chain", n_chain, 1, MAX_CHAIN_GUESSES, where)
     iters = static_int("iters", iters, 1, MAX_NEWTON_ITERATIONS, where)
     K = finite_number("K", K, where)
@@ -182,7 +184,12 @@ def rightmost_root(K, gamma, nu, *, n_chain: int = 12, iters: int = 60, throw: b
         if throw:
             z = eqx.error_if(z, bad, _ROOT_MESSAGE)
         else:
-            z = jnp.where(bad, jnp.nan + 1j * jnp.nan, z)
+            # NaN value AND NaN derivative in a bad lane (a plain where has derivative 0
+            # there, a flat optimum): the poison term of `poison_invalid`
+            us = [u for u in (K, gamma, nu) if isinstance(u, jax.core.Tracer)]
+            zero = sum(jnp.sum(u - jax.lax.stop_gradient(u)) for u in us)
+            poison = jnp.where(bad, jnp.nan, 0.0) * zero
+            z = jnp.where(bad, (jnp.nan + 1j * jnp.nan) + poison, z)
     return z
 
 
