@@ -88,8 +88,9 @@ class FrequencySweep(_OmegaInSI):
     """Natural frequencies of a mirror model on a voltage grid (`frequency_sweep`).
 
     - `voltage` [V], shape (n,); `omega`: nondimensional frequencies (units 1/T,
-      ascending), shape (n, k), NaN at V >= V_p; `pull_in_voltage` [V] of the model;
-      `time_scale` T [s].
+      ascending), shape (n, k), NaN at V >= V_p (no equilibrium beyond pull-in: those
+      rows are marked by `beyond_pull_in`, and the repr counts them); `pull_in_voltage`
+      [V] of the model; `time_scale` T [s].
     - `frequency_hz` (n, k) [Hz] and `frequency_rad_s` (n, k) [rad/s]: omega in SI.
     """
 
@@ -98,13 +99,20 @@ class FrequencySweep(_OmegaInSI):
     pull_in_voltage: Float[Array, ""]
     time_scale: Float[Array, ""]
 
+    @property
+    def beyond_pull_in(self) -> Array:
+        """Mask (n,): True where V >= V_p, the voltages whose omega rows are NaN."""
+        return self.voltage >= self.pull_in_voltage
+
     def __repr__(self) -> str:
         try:
             f = np.asarray(self.frequency_hz)
             first = ", ".join(f"{x:.6g}" for x in f[0, :2])
+            n_out = int(np.sum(np.asarray(self.beyond_pull_in)))
+            out = (f", NaN at {n_out} voltage(s) >= V_p (beyond pull-in)" if n_out else "")
             return (f"FrequencySweep({f.shape[0]} voltages x {f.shape[1]} modes, "
                     f"V_p={_fmt(self.pull_in_voltage, 7)} V, at {_fmt(self.voltage[0])} V: "
-                    f"{first} Hz)")
+                    f"{first} Hz{out})")
         except Exception:  # traced
             return eqx.Module.__repr__(self)
 
@@ -250,8 +258,9 @@ def frequency_sweep(
     ``model``: a `LumpedMirror` (the two frequencies of (7.8)) or a `GalerkinMirror` (all
     n + m ROM frequencies of its basis; ``num_modes`` keeps the first ones); its
     electrostatics variant is used. Returns a `FrequencySweep`: omega (len(voltages), k)
-    ascending, nondimensional (1/T; ``frequency_hz`` in Hz), NaN where V >= V_p, and V_p
-    [V] of the same model. ``chunk`` bounds memory; ``mesh`` (a `jax.sharding.Mesh`,
+    ascending, nondimensional (1/T; ``frequency_hz`` in Hz), NaN where V >= V_p (no
+    equilibrium beyond pull-in; not an error: `FrequencySweep.beyond_pull_in` marks those
+    rows), and V_p [V] of the same model. ``chunk`` bounds memory; ``mesh`` (a `jax.sharding.Mesh`,
     e.g. `jaxshape.numerics.batch_mesh()`) shards the batch over devices and hosts
     (`numerics.sweep`); the numbers do not depend on it.
     """
@@ -453,8 +462,12 @@ def internal_resonance_voltage(
     A root solve along the stable branch (see module docstring). ``model``: a
     `LumpedMirror` ((7.8)) or a `GalerkinMirror` (omega_1, omega_2 are its two lowest
     frequencies); its electrostatics variant is used. Differentiable in the model's
-    parameters (implicit). With ``throw=True`` a missing crossing (omega_2 >= ratio
-    omega_1 already at V = 0, or never reached before pull-in) raises ``ValueError``;
+    parameters (implicit). omega_1 -> 0 at the fold, so every ``ratio`` above
+    omega_2/omega_1 at V = 0 has a crossing (large ratios just below V_p; the search
+    resolves the branch to 1e-7 of the fold, which bounds the ratio from above). With
+    ``throw=True`` a missing crossing (omega_2 >= ratio omega_1 already at V = 0, or
+    not reached within that resolution) raises ``ValueError`` naming ``ratio`` and the
+    reachable range;
     with ``throw=False`` it is NaN with ``RESULTS.invalid_input``, as is an invalid
     traced parameter (per lane under `jax.vmap`).
     """
@@ -474,8 +487,26 @@ def internal_resonance_voltage(
             raise ValueError(f"mirror.internal_resonance_voltage: {msg}")
     if throw and not out.result.is_traced():
         if np.asarray(out.result._value) != RESULTS.successful._value:
+            lo, hi = (float(x) for x in _ratio_range(model))
             raise ValueError(
-                f"no voltage in (0, V_p = {float(out.pull_in_voltage):.6g} V) has "
-                f"omega_2 = {ratio} omega_1 for the {type(model).__name__} (pass "
-                "throw=False for NaN)")
+                f"ratio = {float(ratio):.6g}: no voltage in (0, V_p = "
+                f"{float(out.pull_in_voltage):.6g} V) has omega_2 = ratio omega_1 for the "
+                f"{type(model).__name__}: the reachable ratios are ({lo:.6g}, {hi:.6g}) "
+                "(omega_2/omega_1 at V = 0 and next to pull-in; pass throw=False for NaN "
+                "and RESULTS.invalid_input)")
     return out
+
+
+@eqx.filter_jit
+def _ratio_range(model):
+    # omega_2/omega_1 at the two ends of the bracket of `_resonance_raw` (only on the
+    # error path: it names the range of ratios a crossing exists for)
+    params, _ = _guard(model.params, False)
+    br = _Branch.build(_rebuild(model, params))
+
+    def q(r):
+        _, om = br.at(r)
+        om = jnp.where(jnp.isnan(om), 0.0, om)
+        return om[1] / om[0]
+
+    return q(jnp.asarray(1e-6)), q(br.r_p * (1.0 - 1e-7))

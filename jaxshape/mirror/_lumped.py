@@ -26,9 +26,10 @@ from jaxtyping import Array, Float
 
 from ..numerics import require_x64
 from ..numerics._x64 import concrete_values
-from ..numerics import newton_solve
+from ..numerics import RESULTS, newton_solve
 from . import electrostatics as es
 from ._model import AbstractMirrorModel, Electrostatics, check_electrostatics
+from ._model import check_shape as _check_shape
 from ._params import MirrorParams
 
 
@@ -79,6 +80,8 @@ class LumpedMirror(AbstractMirrorModel):
         return LumpedMirror(params, self.quality_factor, self.electrostatics)
 
     def mirror_state(self, x):
+        """(theta, u) of the coordinates x = (theta, u), shape (2,)."""
+        _check_shape("x", x, (2,), "the coordinates (theta, u)")
         return x[0], x[1]
 
     def rest_state(self):
@@ -89,14 +92,28 @@ class LumpedMirror(AbstractMirrorModel):
     def equilibrium(self, voltage, guess=None):
         """Stable equilibrium (6.8) at ``voltage`` [V] (below pull-in): with ``guess``,
         Newton from it (cheap; the caller knows a point on the stable branch nearby),
-        else `static_equilibrium` (bracketed on the branch; NaN beyond pull-in)."""
+        else `static_equilibrium` (bracketed on the branch).
+
+        Beyond pull-in there is no equilibrium: a concrete ``voltage`` raises
+        ``ValueError`` naming V and V_p; a traced one gives NaN (call
+        `static_equilibrium(params, V, throw=False)` for its result code,
+        ``RESULTS.beyond_pull_in``). ``guess`` must have shape (2,)."""
         p = self.params
         if guess is None:
             from ._statics import static_equilibrium
+            from ._static_problem import _is_concrete
 
             eq = static_equilibrium(p, voltage, electrostatics=self.electrostatics,
                                     throw=False)
+            if _is_concrete(eq.result) and np.any(
+                    np.asarray(eq.result._value) == RESULTS.beyond_pull_in._value):
+                raise ValueError(
+                    f"LumpedMirror.equilibrium: voltage V = {np.asarray(voltage)} V exceeds "
+                    f"the pull-in voltage V_p = {np.ravel(np.asarray(eq.pull_in_voltage))[0]:.7g}"
+                    " V: no static equilibrium exists beyond pull-in (valid range "
+                    "0 <= V < V_p)")
             return jnp.stack([eq.theta, eq.u])
+        _check_shape("guess", guess, (2,), "a point (theta, u) on the stable branch")
         nu = (voltage / p.voltage_scale) ** 2
         tc = p.theta_cr if self.exact else None
 
@@ -110,6 +127,7 @@ class LumpedMirror(AbstractMirrorModel):
     def energy(self, y, voltage):
         """Total energy [J] of the lumped model at constant ``voltage`` [V] (conserved
         when undamped): kinetic + elastic + electrostatic - gravity."""
+        _check_shape("y", y, (4,), "the state (theta, u, theta', u')")
         p = self.params
         w = self.metric
         x, v = y[:2], y[2:]

@@ -16,6 +16,7 @@ from collections.abc import Callable
 from typing import Literal
 
 import equinox as eqx
+import numpy as np
 from jaxtyping import Array, Float
 
 from ._params import MirrorParams
@@ -30,6 +31,15 @@ def check_electrostatics(electrostatics, where: str) -> None:
         raise ValueError(f"{where}: electrostatics = {electrostatics!r} is invalid: must be "
                          "'small-angle' (the expansion (5.11)) or 'exact' (the tan/sec "
                          "forms (5.9))")
+
+
+def check_shape(name: str, x, shape: tuple, what: str) -> None:
+    """`ValueError` naming ``name`` unless ``x`` has ``shape`` (the model's state size).
+    Shapes are static, so this also holds under `jax.jit` / `jax.vmap` (per lane)."""
+    got = tuple(np.shape(x))
+    if got != tuple(shape):
+        raise ValueError(f"{name}: expected {what}, of shape {tuple(shape)} for this model, "
+                         f"got shape {got}")
 
 
 class AbstractMirrorModel(eqx.Module):

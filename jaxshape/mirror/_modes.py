@@ -138,13 +138,19 @@ def torsion_indices(n_torsion, *, symmetric_only: bool = True) -> tuple[int, ...
                 "for every even i, so the mirror rotation theta_m = sum p_i psi_i(1/2) is "
                 "identically zero; include odd indices (1, 3, 5, ...)")
         if len(idx) > _MAX_TORSION:
-            raise ValueError(f"n_torsion: {len(idx)} indices given, at most {_MAX_TORSION}")
+            raise ValueError(f"n_torsion: {len(idx)} indices given, more than the budget of "
+                             f"{_MAX_TORSION} torsion modes")
         return tuple(int(i) for i in idx)
     if isinstance(n_torsion, bool) or not isinstance(n_torsion, (int, np.integer)) \
             or n_torsion <= 0:
         raise ValueError(f"n_torsion = {n_torsion!r} is invalid: must be a positive integer "
                          "number of modes (>= 1) or a sequence of indices")
     n = int(n_torsion)
+    if n > _MAX_TORSION:
+        # the ROM is dense (N x N matrices, eigen- and Newton solves): 10^4 modes took
+        # ~150 s to build; the budget is the one of explicit index sets
+        raise ValueError(f"n_torsion = {n} is more than the budget of {_MAX_TORSION} torsion "
+                         "modes (the dense ROM's size grows as n^2; the dissertation uses 9)")
     return tuple(range(1, 2 * n, 2)) if symmetric_only else tuple(range(1, n + 1))
 
 

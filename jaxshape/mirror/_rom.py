@@ -50,7 +50,7 @@ from jaxtyping import Array, Float
 from ..numerics import newton_solve, require_x64
 from ..numerics._x64 import concrete_values
 from . import electrostatics as es
-from ._model import AbstractMirrorModel
+from ._model import AbstractMirrorModel, check_shape
 from ._modes import BendingBasis, TorsionBasis, bending_basis, torsion_basis
 from ._params import MirrorParams
 # The two-DOF static problem is shared with the exact statics: the condensed ROM is the
@@ -110,7 +110,11 @@ class GalerkinMirror(AbstractMirrorModel):
         return x[: self.n_torsion], x[self.n_torsion:]
 
     def mirror_state(self, x):
-        """(theta_m, u_m) = (sum p_i psi_i(1/2), sum q_i phi_i(1/2)) (6.15)."""
+        """(theta_m, u_m) = (sum p_i psi_i(1/2), sum q_i phi_i(1/2)) (6.15); x of shape
+        (N,) (or (N, k): k coefficient vectors as columns), N = `size`."""
+        if np.shape(x)[:1] != (self.size,) or np.ndim(x) > 2:  # static: free under jit
+            raise ValueError(f"x: expected the ROM coefficients (p, q), of shape "
+                             f"({self.size},) for this model, got shape {np.shape(x)}")
         p, q = self.split(x)
         return jnp.dot(self.torsion.mid, p), jnp.dot(self.bending.mid, q)
 
@@ -192,6 +196,7 @@ class GalerkinMirror(AbstractMirrorModel):
         stable-branch solve of `rom_static_equilibrium` (NaN beyond pull-in)."""
         if guess is None:
             return _equilibrium(_prepare(self), voltage).x
+        check_shape("guess", guess, (self.size,), "ROM coefficients (p, q) near the branch")
         x, _ = newton_solve(lambda x, a: a[0].residual(x, a[1]),
                             jax.lax.stop_gradient(guess), (self, self.gamma_6(voltage)))
         return x
@@ -200,6 +205,7 @@ class GalerkinMirror(AbstractMirrorModel):
         """Energy at constant ``voltage`` [V]: 1/2 xdot^T M xdot + Pi(x) (M = 2 M_L,
         conserved when undamped; nondimensional units of (5.26))."""
         n = self.size
+        check_shape("y", y, (2 * n,), "the state (x, xdot)")
         x, v = y[:n], y[n:]
         return 0.5 * v @ (self.mass @ v) + self.potential(x, self.gamma_6(voltage))
 

@@ -321,7 +321,9 @@ def pull_in_map(
     `jaxshape.numerics.batch_mesh()`) shards the grid over devices and hosts;
     ``progress=True`` prints chunk progress. The numbers do not depend on these.
 
-    Returns ``(theta_p, u_p, V_p, result)`` arrays of shape (len(alphas), len(betas));
+    ``alphas``, ``betas``: real scalars or non-empty 1-D arrays (else ``TypeError`` /
+    ``ValueError`` naming them). Returns ``(theta_p, u_p, V_p, result)`` arrays of shape
+    (len(alphas), len(betas));
     points with alpha >= beta (or outside [0, 1], or NaN) are not electrodes and are NaN
     with ``RESULTS.invalid_input``; a point whose solve failed is NaN beside its result
     code. Invalid traced parameters or ``kappa`` (under `jax.jit`) make every point NaN
@@ -330,12 +332,24 @@ def pull_in_map(
     require_x64("mirror.pull_in_map")
     _Static.check_electrostatics(electrostatics)
     _check_int("chunk", chunk, 1, None, none_ok=True)
-    a_in, b_in = jnp.asarray(alphas), jnp.asarray(betas)
+    conv = {}
+    for name, x in (("alphas", alphas), ("betas", betas)):
+        try:
+            if isinstance(x, (str, bytes)):  # (jnp.asarray would read 'a' as a dtype alias)
+                raise TypeError
+            conv[name] = jnp.asarray(x)
+        except (TypeError, ValueError):
+            raise TypeError(f"{name} = {x!r}: expected a real scalar or 1-D array of "
+                            "electrode edges (fractions of the half-width, in [0, 1])") from None
+    a_in, b_in = conv["alphas"], conv["betas"]
     for name, x in (("alphas", a_in), ("betas", b_in)):
         if x.ndim > 1 or not (jnp.issubdtype(x.dtype, jnp.floating)
                               or jnp.issubdtype(x.dtype, jnp.integer)):
             raise ValueError(f"{name}: expected a real scalar or 1-D array, got shape "
                              f"{x.shape} and dtype {x.dtype}")
+        if x.size == 0:
+            raise ValueError(f"{name}: the grid is empty (shape {x.shape}): pass at least "
+                             "one value")
     size = a_in.size * b_in.size
     if size > (_MAX_MAP if chunk or mesh is not None else _MAX_MAP_UNCHUNKED):
         raise ValueError(

@@ -21,6 +21,15 @@ and h is evaluated as int_0^1 ds/(1 - x s) by Gauss-Legendre quadrature for |x| 
 and by log1p elsewhere (the "double where" keeps the unused branch finite, so gradients are too).
 Value, first and second derivatives are therefore smooth through theta = 0, and
 higher derivatives (the Taylor coefficients of Chapter 8) lose at most ~1e-11.
+
+Valid domain. theta and u are in the gap's units (u = 1 is the electrode), and every
+function here is defined only while the mirror is above the whole electrode,
+1 - u - alpha t > 0 and 1 - u - beta t > 0 (t as above; at theta = 0 simply u < 1).
+Outside it (contact or beyond, e.g. u = 1.5) the formulas still return a number, which
+has no physical meaning: they are not checked, because they are the inner loop of the
+vector fields and static solves, whose own checks (pull-in, the touch event of
+`simulate_command`, the branch parametrisation r < 1) keep them inside the domain. Check
+``1 - u - beta * theta > 0`` (``theta >= 0``) yourself when calling them directly.
 """
 
 import functools
@@ -178,7 +187,10 @@ def _tc(params, exact):
 
 @functools.partial(jax.jit, static_argnames=("exact",))
 def capacitance(params, theta, u, *, exact: bool = False):
-    """Capacitance between the mirror and one electrode [F] ((5.7); theta, u nondim.)."""
+    """Capacitance between the mirror and one electrode [F] ((5.7); theta, u nondim.).
+
+    Valid only above the electrode, 1 - u - beta t > 0 (module docstring, "Valid
+    domain"); outside it the value is meaningless and not checked."""
     c = capacitance_function(theta, u, params.alpha, params.beta, _tc(params, exact))
     return params.permittivity * params.electrode_length * c / params.theta_cr
 
