@@ -481,7 +481,9 @@ def _operator_figure(ctx, name, ts, x, f, acc, L, title):
     c.axhline(0.005, color="k", lw=0.4, ls=":")
     c.axhline(-0.005, color="k", lw=0.4, ls=":", label="+-5 mm")
     c.set(xlabel="time [s]", ylabel="[m/s^2], [m]")
-    c.legend(fontsize=7, loc="upper center", bbox_to_anchor=(0.5, -0.25), ncol=3)  # off the data
+    # off the data, below the panels: a figure legend that the constrained layout makes room
+    # for (an axes legend anchored below the axes pushed the y label off the canvas)
+    fig.legend(*c.get_legend_handles_labels(), loc="outside lower center", ncols=3, fontsize=7)
     ctx.savefig(fig, name)
 
 
