@@ -115,7 +115,7 @@ def main(quick: bool = False, out_dir: Path | str = ".") -> dict:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, (ax0, ax1) = plt.subplots(1, 2, figsize=(11, 5.2))
+    fig, (ax0, ax1) = plt.subplots(1, 2, figsize=(11, 5.2), layout="constrained")
     for name, r in results.items():
         ax0.plot(r["ts"], 1e3 * r["offset"],
                  label=f"{name}: {r['move_time_s']:.1f} s, {r['residual_mm']:.0f} mm")
@@ -131,7 +131,6 @@ def main(quick: bool = False, out_dir: Path | str = ".") -> dict:
     ax1.set_ylabel("residual vibration [% of unshaped]")
     ax1.set_title("linear shapers: sensitivity to the frequency")
     ax1.legend(loc="upper center", bbox_to_anchor=(0.5, -0.16), ncol=4, fontsize=8)
-    fig.tight_layout()
     path = Path(out_dir) / "crane_transfer.png"
     fig.savefig(path, dpi=100)
     plt.close(fig)

@@ -90,7 +90,7 @@ def main(quick: bool = False, out_dir: Path | str = ".") -> dict:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, (ax0, ax1) = plt.subplots(1, 2, figsize=(11, 4.3))
+    fig, (ax0, ax1) = plt.subplots(1, 2, figsize=(11, 4.3), layout="constrained")
     lim = min(float(np.nanmax(np.abs(sigma))), 1.0)  # the colour scale near sigma = 0
     im = ax0.pcolormesh(np.asarray(K_grid), np.asarray(gamma_grid), sigma, cmap="RdBu_r",
                         vmin=-lim, vmax=lim, shading="auto")
@@ -112,7 +112,6 @@ def main(quick: bool = False, out_dir: Path | str = ".") -> dict:
     ax1.set_ylabel("sway angle [deg]")
     ax1.set_title("delayed feedback from a 3 deg sway")
     ax1.legend(loc="upper right")
-    fig.tight_layout()
     path = Path(out_dir) / "delayed_feedback.png"
     fig.savefig(path, dpi=100)
     plt.close(fig)

@@ -122,7 +122,7 @@ def main(quick: bool = False, out_dir: Path | str = ".") -> dict:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, ax = plt.subplots(figsize=(7, 4))
+    fig, ax = plt.subplots(figsize=(7, 4), layout="constrained")
     ax.plot(ts, np.degrees(np.asarray(ref.sway)), label="SimplePendulum (built in)")
     ax.plot(ts, np.degrees(np.asarray(free.sway)), "--", label="DragPendulum, drag = 0")
     ax.plot(ts, np.degrees(np.asarray(damped.sway)), label="DragPendulum, drag = 0.5 1/m")
@@ -131,7 +131,6 @@ def main(quick: bool = False, out_dir: Path | str = ".") -> dict:
     ax.set_ylabel("sway angle [deg]")
     ax.set_title("30 m transfer, ZV shaper 10 % off, L = 20 m")
     ax.legend()
-    fig.tight_layout()
     path = Path(out_dir) / "own_crane_model.png"
     fig.savefig(path, dpi=100)
     plt.close(fig)

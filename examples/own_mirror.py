@@ -91,7 +91,7 @@ def main(quick: bool = False, shaping: bool = True, out_dir: Path | str = ".") -
     import matplotlib.pyplot as plt
 
     ncol = 3 if shaped else 2
-    fig, ax = plt.subplots(1, ncol, figsize=(4.6 * ncol, 4.0))
+    fig, ax = plt.subplots(1, ncol, figsize=(4.6 * ncol, 4.0), layout="constrained")
     V = np.asarray(branches.voltage)
     ax[0].plot(V[stable], tilt_deg[stable], label="stable")
     ax[0].plot(V[~stable], tilt_deg[~stable], "--", label="unstable")
@@ -116,7 +116,6 @@ def main(quick: bool = False, shaping: bool = True, out_dir: Path | str = ".") -
         ax[2].set_ylabel(r"tilt / target $\theta/\theta_d$ [-]")
         ax[2].set_title("switching to half the pull-in tilt")
         ax[2].legend()
-    fig.tight_layout()
     path = Path(out_dir) / "own_mirror.png"
     fig.savefig(path, dpi=100)
     plt.close(fig)
