@@ -298,26 +298,18 @@ def check_profiles(params: CraneParams, trolley: AbstractProfile, hoist: Abstrac
         "max_hoist_acceleration")}
     rtol = 1e-9
     ex_trolley, ex_hoist = _extrema_all((trolley, hoist), t0, t1)
-    ex = ex_trolley
-    if ex is not None:
-        for key, lim in (("max_abs_velocity", "max_trolley_velocity"),
-                         ("max_abs_acceleration", "max_trolley_acceleration")):
+    for who, ex in (("trolley", ex_trolley), ("hoist", ex_hoist)):
+        if ex is None:
+            continue
+        if who == "hoist":
+            params.check_cable_length(ex["min_position"], "hoist profile: cable length")
+        for key, lim in (("max_abs_velocity", f"max_{who}_velocity"),
+                         ("max_abs_acceleration", f"max_{who}_acceleration")):
             lv = limits[lim]
             if lv is not None and np.ndim(lv) == 0 and ex[key] > float(lv) * (1 + rtol):
                 what = "speed" if "velocity" in key else "acceleration"
                 raise ValueError(
-                    f"trolley profile exceeds the drive limit: |trolley {what}| reaches "
-                    f"{ex[key]:.6g} but CraneParams.{lim} = {float(lv):.6g}")
-    ex = ex_hoist
-    if ex is not None:
-        params.check_cable_length(ex["min_position"], "hoist profile: cable length")
-        for key, lim in (("max_abs_velocity", "max_hoist_velocity"),
-                         ("max_abs_acceleration", "max_hoist_acceleration")):
-            lv = limits[lim]
-            if lv is not None and np.ndim(lv) == 0 and ex[key] > float(lv) * (1 + rtol):
-                what = "speed" if "velocity" in key else "acceleration"
-                raise ValueError(
-                    f"hoist profile exceeds the drive limit: |hoist {what}| reaches "
+                    f"{who} profile exceeds the drive limit: |{who} {what}| reaches "
                     f"{ex[key]:.6g} but CraneParams.{lim} = {float(lv):.6g}")
 
 
